@@ -1,0 +1,220 @@
+"""Truth-model plant: the nonlinear VFA with actuators, matched uncertainty and sensors
+(spec vfa-model.md, "Actuators and uncertainty", "Outputs the controller uses").
+
+Integrated state (9): X = [V, alpha, h, theta, q, eta, eta_dot] and the actuator states
+u_p = [d_ao, d_ec] (deviations from trim). The command is held constant over a call of
+:meth:`Plant.advance` (zero-order hold, as a real actuator command is) and integrated with a
+fixed-step classical RK4 at ``internal_step_s``.
+
+- first-order actuators: tau_i du_p,i/dt = -u_p,i + u_i with optional rate and position limits;
+- matched uncertainty (seed eq. 8): delta_eff = delta_trim + Lambda* u_p + Theta_p*^T (x_p - x_p,trim),
+  x_p = [V, alpha, theta, q, eta, eta_dot], rows in the order [d_ao, d_ec];
+- d_ac, d_eo and T are passed through at their commanded values;
+- sensors: q, eta and A_z with optional bias and white noise from a seeded RNG.
+
+The hot path works on Python floats (no per-step allocation of arrays).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from simulator.model import NO_WIND, ModelConstants, derivatives, vertical_acceleration
+from simulator.trim import TrimPoint
+
+# The seed's uncertainty (Sec. V), printed with rows (elevator, aileron); reordered here to the
+# plant's control order [d_ao, d_ec] (vfa-model.md, "Actuators and uncertainty").
+SEED_THETA_P_T = ((0.001, 1.83, 0.0, -0.002, -0.035, -0.59),    # d_ao row
+                  (0.006, -4.52, 0.0, 0.005, 0.041, 1.47))      # d_ec row
+# Lambda* = [[0.91, 0.53], [0.52, 0.79]] in (e, a) order -> P Lambda P^T in (a, e) order.
+SEED_LAMBDA = ((0.79, 0.52),
+               (0.53, 0.91))
+X_P_INDICES = (0, 1, 3, 4, 5, 6)   # x_p = [V, alpha, theta, q, eta, eta_dot] inside X
+CONTROLLED_INPUTS = (1, 2)          # u_p = [d_ao, d_ec] inside U
+
+
+class PlantConfigError(ValueError):
+    """Invalid plant configuration; the message names the field."""
+
+
+@dataclass(frozen=True)
+class ActuatorConfig:
+    time_constant_s: tuple[float, float] = (1.0, 1.0)     # [d_ao, d_ec]
+    position_limit_rad: float | None = None               # |delta| limit on trim + u_p
+    rate_limit_rad_s: float | None = None                 # |du_p/dt| limit
+    effectiveness: tuple[float, float] = (1.0, 1.0)       # actuator degradation multiplier
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    noise_std: tuple[float, float, float] = (0.0, 0.0, 0.0)   # [q rad/s, eta rad, A_z ft/s^2]
+    bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class UncertaintyConfig:
+    theta_p_t: tuple[tuple[float, ...], ...] = ((0.0,) * 6, (0.0,) * 6)
+    lambda_star: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0))
+    scale: float = 1.0           # multiplies Theta_p*^T (the seed's values are scale 1)
+
+    @classmethod
+    def seed(cls, scale: float = 1.0) -> UncertaintyConfig:
+        return cls(theta_p_t=SEED_THETA_P_T, lambda_star=SEED_LAMBDA, scale=scale)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    internal_step_s: float = 0.01
+    actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+
+    def validate(self) -> PlantConfig:
+        if not (math.isfinite(self.internal_step_s) and 0.0 < self.internal_step_s <= 0.05):
+            raise PlantConfigError(f"internal_step_s must be in (0, 0.05] s, got {self.internal_step_s!r}")
+        for i, tau in enumerate(self.actuator.time_constant_s):
+            if not (math.isfinite(tau) and tau > 0.0):
+                raise PlantConfigError(f"actuator.time_constant_s[{i}] must be > 0, got {tau!r}")
+        for name in ("position_limit_rad", "rate_limit_rad_s"):
+            v = getattr(self.actuator, name)
+            if v is not None and not (math.isfinite(v) and v > 0.0):
+                raise PlantConfigError(f"actuator.{name} must be > 0 or absent, got {v!r}")
+        for i, e in enumerate(self.actuator.effectiveness):
+            if not (math.isfinite(e) and 0.0 <= e <= 2.0):
+                raise PlantConfigError(f"actuator.effectiveness[{i}] must be in [0, 2], got {e!r}")
+        th = np.asarray(self.uncertainty.theta_p_t, dtype=float)
+        lam = np.asarray(self.uncertainty.lambda_star, dtype=float)
+        if th.shape != (2, 6) or not np.all(np.isfinite(th)):
+            raise PlantConfigError(f"uncertainty.theta_p_t must be a finite 2x6 matrix, got shape {th.shape}")
+        if lam.shape != (2, 2) or not np.all(np.isfinite(lam)):
+            raise PlantConfigError(f"uncertainty.lambda_star must be a finite 2x2 matrix, got shape {lam.shape}")
+        if not math.isfinite(self.uncertainty.scale):
+            raise PlantConfigError(f"uncertainty.scale must be finite, got {self.uncertainty.scale!r}")
+        for name in ("noise_std", "bias"):
+            vals = getattr(self.sensors, name)
+            if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+                raise PlantConfigError(f"sensors.{name} must be 3 finite numbers [q, eta, az], got {vals!r}")
+        if any(v < 0 for v in self.sensors.noise_std):
+            raise PlantConfigError(f"sensors.noise_std must be >= 0, got {self.sensors.noise_std!r}")
+        return self
+
+
+WindFunction = Callable[[float], tuple[float, float, float, float]]
+
+
+class Plant:
+    """Fixed-step RK4 integration of the truth model about a trim."""
+
+    def __init__(self, trim: TrimPoint, config: PlantConfig | None = None, wind: WindFunction | None = None):
+        self.config = (config or PlantConfig()).validate()
+        self.trim = trim
+        self.constants = ModelConstants.from_params(trim.params)
+        self.wind = wind
+        self._trim_state = tuple(float(v) for v in trim.state)
+        self._trim_input = tuple(float(v) for v in trim.input)
+        self._trim_speed = trim.speed_ft_s
+        self._trim_thrust = trim.thrust_lbf
+        self._trim_normal_force = trim.normal_force_trim()
+        unc = self.config.uncertainty
+        self._theta = tuple(tuple(unc.scale * v for v in row) for row in unc.theta_p_t)
+        self._lambda = tuple(tuple(float(v) for v in row) for row in unc.lambda_star)
+        act = self.config.actuator
+        self._inv_tau = (1.0 / act.time_constant_s[0], 1.0 / act.time_constant_s[1])
+        self._rng = random.Random(self.config.sensors.seed)
+        self.reset()
+
+    # -- state -------------------------------------------------------------------------------
+    def reset(self) -> None:
+        self.time_s = 0.0
+        self.state = list(self._trim_state) + [0.0, 0.0]
+        self.last_command = self._trim_input
+        self._rng.seed(self.config.sensors.seed)
+
+    @property
+    def aircraft_state(self) -> tuple[float, ...]:
+        return tuple(self.state[:7])
+
+    @property
+    def actuator_state(self) -> tuple[float, float]:
+        return self.state[7], self.state[8]
+
+    # -- equations ---------------------------------------------------------------------------
+    def effective_input(self, state) -> tuple[float, float, float, float, float]:
+        """U_eff: seed eq. (8) deflections for [d_ao, d_ec]; commanded d_ac, d_eo, T."""
+        cmd, trim_x, trim_u = self.last_command, self._trim_state, self._trim_input
+        act = self.config.actuator
+        u_ao = act.effectiveness[0] * state[7]
+        u_ec = act.effectiveness[1] * state[8]
+        dx = [state[i] - trim_x[i] for i in X_P_INDICES]
+        th, lam = self._theta, self._lambda
+        d_ao = trim_u[1] + lam[0][0] * u_ao + lam[0][1] * u_ec + sum(a * b for a, b in zip(th[0], dx, strict=True))
+        d_ec = trim_u[2] + lam[1][0] * u_ao + lam[1][1] * u_ec + sum(a * b for a, b in zip(th[1], dx, strict=True))
+        return cmd[0], d_ao, d_ec, cmd[3], cmd[4]
+
+    def _rates(self, state, t: float):
+        U = self.effective_input(state)
+        wind = self.wind(t) if self.wind is not None else NO_WIND
+        xd = derivatives(self.constants, state[:7], U, wind)
+        act = self.config.actuator
+        cmd, trim_u = self.last_command, self._trim_input
+        rates = []
+        for j, (i_u, inv_tau) in enumerate(zip(CONTROLLED_INPUTS, self._inv_tau, strict=True)):
+            u_cmd = cmd[i_u] - trim_u[i_u]
+            if act.position_limit_rad is not None:
+                lim = act.position_limit_rad
+                u_cmd = min(max(u_cmd, -lim - trim_u[i_u]), lim - trim_u[i_u])
+            rate = inv_tau * (u_cmd - state[7 + j])
+            if act.rate_limit_rad_s is not None:
+                rate = min(max(rate, -act.rate_limit_rad_s), act.rate_limit_rad_s)
+            rates.append(rate)
+        return (*xd, rates[0], rates[1])
+
+    def advance(self, command, duration_s: float) -> None:
+        """Hold ``command`` (5 absolute inputs) for ``duration_s`` and integrate (RK4)."""
+        if len(command) != 5:
+            raise ValueError(f"command must have 5 entries [d_ac, d_ao, d_ec, d_eo, T], got {len(command)}")
+        self.last_command = tuple(float(c) for c in command)
+        n_steps = max(1, round(duration_s / self.config.internal_step_s))
+        h = duration_s / n_steps
+        y = self.state
+        t = self.time_s
+        for _ in range(n_steps):
+            k1 = self._rates(y, t)
+            y2 = [a + 0.5 * h * b for a, b in zip(y, k1, strict=True)]
+            k2 = self._rates(y2, t + 0.5 * h)
+            y3 = [a + 0.5 * h * b for a, b in zip(y, k2, strict=True)]
+            k3 = self._rates(y3, t + 0.5 * h)
+            y4 = [a + h * b for a, b in zip(y, k3, strict=True)]
+            k4 = self._rates(y4, t + h)
+            y = [a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                 for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4, strict=True)]
+            t += h
+        self.state = y
+        self.time_s = t
+
+    # -- outputs -----------------------------------------------------------------------------
+    def vertical_acceleration(self) -> float:
+        """True A_z (frozen-speed normal acceleration, vfa-model.md)."""
+        U = self.effective_input(self.state)
+        wind = self.wind(self.time_s) if self.wind is not None else NO_WIND
+        return vertical_acceleration(self.constants, self.state[:7], U, self._trim_speed, self._trim_thrust,
+                                     self._trim_normal_force, wind)
+
+    def true_outputs(self) -> tuple[float, float, float]:
+        """(q, eta, A_z) without sensor errors."""
+        return self.state[4], self.state[5], self.vertical_acceleration()
+
+    def sensors(self) -> tuple[float, float, float]:
+        """Measured (q, eta, A_z): truth + bias + seeded white noise."""
+        cfg = self.config.sensors
+        truth = self.true_outputs()
+        return tuple(
+            v + b + (self._rng.gauss(0.0, s) if s > 0.0 else 0.0)
+            for v, b, s in zip(truth, cfg.bias, cfg.noise_std, strict=True)
+        )
