@@ -1,0 +1,254 @@
+"""`vfa-fsw` command line.
+
+Subcommands are entries of `SUBCOMMANDS`: each has a name, a help line, a function that adds its
+arguments to an argparse subparser and a handler `(args) -> exit code`. Adding one (e.g. `run`)
+is one more entry; `main` needs no change.
+
+- `design`: build the gain table (control-design.md "Gain scheduling"), `--out FILE` and/or `--json`.
+- `margins`: baseline singular-value margins at one dihedral (seed Fig. 3), `--json`, `--plot FILE.png`.
+- `uncertainty`: least-squares Theta, Lambda at an off-equilibrium point (seed Sec. V).
+
+Exit codes: 0 success, 1 a design or validation check failed (message on stderr), 2 usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+EXIT_OK = 0
+EXIT_CHECK_FAILED = 1
+EXIT_USAGE = 2
+
+
+@dataclass(frozen=True)
+class Subcommand:
+    """One `vfa-fsw` subcommand."""
+
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    handler: Callable[[argparse.Namespace], int]
+
+
+# ---------------------------------------------------------------- shared design options
+
+def _add_design_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("design parameters (control-design.md defaults)")
+    group.add_argument("--a1-1", type=float, dest="a1_1", help="filter coefficient a1^1 (default 0.2)")
+    group.add_argument("--a1-0", type=float, dest="a1_0", help="filter coefficient a1^0 (default 1)")
+    group.add_argument("--epsilon", type=float, help="fixed epsilon for every point (policy 'fixed')")
+    group.add_argument("--epsilon-policy", choices=("uniform", "per_point", "fixed"),
+                       help="uniform: margin x max minimal epsilon (default); per_point: margin x each point's")
+    group.add_argument("--epsilon-margin", type=float, help="factor on the minimal epsilon (default 1.5)")
+    group.add_argument("--epsilon-basis", choices=("nominal", "seed_uncertainty"),
+                       help="minimal epsilon certifies the nominal SPR only, or also Lemma 1 at the seed's "
+                            "Theta_p*, Lambda* with tau 1, 1.5, 4 s (default seed_uncertainty)")
+    group.add_argument("--zero-margin", type=float, help="squared-up zeros in Re s < -margin (default 0.1)")
+    group.add_argument("--s-choice", choices=("polar", "transpose"), help="S of (23) (default polar)")
+    group.add_argument("--speed", type=float, dest="speed_ft_s", help="trim airspeed, ft/s (default 68)")
+    group.add_argument("--altitude", type=float, dest="altitude_ft", help="trim altitude, ft (default 40000)")
+    group.add_argument("--alpha", type=float, dest="alpha_deg", help="trim angle of attack, deg (default 2.8)")
+    group.add_argument("--airframe", help="airframe TOML overriding the default (simulator.params)")
+
+
+def _design_params(args: argparse.Namespace, **grid: float):
+    from fsw.design.parameters import DesignParams
+
+    overrides = {key: getattr(args, key) for key in
+                 ("a1_1", "a1_0", "epsilon_policy", "epsilon_margin", "epsilon_basis", "zero_margin", "s_choice",
+                  "speed_ft_s", "altitude_ft", "alpha_deg") if getattr(args, key, None) is not None}
+    if getattr(args, "epsilon", None) is not None:
+        overrides["epsilon_policy"] = "fixed"
+        overrides["epsilon_fixed"] = args.epsilon
+    overrides.update({k: v for k, v in grid.items() if v is not None})
+    return replace(DesignParams(), **overrides)
+
+
+def _airframe(args: argparse.Namespace):
+    from simulator.params import load_params
+
+    return load_params(getattr(args, "airframe", None))
+
+
+def _complex_list(values) -> list[list[float]]:
+    return [[float(z.real), float(z.imag)] for z in values]
+
+
+# ---------------------------------------------------------------- design
+
+def _add_design_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", help="write the gain table (JSON) to this file")
+    parser.add_argument("--json", action="store_true", help="print {params, points} as JSON on stdout")
+    parser.add_argument("--eta-min", type=float, help="first dihedral of the grid, deg (default 8)")
+    parser.add_argument("--eta-max", type=float, help="last dihedral of the grid, deg (default 14)")
+    parser.add_argument("--eta-step", type=float, help="grid step, deg (default 0.5)")
+    _add_design_options(parser)
+
+
+def _run_design(args: argparse.Namespace) -> int:
+    from fsw.design.gain_table import build_gain_table, table_to_document, write_gain_table
+
+    if not args.out and not args.json:
+        print("vfa-fsw design: give --out FILE and/or --json", file=sys.stderr)
+        return EXIT_USAGE
+    log = sys.stderr if args.json else sys.stdout
+    params = _design_params(args, eta_min_deg=args.eta_min, eta_max_deg=args.eta_max, eta_step_deg=args.eta_step)
+    started = time.perf_counter()
+    table = build_gain_table(params, _airframe(args))
+    elapsed = time.perf_counter() - started
+    print(f"gain table: {len(table.points)} points, eta {table.points[0].eta_deg:g}..{table.points[-1].eta_deg:g} deg, "
+          f"built in {elapsed:.2f} s, every point SPR-certified", file=log)
+    print(f"{'eta_deg':>8} {'epsilon':>9} {'eps_min':>9} {'slowest squared-up zero':>26} "
+          f"{'fastest CRM pole':>17} {'SPR margin':>10} {'GM dB':>15} {'PM deg':>7}", file=log)
+    for p in table.points:
+        z, pole = p.slowest_zero, p.fastest_crm_pole
+        gm = p.baseline_margins["gain_margin_db"]
+        print(f"{p.eta_deg:8.2f} {p.epsilon:9.2f} {p.epsilon_min:9.2f} {z.real:12.4f}{z.imag:+10.4f}j   "
+              f"{pole.real:17.2f} {p.spr_margin:10.4f} [{gm[0]:6.1f},{gm[1]:6.1f}] "
+              f"{p.baseline_margins['phase_margin_deg']:7.1f}", file=log)
+    document = table_to_document(table)
+    if args.out:
+        digest = write_gain_table(table, args.out)
+        print(f"wrote {args.out} (format {table.format_version}, sha256 {digest})", file=log)
+    if args.json:
+        json.dump({"params": document["params"], "points": document["points"],
+                   "provenance": document["provenance"]}, sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------- margins
+
+def _add_margins_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--eta", type=float, required=True, help="trim dihedral, deg")
+    parser.add_argument("--table", help="take the design point from this gain table (exact grid eta)")
+    parser.add_argument("--json", action="store_true", help="print the margins as JSON")
+    parser.add_argument("--plot", help="write sigma_min(I + L) and sigma_min(I + L^-1) to this PNG")
+    parser.add_argument("--snapshot-seed", action="store_true",
+                        help="also the t = 0 snapshot loop with the seed's Theta_p*, Lambda* (tau = 1.5 s)")
+    _add_design_options(parser)
+
+
+def _run_margins(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from fsw.design.gain_table import build_gain_table, load_gain_table
+    from fsw.design.margins import baseline_margins, nominal_adaptive_parameters, plot_margins, snapshot_margins
+
+    if args.table:
+        point = load_gain_table(args.table).point_at(args.eta)
+    else:
+        params = _design_params(args, eta_min_deg=args.eta, eta_max_deg=args.eta, eta_step_deg=1.0)
+        point = build_gain_table(params, _airframe(args)).points[0]
+    curves = {"baseline": baseline_margins(point)}
+    if args.snapshot_seed:
+        from simulator.plant import SEED_LAMBDA, SEED_THETA_P_T
+
+        n, m = point.b2.shape
+        psi_lambda, psi_m = nominal_adaptive_parameters(n, m, point.c.shape[0])
+        curves["snapshot t=0 (seed uncertainty, tau 1.5 s)"] = snapshot_margins(
+            point, np.array(SEED_THETA_P_T), np.array(SEED_LAMBDA), np.array([1.5, 1.5]), psi_lambda, psi_m)
+    if args.plot:
+        plot_margins(curves, args.plot, f"VFA loop at the plant input, eta = {point.eta_deg:g} deg")
+    result = {"eta_deg": point.eta_deg, "epsilon": point.epsilon,
+              "loops": {name: c.summary() for name, c in curves.items()}}
+    if args.json:
+        json.dump(result, sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        for name, c in curves.items():
+            s = c.summary()
+            gm = ["-inf" if v is None else f"{v:.1f}" for v in s["gain_margin_db"]]
+            stable = "stable" if s["closed_loop_stable"] else f"UNSTABLE (max Re {s['closed_loop_max_real']:.3g})"
+            print(f"eta = {point.eta_deg:g} deg, {name}: closed loop {stable}; alpha = {c.alpha:.3f} at "
+                  f"{c.alpha_frequency:.3g} rad/s, beta = {c.beta:.3f} at {c.beta_frequency:.3g} rad/s; "
+                  f"GM [{gm[0]}, {gm[1]}] dB, PM +-{s['phase_margin_deg']:.1f} deg")
+        if args.plot:
+            print(f"wrote {args.plot}")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------- uncertainty
+
+def _add_uncertainty_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--eta", type=float, required=True, help="trim dihedral, deg")
+    parser.add_argument("--eta-dot", type=float, required=True, help="off-equilibrium dihedral rate, deg/s")
+    parser.add_argument("--json", action="store_true", help="print the fit as JSON")
+    parser.add_argument("--speed", type=float, default=68.0, dest="speed_ft_s", help="trim airspeed, ft/s")
+    parser.add_argument("--altitude", type=float, default=40_000.0, dest="altitude_ft", help="trim altitude, ft")
+    parser.add_argument("--alpha", type=float, default=2.8, dest="alpha_deg", help="trim alpha, deg")
+    parser.add_argument("--airframe", help="airframe TOML overriding the default")
+
+
+def _run_uncertainty(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from fsw.design.uncertainty import characterize
+
+    fit = characterize(args.eta, args.eta_dot, args.speed_ft_s, args.altitude_ft, args.alpha_deg, _airframe(args))
+    if args.json:
+        json.dump(fit.to_json(), sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+        return EXIT_OK
+    with np.printoptions(precision=5, suppress=False, linewidth=120):
+        print(f"eta = {fit.eta_deg:g} deg, eta_dot0 = {fit.eta_dot_deg_s:g} deg/s "
+              f"(max |X_dot| there {fit.off_equilibrium_max_state_rate:.3g})")
+        print("Theta^T (rows d_ao, d_ec; columns V, alpha, theta, q, eta, eta_dot):")
+        print(fit.theta_t)
+        print("Lambda (rows/columns d_ao, d_ec):")
+        print(fit.lambda_fit)
+    print(f"residual ||A - A_p - B_p Theta^T|| = {100 * fit.residual_a_relative:.3f} % of ||A_p|| "
+          f"(change fitted: {100 * fit.change_a_relative:.3f} %)")
+    print(f"residual ||B - B_p Lambda|| = {100 * fit.residual_b_relative:.3f} % of ||B_p|| "
+          f"(change fitted: {100 * fit.change_b_relative:.3f} %)")
+    return EXIT_OK
+
+
+SUBCOMMANDS: list[Subcommand] = [
+    Subcommand("design", "build the gain table (every point SPR-certified)", _add_design_arguments, _run_design),
+    Subcommand("margins", "baseline singular-value margins at the plant input", _add_margins_arguments,
+               _run_margins),
+    Subcommand("uncertainty", "fit Theta, Lambda at an off-equilibrium point", _add_uncertainty_arguments,
+               _run_uncertainty),
+]
+
+
+def build_parser(subcommands: list[Subcommand] | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vfa-fsw", description="VFA flight software: offline design tools.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for command in subcommands or SUBCOMMANDS:
+        sub_parser = sub.add_parser(command.name, help=command.help, description=command.help)
+        command.add_arguments(sub_parser)
+        sub_parser.set_defaults(handler=command.handler)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from fsw.design.errors import DesignCheckError
+    from fsw.design.gain_table import GainTableError
+
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse exits on --help (0) and on usage errors (2)
+        return int(exc.code) if isinstance(exc.code, int) else EXIT_USAGE
+    if getattr(args, "handler", None) is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        return args.handler(args)
+    except (DesignCheckError, GainTableError) as exc:
+        print(f"vfa-fsw {args.command}: {exc}", file=sys.stderr)
+        return EXIT_CHECK_FAILED
+    except ValueError as exc:  # trim, parameter and airframe errors of the simulator name their field
+        print(f"vfa-fsw {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_CHECK_FAILED
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

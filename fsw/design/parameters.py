@@ -1,0 +1,117 @@
+"""Design parameters of the offline design (every number the gain table depends on).
+
+Defaults are the starting values of control-design.md; each is recorded in the gain table's
+provenance so a table can be rebuilt from its own file.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal
+
+from fsw.design.errors import DesignCheckError
+from fsw.design.lqr import DEFAULT_R_DIAG, DEFAULT_RD1_Q_DIAG, DEFAULT_RD2_Q_DIAG
+
+EpsilonPolicy = Literal["uniform", "per_point", "fixed"]
+EpsilonBasis = Literal["nominal", "seed_uncertainty"]
+
+#: The fictitious input of Lemma 3 built here: relative degree two, all three columns filtered
+#: (control-design.md "Squaring-up", the variant the spec's procedure produces).
+BS1_VARIANT = "filtered-relative-degree-two"
+
+
+@dataclass(frozen=True)
+class DesignParams:
+    """Parameters of the design (control-design.md sections in brackets)."""
+
+    # filter (22) and differentiator a1^1 s + a1^0 ["L, S, R^-1"]
+    a1_1: float = 0.2
+    a1_0: float = 1.0
+    # nominal actuator time constant, c = 1 / tau ["Design model"]
+    tau_nominal_s: float = 1.0
+    # y = [q, w_eta, w_Az / V0] ["L, S, R^-1": scale y before the design]
+    scale_az_by_speed: bool = True
+    # squaring-up ["Squaring-up" step 4]: zeros in Re s < -zero_margin, C22 by LQR(q22 I, r22 I)
+    zero_margin: float = 0.1
+    squaring_q22: float = 1.0
+    squaring_r22: float = 1.0
+    # S of (23): "polar" = orthogonal polar factor of (C Bbar)^T, "transpose" = (C Bbar)^T
+    s_choice: Literal["polar", "transpose"] = "polar"
+    # epsilon of (24), (27): "uniform" = margin x the largest per-point minimal epsilon;
+    # "per_point" = margin x each point's minimal epsilon; "fixed" = epsilon_fixed everywhere.
+    epsilon_policy: EpsilonPolicy = "uniform"
+    epsilon_margin: float = 1.5
+    epsilon_fixed: float | None = None
+    # what "minimal epsilon" certifies: "nominal" = {A - LC, Bbar, SC} SPR (Lemma 1 without
+    # uncertainty); "seed_uncertainty" = also {A* - L*C, Bbar*, SC} SPR for the seed's Theta_p*,
+    # Lambda* (scaled by lemma1_theta_scale) with each true actuator tau in lemma1_tau_cases_s,
+    # a computable stand-in for the seed's epsilon_max (27). Both are reported per point.
+    epsilon_basis: EpsilonBasis = "seed_uncertainty"
+    lemma1_tau_cases_s: tuple[float, ...] = (1.0, 1.5, 4.0)
+    lemma1_theta_scale: float = 1.0
+    # baseline LQR ["Baseline (18)"]
+    rd2_q_diag: tuple[float, ...] = DEFAULT_RD2_Q_DIAG
+    rd2_r_diag: tuple[float, ...] = DEFAULT_R_DIAG
+    rd1_q_diag: tuple[float, ...] = DEFAULT_RD1_Q_DIAG
+    rd1_r_diag: tuple[float, ...] = DEFAULT_R_DIAG
+    # Assumptions 5-6 bounds (used for Psi_bar_max of (12) and by the runtime projection)
+    lambda_max: float = 2.0
+    psi_max: float = 30.0
+    # gain-scheduling grid ["Gain scheduling"] and flight condition (vfa-model.md)
+    eta_min_deg: float = 8.0
+    eta_max_deg: float = 14.0
+    eta_step_deg: float = 0.5
+    speed_ft_s: float = 68.0
+    altitude_ft: float = 40_000.0
+    alpha_deg: float = 2.8
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise DesignCheckError(f"design parameter {f.name} must be finite, got {value!r}")
+        for name in ("a1_1", "a1_0", "tau_nominal_s", "epsilon_margin", "squaring_r22", "lambda_max",
+                     "psi_max", "eta_step_deg", "speed_ft_s"):
+            if not getattr(self, name) > 0:
+                raise DesignCheckError(f"design parameter {name} must be > 0, got {getattr(self, name)!r}")
+        if self.zero_margin < 0 or self.squaring_q22 < 0:
+            raise DesignCheckError(
+                f"zero_margin and squaring_q22 must be >= 0, got {self.zero_margin!r}, {self.squaring_q22!r}"
+            )
+        if self.epsilon_policy not in ("uniform", "per_point", "fixed"):
+            raise DesignCheckError(f"epsilon_policy must be uniform, per_point or fixed, got {self.epsilon_policy!r}")
+        if self.epsilon_policy == "fixed" and not (self.epsilon_fixed is not None and self.epsilon_fixed > 0):
+            raise DesignCheckError(f"epsilon_policy 'fixed' needs epsilon_fixed > 0, got {self.epsilon_fixed!r}")
+        if self.epsilon_basis not in ("nominal", "seed_uncertainty"):
+            raise DesignCheckError(f"epsilon_basis must be nominal or seed_uncertainty, got {self.epsilon_basis!r}")
+        if not self.lemma1_tau_cases_s or not all(t > 0 for t in self.lemma1_tau_cases_s):
+            raise DesignCheckError(f"lemma1_tau_cases_s must be positive time constants, got {self.lemma1_tau_cases_s}")
+        if self.s_choice not in ("polar", "transpose"):
+            raise DesignCheckError(f"s_choice must be 'polar' or 'transpose', got {self.s_choice!r}")
+        if self.eta_max_deg < self.eta_min_deg:
+            raise DesignCheckError(f"eta_max_deg {self.eta_max_deg} < eta_min_deg {self.eta_min_deg}")
+
+    def eta_grid_deg(self) -> list[float]:
+        """Dihedral grid eta_min, eta_min + step, ..., eta_max (deg), rounded to 1e-9."""
+        count = int(math.floor((self.eta_max_deg - self.eta_min_deg) / self.eta_step_deg + 1e-9)) + 1
+        return [round(self.eta_min_deg + i * self.eta_step_deg, 9) for i in range(count)]
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        for key, value in data.items():
+            if isinstance(value, tuple):
+                data[key] = list(value)
+        data["bs1_variant"] = BS1_VARIANT
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DesignParams:
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known - {"bs1_variant"}
+        if unknown:
+            raise DesignCheckError(f"unknown design parameters: {sorted(unknown)}")
+        if data.get("bs1_variant", BS1_VARIANT) != BS1_VARIANT:
+            raise DesignCheckError(f"bs1_variant {data['bs1_variant']!r} is not built here (only {BS1_VARIANT!r})")
+        values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items() if k in known}
+        return cls(**values)
