@@ -1,13 +1,402 @@
-"""`vfa-ground` command line."""
+"""`vfa-ground`: the ground station command line (logger, commands, status, plots).
+
+Subcommands::
+
+    vfa-ground log --out DIR                      Zenoh vfa/** -> DIR/vfa-<time>-<pid>.mcap
+    vfa-ground step az VALUE [--json]             A_z command, ft/s^2 (deviation from trim)
+    vfa-ground step eta VALUE_DEG [--json]        dihedral command, deg (sent in rad)
+    vfa-ground mode baseline|rd1|rd2 [--json]     controller mode
+    vfa-ground adaptation freeze|resume [--json]  adaptation freeze / resume
+    vfa-ground status [--json]                    flight-software status
+    vfa-ground echo KEY [--count N] [--json]      print decoded samples of a key expression
+    vfa-ground plot LOG.mcap -o FILE.png          Fig. 1/2 style plot of a log
+
+Commands are validated by the flight software (``fsw/commands.py``) against the limits of
+``proto/topics.py``; this CLI does not second-guess them. Output: an accepted command prints
+``{"accepted": true, ...}`` with the simulation time it takes effect, a rejected one
+``{"accepted": false, "reason": ...}``.
+
+Exit codes: 0 accepted / answered; 1 rejected; 2 bad usage or configuration; 3 no answer
+(flight software not running or not reachable) or Zenoh unavailable.
+"""
 
 from __future__ import annotations
 
+import argparse
+import json
+import math
+import os
+import signal
+import socket
 import sys
+import threading
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from google.protobuf import json_format
+from google.protobuf.message import DecodeError, Message
+
+from ground.command_client import DEFAULT_TIMEOUT_S, NoAnswerError, QueryReplyError, query_status, send_command
+from proto.generated import vfa_pb2
+from proto.topics import (
+    ADAPTATION_ACTIONS,
+    ALL_KEYS,
+    CHANNEL_ADAPTATION,
+    CHANNEL_AZ,
+    CHANNEL_ETA,
+    CHANNEL_MODE,
+    CONTROLLER_MODE_NAME_BY_VALUE,
+    CONTROLLER_MODE_NAMES,
+    topic_for_key,
+)
+from proto.zenoh_session import (
+    Role,
+    ZenohSessionError,
+    ZenohSettings,
+    ZenohSettingsError,
+    add_zenoh_arguments,
+    open_session,
+    settings_from_args,
+)
+
+EXIT_OK = 0
+EXIT_REJECTED = 1
+EXIT_USAGE = 2
+EXIT_NO_ANSWER = 3
 
 
-def main(argv: list[str] | None = None) -> int:
-    print("vfa-ground: not available yet", file=sys.stderr)
-    return 2
+def message_to_dict(message: Message) -> dict[str, Any]:
+    """A protobuf message as a JSON-ready dict (field names as in the .proto, ints as ints)."""
+    return json_format.MessageToDict(message, always_print_fields_with_no_presence=True,
+                                     preserving_proto_field_name=True, unquote_int64_if_possible=True)
+
+
+def _json_number(value: float) -> float | str:
+    """A float for JSON: non-finite values as strings ("nan", "inf"), which JSON cannot hold."""
+    return value if math.isfinite(value) else str(value)
+
+
+def _print_json(document: dict[str, Any]) -> None:
+    print(json.dumps(document, sort_keys=True), flush=True)
+
+
+def _origin() -> str:
+    return f"vfa-ground@{socket.gethostname()}:{os.getpid()}"
+
+
+# --- commands ------------------------------------------------------------------------------------
+
+def _command_fields(channel: str, value: float | None, mode: str | None, adaptation: str | None) -> dict[str, Any]:
+    fields: dict[str, Any] = {"channel": channel}
+    if value is not None:
+        if channel == CHANNEL_AZ:
+            fields["value_ft_s2"] = _json_number(value)
+        elif channel == CHANNEL_ETA:
+            fields["value_rad"] = _json_number(value)
+            fields["value_deg"] = _json_number(math.degrees(value))
+        else:
+            fields["value"] = _json_number(value)
+    if mode is not None:
+        fields["mode"] = mode
+    if adaptation is not None:
+        fields["adaptation"] = adaptation
+    return fields
+
+
+def _describe_command(fields: dict[str, Any]) -> str:
+    channel = fields["channel"]
+    if "value_ft_s2" in fields:
+        return f"A_z command {fields['value_ft_s2']} ft/s^2"
+    if "value_deg" in fields:
+        return f"eta command {fields['value_deg']} deg"
+    if "mode" in fields:
+        return f"controller mode {fields['mode']}"
+    if "adaptation" in fields:
+        return f"adaptation {fields['adaptation']}"
+    return f"channel {channel} value {fields.get('value')}"
+
+
+def _run_command(args: argparse.Namespace, channel: str, value: float | None = None, mode: str | None = None,
+                 adaptation: str | None = None) -> int:
+    command = vfa_pb2.Command(channel=channel, origin=_origin())
+    if value is not None:
+        command.value = value
+    if mode is not None:
+        command.mode = mode
+    if adaptation is not None:
+        command.adaptation = adaptation
+    if args.at is not None:
+        if not math.isfinite(args.at) or args.at < 0:
+            return _report_local_rejection(args, channel, value, mode, adaptation,
+                                           f"--at: expected a simulation time >= 0 s, got {args.at}")
+        command.apply_at_sim_time_us = round(args.at * 1e6)
+    fields = _command_fields(channel, value, mode, adaptation)
+
+    def query(session: Any, settings: ZenohSettings) -> int:
+        ack = send_command(session, command, args.timeout, settings.describe())
+        document: dict[str, Any] = {"accepted": ack.accepted, "answered": True, **fields}
+        if ack.accepted:
+            document.update(command_id=ack.command_id, effective_sim_time_us=ack.effective_sim_time_us,
+                            effective_sim_time_s=ack.effective_sim_time_us / 1e6)
+            text = (f"accepted: {_describe_command(fields)}, takes effect at sim t="
+                    f"{ack.effective_sim_time_us / 1e6:.6f} s (command {ack.command_id})")
+        else:
+            document.update(reason=ack.reason, rejected_by="vfa-fsw")
+            text = f"rejected by vfa-fsw: {ack.reason}"
+        if args.json:
+            _print_json(document)
+        else:
+            print(text, flush=True)
+        return EXIT_OK if ack.accepted else EXIT_REJECTED
+
+    return _with_session(args, Role.GROUND, query, fields)
+
+
+def _report_local_rejection(args: argparse.Namespace, channel: str, value: float | None, mode: str | None,
+                            adaptation: str | None, reason: str) -> int:
+    if args.json:
+        _print_json({"accepted": False, "answered": False, "rejected_by": "vfa-ground", "reason": reason,
+                     **_command_fields(channel, value, mode, adaptation)})
+    else:
+        print(f"rejected by vfa-ground: {reason}", file=sys.stderr, flush=True)
+    return EXIT_REJECTED
+
+
+def _with_session(args: argparse.Namespace, role: Role, action: Callable[[Any, ZenohSettings], int],
+                  fields: dict[str, Any] | None = None) -> int:
+    """Open the session of ``role``, run ``action``; map Zenoh and no-answer failures to exit codes."""
+    try:
+        settings = settings_from_args(args, role)
+    except ZenohSettingsError as error:
+        print(f"vfa-ground: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        session = open_session(settings)
+    except ZenohSessionError as error:
+        return _report_no_answer(args, str(error), fields)
+    try:
+        return action(session, settings)
+    except NoAnswerError as error:
+        return _report_no_answer(args, str(error), fields)
+    except QueryReplyError as error:
+        return _report_no_answer(args, f"bad answer: {error}", fields)
+    finally:
+        session.close()
+
+
+def _report_no_answer(args: argparse.Namespace, reason: str, fields: dict[str, Any] | None) -> int:
+    if getattr(args, "json", False):
+        document: dict[str, Any] = {"answered": False, "reason": reason}
+        if fields is not None:
+            document.update(accepted=False, **fields)
+        _print_json(document)
+    print(f"vfa-ground: {reason}", file=sys.stderr, flush=True)
+    return EXIT_NO_ANSWER
+
+
+def run_step(args: argparse.Namespace) -> int:
+    """``step CHANNEL VALUE``: A_z (ft/s^2) or eta (deg) step; other channels are sent as given."""
+    channel = args.channel
+    try:
+        number = float(args.value)
+    except ValueError:
+        return _report_local_rejection(args, channel, None, None, None,
+                                       f"value: {args.value!r} is not a number")
+    value = math.radians(number) if channel == CHANNEL_ETA else number
+    return _run_command(args, channel, value=value)
+
+
+def run_mode(args: argparse.Namespace) -> int:
+    """``mode NAME``: switch the controller."""
+    return _run_command(args, CHANNEL_MODE, mode=args.mode)
+
+
+def run_adaptation(args: argparse.Namespace) -> int:
+    """``adaptation freeze|resume``."""
+    return _run_command(args, CHANNEL_ADAPTATION, adaptation=args.action)
+
+
+def run_status(args: argparse.Namespace) -> int:
+    """``status``: exit 0 when the flight software answers."""
+
+    def query(session: Any, settings: ZenohSettings) -> int:
+        status = query_status(session, args.timeout, settings.describe())
+        fields = message_to_dict(status)
+        mode_name = CONTROLLER_MODE_NAME_BY_VALUE.get(status.mode, "unspecified")
+        if args.json:
+            _print_json({"answered": True, "mode_name": mode_name, **fields})
+        else:
+            print(f"vfa-fsw answered: mode {mode_name}, sim t={status.sim_time_us / 1e6:.6f} s")
+            for field in status.DESCRIPTOR.fields:
+                print(f"  {field.name}: {fields[field.name]}")
+        return EXIT_OK
+
+    return _with_session(args, Role.GROUND, query)
+
+
+def run_echo(args: argparse.Namespace) -> int:
+    """``echo KEY``: print decoded samples of KEY until ``--count`` arrived (exit 0) or timeout (3)."""
+    received: list[str] = []
+    done = threading.Event()
+
+    def on_sample(sample: Any) -> None:
+        key = str(sample.key_expr)
+        topic = topic_for_key(key)
+        payload = sample.payload.to_bytes()
+        document: dict[str, Any] = {"key": key}
+        if topic is None:
+            document["payload_bytes"] = len(payload)
+        else:
+            try:
+                document.update(message_to_dict(topic.message_type.FromString(payload)))
+            except DecodeError:
+                document["undecodable_bytes"] = len(payload)
+        received.append(json.dumps(document, sort_keys=True) if args.json else f"{key}: {document}")
+        if len(received) >= args.count:
+            done.set()
+
+    def listen(session: Any, settings: ZenohSettings) -> int:
+        subscriber = session.declare_subscriber(args.key, on_sample)
+        try:
+            arrived = done.wait(args.timeout)
+        finally:
+            subscriber.undeclare()
+        for line in received[: args.count]:
+            print(line)
+        if not arrived:
+            raise NoAnswerError(f"{len(received)} of {args.count} samples on {args.key} within {args.timeout:g} s "
+                                f"({settings.describe()})")
+        return EXIT_OK
+
+    return _with_session(args, Role.GROUND, listen)
+
+
+# --- logger and plot -------------------------------------------------------------------------------
+
+def run_log(args: argparse.Namespace) -> int:
+    """``log --out DIR``: Zenoh -> MCAP until SIGINT/SIGTERM (or ``--duration``)."""
+    from ground.logger import ZenohMcapLogger
+
+    if args.chunk_size <= 0:
+        print(f"vfa-ground: --chunk-size: expected a positive number of bytes, got {args.chunk_size}",
+              file=sys.stderr)
+        return EXIT_USAGE
+    if not args.flush_interval > 0:
+        print(f"vfa-ground: --flush-interval: expected seconds > 0, got {args.flush_interval}", file=sys.stderr)
+        return EXIT_USAGE
+    stop = threading.Event()
+
+    def request_stop(signal_number: int, _frame: Any) -> None:
+        stop.set()
+
+    for signal_number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signal_number, request_stop)
+
+    def log(session: Any, settings: ZenohSettings) -> int:
+        logger = ZenohMcapLogger(session, Path(args.out), key_expr=args.key_expr, chunk_size=args.chunk_size,
+                                 flush_interval_s=args.flush_interval)
+        print(f"vfa-ground log: writing {logger.path} ({settings.describe()}, key {args.key_expr})",
+              file=sys.stderr, flush=True)
+        summary = logger.run(stop, duration_s=args.duration)
+        print(f"vfa-ground log: closed {logger.path}: {summary['messages']} messages, "
+              f"{summary['gaps']} sequence gaps ({summary['missing']} missing)", file=sys.stderr, flush=True)
+        _print_json(summary)
+        return EXIT_OK
+
+    return _with_session(args, Role.LOGGER, log)
+
+
+def run_plot(args: argparse.Namespace) -> int:
+    """``plot LOG.mcap -o FILE.png``."""
+    from ground.plot import PlotError, plot_log
+
+    log_path = Path(args.log)
+    if not log_path.is_file():
+        print(f"vfa-ground: LOG: no such file {log_path}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        out_path = plot_log(log_path, Path(args.output), title=args.title)
+    except PlotError as error:
+        print(f"vfa-ground: {error}", file=sys.stderr)
+        return EXIT_REJECTED
+    print(out_path)
+    return EXIT_OK
+
+
+# --- parser ------------------------------------------------------------------------------------------
+
+def _add_query_options(parser: argparse.ArgumentParser, commands: bool = True) -> None:
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S,
+                        help="seconds to wait for the flight software (default: %(default)s)")
+    if commands:
+        parser.add_argument("--at", type=float, default=None, metavar="SIM_TIME_S",
+                            help="apply at this simulation time (default: the next control step)")
+    add_zenoh_arguments(parser)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``vfa-ground`` (also used by tests to check compose commands)."""
+    parser = argparse.ArgumentParser(prog="vfa-ground", description="VFA SITL ground station.")
+    subcommands = parser.add_subparsers(dest="subcommand", required=True, metavar="SUBCOMMAND")
+
+    log = subcommands.add_parser("log", help="log vfa/** from Zenoh into MCAP files")
+    log.add_argument("--out", required=True, metavar="DIR", help="directory of the log files")
+    log.add_argument("--key-expr", default=ALL_KEYS, help="key expression to log (default: %(default)s)")
+    log.add_argument("--chunk-size", type=int, default=64 * 1024, metavar="BYTES",
+                     help="finish and flush a chunk at this size (default: %(default)s)")
+    log.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
+                     help="finish and flush a chunk at least this often (default: %(default)s s)")
+    log.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S wall-clock seconds")
+    add_zenoh_arguments(log)
+    log.set_defaults(handler=run_log)
+
+    step = subcommands.add_parser("step", help="step a command: az VALUE (ft/s^2) or eta VALUE_DEG (deg)")
+    step.add_argument("channel", metavar="CHANNEL", help="az or eta")
+    step.add_argument("value", metavar="VALUE", help="A_z in ft/s^2 (az) or dihedral in deg (eta)")
+    _add_query_options(step)
+    step.set_defaults(handler=run_step)
+
+    mode = subcommands.add_parser("mode", help=f"controller mode: {'|'.join(CONTROLLER_MODE_NAMES)}")
+    mode.add_argument("mode", metavar="MODE", help="|".join(CONTROLLER_MODE_NAMES))
+    _add_query_options(mode)
+    mode.set_defaults(handler=run_mode)
+
+    adaptation = subcommands.add_parser("adaptation", help=f"adaptation: {'|'.join(ADAPTATION_ACTIONS)}")
+    adaptation.add_argument("action", metavar="ACTION", help="|".join(ADAPTATION_ACTIONS))
+    _add_query_options(adaptation)
+    adaptation.set_defaults(handler=run_adaptation)
+
+    status = subcommands.add_parser("status", help="flight-software status (exit 0 when it answers)")
+    _add_query_options(status, commands=False)
+    status.set_defaults(handler=run_status)
+
+    echo = subcommands.add_parser("echo", help="print decoded samples of a key expression")
+    echo.add_argument("key", metavar="KEY", help="key expression, e.g. vfa/fsw/control")
+    echo.add_argument("--count", type=int, default=1, help="samples to wait for (default: %(default)s)")
+    echo.add_argument("--json", action="store_true", help="one JSON object per line")
+    echo.add_argument("--timeout", type=float, default=5.0, help="seconds (default: %(default)s)")
+    add_zenoh_arguments(echo)
+    echo.set_defaults(handler=run_echo)
+
+    plot = subcommands.add_parser("plot", help="plot a log like the seed's Fig. 1 and Fig. 2")
+    plot.add_argument("log", metavar="LOG.mcap")
+    plot.add_argument("-o", "--output", required=True, metavar="FILE.png")
+    plot.add_argument("--title", default=None)
+    plot.set_defaults(handler=run_plot)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``vfa-ground`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "timeout", 1.0) is not None and not getattr(args, "timeout", 1.0) > 0:
+        parser.error(f"--timeout: expected seconds > 0, got {args.timeout}")
+    if getattr(args, "count", 1) < 1:
+        parser.error(f"--count: expected at least 1, got {args.count}")
+    return int(args.handler(args))
 
 
 if __name__ == "__main__":

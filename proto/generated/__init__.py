@@ -1,0 +1,1 @@
+"""Generated code: never edit by hand; regenerate with ``python -m proto.generate``."""

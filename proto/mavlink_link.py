@@ -1,0 +1,138 @@
+"""Conventions of the MAVLink link between the simulator and the flight software.
+
+The wire format is ``proto/vfa.xml`` (generated module ``proto.generated.vfa_mavlink``). This
+module fixes what the XML cannot: who is who on the link and how the signing key is given.
+
+- Both ends belong to system ``VEHICLE_SYSTEM_ID``; the flight software is component
+  ``FSW_COMPONENT_ID`` (MAV_COMP_ID_AUTOPILOT1), the simulator ``SIMULATOR_COMPONENT_ID``
+  (MAV_COMP_ID_USER1). A packet from any other (system, component) is foreign: dropped, counted.
+  HEARTBEAT type/autopilot: fsw MAV_TYPE_FIXED_WING/MAV_AUTOPILOT_GENERIC, simulator
+  MAV_TYPE_GENERIC/MAV_AUTOPILOT_INVALID.
+- MAVLink 2 signing: the shared 32-byte key is given as 64 hexadecimal digits in the environment
+  variable ``VFA_MAVLINK_KEY`` (e.g. ``python -c 'import secrets; print(secrets.token_hex(32))'``);
+  unset or empty means signing off. With signing on, unsigned packets are rejected.
+- ``HIL_ACTUATOR_CONTROLS.controls[VFA_ACTUATOR_INDEX_*]`` carry the five absolute plant inputs
+  (``actuator_controls`` / ``plant_inputs`` convert); ``time_usec`` is the answered sample's
+  ``sim_time_us``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from proto.generated import vfa_mavlink as mavlink
+
+ENV_SIGNING_KEY = "VFA_MAVLINK_KEY"
+SIGNING_KEY_BYTES = 32
+
+VEHICLE_SYSTEM_ID = 1
+FSW_COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
+SIMULATOR_COMPONENT_ID = mavlink.MAV_COMP_ID_USER1
+FSW_SIGNING_LINK_ID = 1
+SIMULATOR_SIGNING_LINK_ID = 2
+
+# HEARTBEAT.type and .autopilot of each end
+FSW_MAV_TYPE = mavlink.MAV_TYPE_FIXED_WING
+FSW_AUTOPILOT = mavlink.MAV_AUTOPILOT_GENERIC
+SIMULATOR_MAV_TYPE = mavlink.MAV_TYPE_GENERIC
+SIMULATOR_AUTOPILOT = mavlink.MAV_AUTOPILOT_INVALID
+
+DEFAULT_SIMULATOR_UDP_PORT = 14560
+"""Port the simulator serves MAVLink on unless told otherwise (compose uses it)."""
+
+ACTUATOR_COUNT = 5
+ACTUATOR_INDEX_BY_NAME: dict[str, int] = {
+    "d_ac": mavlink.VFA_ACTUATOR_INDEX_D_AC,
+    "d_ao": mavlink.VFA_ACTUATOR_INDEX_D_AO,
+    "d_ec": mavlink.VFA_ACTUATOR_INDEX_D_EC,
+    "d_eo": mavlink.VFA_ACTUATOR_INDEX_D_EO,
+    "thrust": mavlink.VFA_ACTUATOR_INDEX_THRUST,
+}
+HIL_CONTROLS_LENGTH = 16
+
+_MAVLINK_SIGNING_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z
+_SIGNING_TICKS_PER_S = 100_000  # the signing timestamp counts 10 us
+
+
+class SigningKeyError(ValueError):
+    """The signing key is malformed; the message names the variable and what is wrong."""
+
+
+def parse_signing_key(text: str, source: str = ENV_SIGNING_KEY) -> bytes:
+    """The 32-byte key from 64 hexadecimal digits; ``SigningKeyError`` names ``source`` if not."""
+    digits = text.strip()
+    if len(digits) != 2 * SIGNING_KEY_BYTES:
+        raise SigningKeyError(
+            f"{source}: expected {2 * SIGNING_KEY_BYTES} hexadecimal digits ({SIGNING_KEY_BYTES} bytes), "
+            f"got {len(digits)} characters"
+        )
+    try:
+        return bytes.fromhex(digits)
+    except ValueError:
+        raise SigningKeyError(f"{source}: not hexadecimal (64 digits 0-9a-f expected)") from None
+
+
+def signing_key_from_env(environ: Mapping[str, str] | None = None) -> bytes | None:
+    """The key in ``VFA_MAVLINK_KEY``, or None when it is unset or empty (signing off)."""
+    environ = os.environ if environ is None else environ
+    text = environ.get(ENV_SIGNING_KEY, "")
+    return parse_signing_key(text) if text.strip() else None
+
+
+def signing_timestamp_now() -> int:
+    """MAVLink signing timestamp of the current wall-clock time (10 us units since 2015)."""
+    return int((time.time() - _MAVLINK_SIGNING_EPOCH_UNIX_S) * _SIGNING_TICKS_PER_S)
+
+
+def configure_signing(link: mavlink.MAVLink, key: bytes, link_id: int) -> None:
+    """Sign every outgoing packet with ``key`` and reject incoming unsigned or badly signed ones.
+
+    A rejected packet makes ``link.decode``/``parse_char`` raise ``mavlink.MAVError`` ("Invalid
+    signature"); ``link.signing.badsig_count`` and ``reject_count`` count them.
+    """
+    if len(key) != SIGNING_KEY_BYTES:
+        raise SigningKeyError(f"key: expected {SIGNING_KEY_BYTES} bytes, got {len(key)}")
+    link.signing.secret_key = key
+    link.signing.link_id = link_id
+    link.signing.sign_outgoing = True
+    link.signing.timestamp = max(link.signing.timestamp, signing_timestamp_now())
+    link.signing.allow_unsigned_callback = None
+
+
+def new_link(file: Any, component_id: int, signing_key: bytes | None = None, link_id: int = 0) -> mavlink.MAVLink:
+    """A MAVLink 2 protocol object sending as (``VEHICLE_SYSTEM_ID``, ``component_id``).
+
+    ``file`` needs a ``write(bytes)`` method (the transport); pass ``signing_key`` to sign.
+    """
+    link = mavlink.MAVLink(file, srcSystem=VEHICLE_SYSTEM_ID, srcComponent=component_id)
+    link.robust_parsing = True
+    if signing_key is not None:
+        configure_signing(link, signing_key, link_id)
+    return link
+
+
+def actuator_controls(d_ac: float, d_ao: float, d_ec: float, d_eo: float, thrust: float) -> list[float]:
+    """The 16 ``HIL_ACTUATOR_CONTROLS.controls`` values for the five absolute plant inputs."""
+    controls = [0.0] * HIL_CONTROLS_LENGTH
+    controls[mavlink.VFA_ACTUATOR_INDEX_D_AC] = d_ac
+    controls[mavlink.VFA_ACTUATOR_INDEX_D_AO] = d_ao
+    controls[mavlink.VFA_ACTUATOR_INDEX_D_EC] = d_ec
+    controls[mavlink.VFA_ACTUATOR_INDEX_D_EO] = d_eo
+    controls[mavlink.VFA_ACTUATOR_INDEX_THRUST] = thrust
+    return controls
+
+
+def plant_inputs(controls: Sequence[float]) -> tuple[float, float, float, float, float]:
+    """(d_ac, d_ao, d_ec, d_eo, thrust) from ``HIL_ACTUATOR_CONTROLS.controls``."""
+    if len(controls) < ACTUATOR_COUNT:
+        raise ValueError(f"controls: expected at least {ACTUATOR_COUNT} values, got {len(controls)}")
+    return (
+        float(controls[mavlink.VFA_ACTUATOR_INDEX_D_AC]),
+        float(controls[mavlink.VFA_ACTUATOR_INDEX_D_AO]),
+        float(controls[mavlink.VFA_ACTUATOR_INDEX_D_EC]),
+        float(controls[mavlink.VFA_ACTUATOR_INDEX_D_EO]),
+        float(controls[mavlink.VFA_ACTUATOR_INDEX_THRUST]),
+    )

@@ -1,0 +1,292 @@
+"""Scenario files (TOML): the contract between the launcher, the simulator and the ground
+(spec sitl.md, "Scenarios and the launcher").
+
+A scenario gives the initial trim, duration, controller, actuator truth, uncertainty, sensor
+errors, gusts, faults on a timeline and the command sequence. Loading validates every field and
+refuses a bad file with a message that names the field and the value; nothing is half-applied.
+Units in the file are the user's (deg, s, ft/s^2); the loaded object carries model units (rad).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+CONTROLLERS = ("baseline", "rd1", "rd2")
+FAULT_KINDS = ("link_drop", "sensor_freeze", "actuator_degradation")
+
+
+class ScenarioError(ValueError):
+    """The scenario is invalid; the message names the field."""
+
+
+@dataclass(frozen=True)
+class CommandEvent:
+    time_s: float
+    channel: str          # "az" (ft/s^2) | "eta" (rad) | "mode" | "adaptation"
+    value: float | str
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    time_s: float
+    kind: str
+    duration_s: float
+    effectiveness: tuple[float, float] = (1.0, 1.0)   # actuator_degradation: multipliers [d_ao, d_ec]
+
+
+@dataclass(frozen=True)
+class GustSpec:
+    start_s: float
+    duration_s: float
+    amplitude_ft_s: float     # vertical (inertial Z, positive down) 1-cos gust, all panels
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    duration_s: float
+    evaluation_start_s: float
+    controller: str
+    eta0_deg: float
+    speed_ft_s: float
+    altitude_ft: float
+    alpha_deg: float
+    actuator_tau_s: tuple[float, float]
+    position_limit_rad: float | None
+    rate_limit_rad_s: float | None
+    uncertainty_theta_p_t: tuple[tuple[float, ...], ...]
+    uncertainty_lambda: tuple[tuple[float, float], tuple[float, float]]
+    uncertainty_scale: float
+    noise_std: tuple[float, float, float]
+    bias: tuple[float, float, float]
+    noise_seed: int
+    control_rate_hz: float
+    internal_step_s: float
+    commands: tuple[CommandEvent, ...]
+    faults: tuple[FaultEvent, ...] = ()
+    gust: GustSpec | None = None
+    source: str = ""
+    description: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def command_value_at(self, channel: str, time_s: float, default):
+        """The value a channel holds at ``time_s`` (last event at or before it)."""
+        value = default
+        for ev in self.commands:
+            if ev.channel == channel and ev.time_s <= time_s + 1e-12:
+                value = ev.value
+        return value
+
+
+SEED_THETA_P_T = ((0.001, 1.83, 0.0, -0.002, -0.035, -0.59),    # d_ao row
+                  (0.006, -4.52, 0.0, 0.005, 0.041, 1.47))      # d_ec row
+SEED_LAMBDA = ((0.79, 0.52), (0.53, 0.91))
+NO_THETA = ((0.0,) * 6, (0.0,) * 6)
+IDENTITY = ((1.0, 0.0), (0.0, 1.0))
+
+_KNOWN = {
+    "scenario": {"name", "description", "duration_s", "evaluation_start_s", "controller"},
+    "trim": {"eta_deg", "speed_ft_s", "altitude_ft", "alpha_deg"},
+    "actuator": {"time_constant_s", "position_limit_deg", "rate_limit_deg_s"},
+    "uncertainty": {"preset", "theta_p_t", "lambda_star", "scale"},
+    "sensors": {"noise_std", "bias", "seed"},
+    "simulation": {"control_rate_hz", "internal_step_s"},
+    "gust": {"start_s", "duration_s", "amplitude_ft_s"},
+    "commands": set(),
+    "faults": set(),
+}
+
+
+def _num(table: dict, key: str, where: str, default=None, *, lo=None, hi=None, positive=False) -> float:
+    if key not in table:
+        if default is None:
+            raise ScenarioError(f"{where}.{key} is required")
+        return default
+    v = table[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ScenarioError(f"{where}.{key} must be a finite number, got {v!r}")
+    v = float(v)
+    if positive and v <= 0:
+        raise ScenarioError(f"{where}.{key} must be > 0, got {v!r}")
+    if lo is not None and v < lo:
+        raise ScenarioError(f"{where}.{key} must be >= {lo}, got {v!r}")
+    if hi is not None and v > hi:
+        raise ScenarioError(f"{where}.{key} must be <= {hi}, got {v!r}")
+    return v
+
+
+def _matrix(value, rows: int, cols: int, where: str) -> tuple[tuple[float, ...], ...]:
+    if not isinstance(value, list) or len(value) != rows or any(not isinstance(r, list) or len(r) != cols
+                                                                 for r in value):
+        raise ScenarioError(f"{where} must be a {rows}x{cols} array of numbers, got {value!r}")
+    out = []
+    for i, row in enumerate(value):
+        for j, x in enumerate(row):
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise ScenarioError(f"{where}[{i}][{j}] must be a finite number, got {x!r}")
+        out.append(tuple(float(x) for x in row))
+    return tuple(out)
+
+
+def _vector(value, n: int, where: str, nonneg: bool = False) -> tuple[float, ...]:
+    if not isinstance(value, list):
+        raise ScenarioError(f"{where} must be an array of {n} numbers, got {value!r}")
+    row = _matrix([value], 1, n, where)[0]
+    if nonneg and any(x < 0 for x in row):
+        raise ScenarioError(f"{where} must be >= 0, got {value!r}")
+    return row
+
+
+def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
+    for section, value in table.items():
+        if section not in _KNOWN:
+            raise ScenarioError(f"{source}: unknown section [{section}] (known: {', '.join(sorted(_KNOWN))})")
+        if section in ("commands", "faults"):
+            continue
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{source}: [{section}] must be a table")
+        for key in value:
+            if key not in _KNOWN[section]:
+                raise ScenarioError(f"{source}: unknown field {section}.{key} "
+                                    f"(known: {', '.join(sorted(_KNOWN[section]))})")
+    sc = table.get("scenario", {})
+    name = sc.get("name", Path(source).stem)
+    if not isinstance(name, str) or not name:
+        raise ScenarioError(f"scenario.name must be a non-empty string, got {name!r}")
+    duration = _num(sc, "duration_s", "scenario", positive=True, hi=86_400.0)
+    eval_start = _num(sc, "evaluation_start_s", "scenario", 0.0, lo=0.0)
+    if eval_start >= duration:
+        raise ScenarioError(f"scenario.evaluation_start_s ({eval_start}) must be < scenario.duration_s ({duration})")
+    controller = sc.get("controller", "rd2")
+    if controller not in CONTROLLERS:
+        raise ScenarioError(f"scenario.controller must be one of {CONTROLLERS}, got {controller!r}")
+
+    tr = table.get("trim", {})
+    eta0 = _num(tr, "eta_deg", "trim", lo=0.0, hi=20.0)
+    speed = _num(tr, "speed_ft_s", "trim", 68.0, positive=True)
+    alt = _num(tr, "altitude_ft", "trim", 40_000.0, lo=0.0)
+    alpha = _num(tr, "alpha_deg", "trim", 2.8, lo=-15.0, hi=15.0)
+
+    act = table.get("actuator", {})
+    tau_raw = act.get("time_constant_s", 1.0)
+    if isinstance(tau_raw, list):
+        if len(tau_raw) != 2:
+            raise ScenarioError(f"actuator.time_constant_s must be a number or [d_ao, d_ec], got {tau_raw!r}")
+        taus = tuple(_num({"v": t}, "v", "actuator.time_constant_s", positive=True) for t in tau_raw)
+    else:
+        t = _num(act, "time_constant_s", "actuator", 1.0, positive=True)
+        taus = (t, t)
+    pos_lim = act.get("position_limit_deg")
+    pos_lim = None if pos_lim is None else math.radians(_num(act, "position_limit_deg", "actuator", positive=True))
+    rate_lim = act.get("rate_limit_deg_s")
+    rate_lim = None if rate_lim is None else math.radians(_num(act, "rate_limit_deg_s", "actuator", positive=True))
+
+    un = table.get("uncertainty", {})
+    preset = un.get("preset", "none")
+    if preset not in ("seed", "none"):
+        raise ScenarioError(f"uncertainty.preset must be 'seed' or 'none', got {preset!r}")
+    theta = SEED_THETA_P_T if preset == "seed" else NO_THETA
+    lam = SEED_LAMBDA if preset == "seed" else IDENTITY
+    if "theta_p_t" in un:
+        theta = _matrix(un["theta_p_t"], 2, 6, "uncertainty.theta_p_t")
+    if "lambda_star" in un:
+        lam = _matrix(un["lambda_star"], 2, 2, "uncertainty.lambda_star")
+    scale = _num(un, "scale", "uncertainty", 1.0)
+
+    se = table.get("sensors", {})
+    noise = _vector(se.get("noise_std", [0.0, 0.0, 0.0]), 3, "sensors.noise_std", nonneg=True)
+    bias = _vector(se.get("bias", [0.0, 0.0, 0.0]), 3, "sensors.bias")
+    seed = se.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(f"sensors.seed must be an integer >= 0, got {seed!r}")
+
+    sim = table.get("simulation", {})
+    rate = _num(sim, "control_rate_hz", "simulation", 100.0, lo=10.0, hi=2000.0)
+    internal = _num(sim, "internal_step_s", "simulation", 1.0 / rate, positive=True, hi=0.05)
+    period = 1.0 / rate
+    if abs(round(period / internal) * internal - period) > 1e-9:
+        raise ScenarioError(f"simulation.internal_step_s ({internal}) must divide the control period ({period} s)")
+
+    gust = None
+    if "gust" in table:
+        g = table["gust"]
+        gust = GustSpec(_num(g, "start_s", "gust", lo=0.0), _num(g, "duration_s", "gust", positive=True),
+                        _num(g, "amplitude_ft_s", "gust", lo=-50.0, hi=50.0))
+
+    commands = []
+    raw_cmds = table.get("commands", [])
+    if not isinstance(raw_cmds, list):
+        raise ScenarioError("commands must be an array of tables [[commands]]")
+    for i, c in enumerate(raw_cmds):
+        where = f"commands[{i}]"
+        if not isinstance(c, dict):
+            raise ScenarioError(f"{where} must be a table")
+        unknown = set(c) - {"time_s", "az", "eta_deg", "mode", "adaptation"}
+        if unknown:
+            raise ScenarioError(f"{where}: unknown field(s) {sorted(unknown)} (known: time_s, az, eta_deg, mode, "
+                                "adaptation)")
+        t = _num(c, "time_s", where, lo=0.0, hi=duration)
+        present = [k for k in ("az", "eta_deg", "mode", "adaptation") if k in c]
+        if len(present) != 1:
+            raise ScenarioError(f"{where} must set exactly one of az, eta_deg, mode, adaptation; got {present}")
+        key = present[0]
+        if key == "az":
+            commands.append(CommandEvent(t, "az", _num(c, "az", where, lo=-10.0, hi=10.0)))
+        elif key == "eta_deg":
+            commands.append(CommandEvent(t, "eta", math.radians(_num(c, "eta_deg", where, lo=0.0, hi=20.0))))
+        elif key == "mode":
+            if c["mode"] not in CONTROLLERS:
+                raise ScenarioError(f"{where}.mode must be one of {CONTROLLERS}, got {c['mode']!r}")
+            commands.append(CommandEvent(t, "mode", c["mode"]))
+        else:
+            if c["adaptation"] not in ("freeze", "resume"):
+                raise ScenarioError(f"{where}.adaptation must be 'freeze' or 'resume', got {c['adaptation']!r}")
+            commands.append(CommandEvent(t, "adaptation", c["adaptation"]))
+    times = [c.time_s for c in commands]
+    if times != sorted(times):
+        raise ScenarioError(f"commands must be in time order, got times {times}")
+
+    faults = []
+    raw_faults = table.get("faults", [])
+    if not isinstance(raw_faults, list):
+        raise ScenarioError("faults must be an array of tables [[faults]]")
+    for i, f in enumerate(raw_faults):
+        where = f"faults[{i}]"
+        if not isinstance(f, dict):
+            raise ScenarioError(f"{where} must be a table")
+        unknown = set(f) - {"time_s", "kind", "duration_s", "effectiveness"}
+        if unknown:
+            raise ScenarioError(f"{where}: unknown field(s) {sorted(unknown)}")
+        kind = f.get("kind")
+        if kind not in FAULT_KINDS:
+            raise ScenarioError(f"{where}.kind must be one of {FAULT_KINDS}, got {kind!r}")
+        eff = (1.0, 1.0)
+        if kind == "actuator_degradation":
+            eff = _vector(f.get("effectiveness", [1.0, 1.0]), 2, f"{where}.effectiveness", nonneg=True)
+        faults.append(FaultEvent(_num(f, "time_s", where, lo=0.0, hi=duration),
+                                 kind, _num(f, "duration_s", where, positive=True), eff))
+
+    return Scenario(
+        name=name, duration_s=duration, evaluation_start_s=eval_start, controller=controller,
+        eta0_deg=eta0, speed_ft_s=speed, altitude_ft=alt, alpha_deg=alpha,
+        actuator_tau_s=taus, position_limit_rad=pos_lim, rate_limit_rad_s=rate_lim,
+        uncertainty_theta_p_t=theta, uncertainty_lambda=lam, uncertainty_scale=scale,
+        noise_std=noise, bias=bias, noise_seed=seed, control_rate_hz=rate, internal_step_s=internal,
+        commands=tuple(commands), faults=tuple(faults), gust=gust, source=source,
+        description=str(sc.get("description", "")),
+    )
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            table = tomllib.load(f)
+    except FileNotFoundError as exc:
+        raise ScenarioError(f"scenario file {path} does not exist") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario file {path} is not valid TOML: {exc}") from exc
+    return parse_scenario(table, str(path))

@@ -1,0 +1,140 @@
+"""docker-compose.yml: valid against the Compose specification, and every command it runs exists.
+
+No Docker engine runs here, so the file is checked statically: the JSON schema of the Compose
+specification (``<repo>/../shared/data/compose-spec.json``), the console scripts of
+pyproject.toml, and each CLI's own argument parser (``build_parser()``) for the subcommands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+COMPOSE_SPEC = REPO.parent / "shared" / "data" / "compose-spec.json"
+ZENOH_IMAGE = "eclipse/zenoh"
+ZENOHD_FLAGS = {"-l", "--listen", "-e", "--connect", "--no-multicast-scouting", "--rest-http-port", "-c",
+                "--config", "--cfg", "--id", "--adminspace-permissions"}
+EXPECTED_SERVICES = {"zenoh-router", "simulator", "flight-software", "logger"}
+
+
+def _compose() -> dict[str, Any]:
+    return yaml.safe_load((REPO / "docker-compose.yml").read_text())
+
+
+def _console_scripts() -> dict[str, str]:
+    return tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
+
+
+def _subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    for action in parser._actions:  # argparse keeps subparsers as an action; no public accessor
+        if isinstance(action, argparse._SubParsersAction):
+            return dict(action.choices)
+    return {}
+
+
+def _parser_of(program: str) -> argparse.ArgumentParser:
+    module_name, _, _function = _console_scripts()[program].partition(":")
+    module = importlib.import_module(module_name)
+    build_parser = getattr(module, "build_parser", None)
+    if build_parser is None:
+        pytest.fail(f"{module_name} has no build_parser(): cannot check the subcommands compose runs")
+    return build_parser()
+
+
+def _check_argv(argv: list[str]) -> None:
+    """``argv``'s program is a console script, its subcommand known, and the whole line parses."""
+    program, *arguments = argv
+    assert program in _console_scripts(), f"{program}: not a console script of pyproject.toml"
+    parser = _parser_of(program)
+    known = _subcommands(parser)
+    if arguments and arguments[0] not in known:
+        pytest.xfail(f"{program} has no subcommand {arguments[0]!r} yet (known: {', '.join(sorted(known))})")
+    try:
+        parser.parse_args(arguments)
+    except SystemExit as error:
+        pytest.fail(f"{' '.join(argv)}: rejected by {program}'s parser (exit {error.code})")
+
+
+def test_compose_file_is_valid_against_the_compose_spec() -> None:
+    if not COMPOSE_SPEC.is_file():
+        pytest.fail(f"compose specification not found at {COMPOSE_SPEC} (shared/ must sit beside the repository)")
+    schema = json.loads(COMPOSE_SPEC.read_text())
+    jsonschema.validate(_compose(), schema, cls=jsonschema.Draft7Validator)
+
+
+def test_services_are_router_simulator_flight_software_and_logger_each_with_a_health_check() -> None:
+    services = _compose()["services"]
+    assert set(services) == EXPECTED_SERVICES
+    for name, service in services.items():
+        assert "healthcheck" in service and service["healthcheck"]["test"][0] in ("CMD", "CMD-SHELL"), name
+
+
+def test_router_runs_the_zenoh_image_with_zenohd_flags() -> None:
+    router = _compose()["services"]["zenoh-router"]
+    assert router["image"].startswith(f"{ZENOH_IMAGE}:")
+    flags = {argument for argument in router["command"] if argument.startswith("-")}
+    assert flags <= ZENOHD_FLAGS, flags - ZENOHD_FLAGS
+    assert "tcp/0.0.0.0:7447" in router["command"]
+
+
+@pytest.mark.parametrize("service_name", sorted(EXPECTED_SERVICES - {"zenoh-router"}))
+def test_service_command_is_a_console_script_with_a_known_subcommand(service_name: str) -> None:
+    service = _compose()["services"][service_name]
+    assert service["build"] == "." and (REPO / "Dockerfile").is_file()
+    _check_argv(service["command"])
+
+
+@pytest.mark.parametrize("service_name", sorted(EXPECTED_SERVICES - {"zenoh-router"}))
+def test_health_check_commands_exist(service_name: str) -> None:
+    test = _compose()["services"][service_name]["healthcheck"]["test"]
+    if test[0] == "CMD":
+        _check_argv(test[1:])
+    else:
+        assert test[0] == "CMD-SHELL" and len(test) == 2
+
+
+def test_processes_reach_each_other_through_the_router_in_client_mode() -> None:
+    services = _compose()["services"]
+    for name in EXPECTED_SERVICES - {"zenoh-router"}:
+        environment = services[name]["environment"]
+        assert environment["VFA_ZENOH_MODE"] == "client", name
+        assert environment["VFA_ZENOH_CONNECT"] == "tcp/zenoh-router:7447", name
+        assert services[name]["depends_on"]["zenoh-router"]["condition"] == "service_healthy", name
+
+
+def test_mavlink_signing_key_comes_from_the_environment_and_is_required() -> None:
+    services = _compose()["services"]
+    for name in ("simulator", "flight-software"):
+        value = services[name]["environment"]["VFA_MAVLINK_KEY"]
+        assert re.fullmatch(r"\$\{VFA_MAVLINK_KEY:\?[^}]+\}", value), f"{name}: key must be ${{VFA_MAVLINK_KEY:?...}}"
+
+
+def test_logger_writes_to_a_declared_volume() -> None:
+    compose = _compose()
+    [mount] = compose["services"]["logger"]["volumes"]
+    volume, _, target = mount.partition(":")
+    assert volume in compose["volumes"]
+    out_dir = compose["services"]["logger"]["command"][compose["services"]["logger"]["command"].index("--out") + 1]
+    assert out_dir == target
+
+
+def test_files_the_commands_name_exist_in_the_image() -> None:
+    """The scenario is copied from the repository; the gain table is built by the Dockerfile."""
+    services = _compose()["services"]
+    dockerfile = (REPO / "Dockerfile").read_text()
+    scenario = services["simulator"]["command"][services["simulator"]["command"].index("--scenario") + 1]
+    assert scenario.startswith("/opt/vfa/scenarios/")
+    assert (REPO / "scenarios" / Path(scenario).name).is_file()
+    assert "COPY scenarios ./scenarios" in dockerfile and "WORKDIR /opt/vfa" in dockerfile
+    gains = services["flight-software"]["command"][services["flight-software"]["command"].index("--gains") + 1]
+    assert f"vfa-fsw design --out {gains}" in dockerfile

@@ -1,0 +1,189 @@
+"""`vfa-ground log`: real Zenoh publishers -> logger subprocess -> real MCAP files, read by the mcap tools."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+from mcap.reader import NonSeekingReader, make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from ground.plot import plot_log, read_log
+from proto.generated import vfa_pb2
+from proto.topics import CONTROL_KEY, TRUTH_KEY
+from proto.zenoh_session import (
+    encoding_for,
+    free_loopback_port,
+    loopback_endpoint,
+    matching_subscribers,
+    open_session,
+    peer_settings,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+STEP_US = 10_000
+
+
+class LoggerProcess:
+    """A ``vfa-ground log`` subprocess listening on a loopback port, output in files."""
+
+    def __init__(self, out_dir: Path, port: int, name: str, chunk_size: int = 1024,
+                 flush_interval_s: float = 0.2) -> None:
+        self.stdout_path = out_dir.parent / f"{name}.stdout"
+        self.stderr_path = out_dir.parent / f"{name}.stderr"
+        environment = {k: v for k, v in os.environ.items() if not k.startswith("VFA_ZENOH_")}
+        with open(self.stdout_path, "w") as stdout, open(self.stderr_path, "w") as stderr:
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "ground.cli", "log", "--out", str(out_dir), "--chunk-size", str(chunk_size),
+                 "--flush-interval", str(flush_interval_s), "--zenoh-listen", loopback_endpoint(port),
+                 "--zenoh-connect="],
+                cwd=REPO, env=environment, stdout=stdout, stderr=stderr)
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        """SIGTERM, then wait; the exit code."""
+        self.process.send_signal(signal.SIGTERM)
+        return self.process.wait(timeout_s)
+
+    def kill(self) -> None:
+        """SIGKILL: no chance to close the file."""
+        self.process.kill()
+        self.process.wait(10)
+
+    @property
+    def stdout(self) -> str:
+        return self.stdout_path.read_text()
+
+    @property
+    def stderr(self) -> str:
+        return self.stderr_path.read_text()
+
+
+@pytest.fixture
+def publisher_session() -> Iterator[tuple[zenoh.Session, int]]:
+    """A peer session that connects to a logger on a fresh port (the logger listens)."""
+    port = free_loopback_port()
+    session = open_session(peer_settings(connect_ports=[port]))
+    yield session, port
+    session.close()
+
+
+def _wait_for_subscriber(publisher: zenoh.Publisher, logger: LoggerProcess, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not matching_subscribers(publisher):
+        assert logger.process.poll() is None, f"logger exited: {logger.stderr}"
+        assert time.monotonic() < deadline, "logger subscriber never matched"
+        time.sleep(0.02)
+
+
+def _control(seq: int) -> bytes:
+    return vfa_pb2.ControlTelemetry(sim_time_us=seq * STEP_US, seq=seq, az=0.1 * seq, az_cmd=1.0, eta=0.17,
+                                    eta_cmd=0.17, mode=vfa_pb2.CONTROLLER_MODE_RD2, e_y=[0.1, 0.2, 0.3],
+                                    u_cmd=[0.01, -0.02]).SerializeToString()
+
+
+def _streamed_sequences(path: Path) -> tuple[list[int], str]:
+    """Sequences readable from a possibly truncated file with the streaming reader, and how it ended."""
+    sequences: list[int] = []
+    ending = "complete"
+    with open(path, "rb") as stream:
+        try:
+            for _schema, _channel, message in NonSeekingReader(stream).iter_messages(log_time_order=False):
+                sequences.append(message.sequence)
+        except Exception as error:  # the cut end of a killed writer's file
+            ending = type(error).__name__
+    return sequences, ending
+
+
+def test_logger_writes_decodable_indexed_mcap_and_reports_gaps(tmp_path: Path, publisher_session) -> None:
+    session, port = publisher_session
+    out_dir = tmp_path / "logs"
+    logger = LoggerProcess(out_dir, port, "logger")
+    control = session.declare_publisher(CONTROL_KEY, encoding=encoding_for(vfa_pb2.ControlTelemetry))
+    truth = session.declare_publisher(TRUTH_KEY, encoding=encoding_for(vfa_pb2.Truth))
+    _wait_for_subscriber(control, logger)
+    _wait_for_subscriber(truth, logger)
+
+    sent_control = [seq for seq in range(30) if seq not in (4, 5)]  # seq 3 -> 6: 2 missing
+    for seq in sent_control:
+        control.put(_control(seq))
+        truth.put(vfa_pb2.Truth(sim_time_us=seq * STEP_US, seq=seq,
+                                state=vfa_pb2.PlantState(eta=0.17, v=68.0)).SerializeToString())
+    session.put("vfa/not/a/topic", b"ignored")
+    time.sleep(0.5)
+    assert logger.stop() == 0, logger.stderr
+
+    assert "sequence gap on vfa/fsw/control: seq 3 -> 6 (2 missing)" in logger.stderr
+    summary = json.loads(logger.stdout)
+    assert summary["channels"][CONTROL_KEY]["gaps"] == [
+        {"after_seq": 3, "next_seq": 6, "missing": 2, "sim_time_us": 6 * STEP_US}]
+    assert summary["channels"][TRUTH_KEY]["missing"] == 2
+    assert summary["unknown_keys"] == {"vfa/not/a/topic": 1}
+    log_path = Path(summary["file"])
+    assert json.loads(log_path.with_name(log_path.stem + ".summary.json").read_text()) == summary
+
+    with open(log_path, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        mcap_summary = reader.get_summary()
+        assert mcap_summary is not None and len(mcap_summary.chunk_indexes) > 1  # chunked, indexed
+        assert {channel.topic for channel in mcap_summary.channels.values()} == {CONTROL_KEY, TRUTH_KEY}
+        assert {(s.name, s.encoding) for s in mcap_summary.schemas.values()} == {
+            ("vfa.ControlTelemetry", "protobuf"), ("vfa.Truth", "protobuf")}
+        decoded_control = []
+        for _schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+            assert message.log_time == decoded.sim_time_us * 1000  # log time = simulation time (ns)
+            assert message.sequence == decoded.seq
+            if channel.topic == CONTROL_KEY:
+                decoded_control.append(decoded)
+    assert [m.seq for m in decoded_control] == sent_control
+    # decoded from the schema in the file, not from this repository's generated classes
+    assert type(decoded_control[0]) is not vfa_pb2.ControlTelemetry
+    assert type(decoded_control[0]).DESCRIPTOR.full_name == "vfa.ControlTelemetry"
+    assert list(decoded_control[0].e_y) == pytest.approx([0.1, 0.2, 0.3])
+
+    png = plot_log(log_path, tmp_path / "fig.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_killed_logger_loses_at_most_the_last_chunk_and_a_restart_writes_a_new_file(
+        tmp_path: Path, publisher_session) -> None:
+    session, port = publisher_session
+    out_dir = tmp_path / "logs"
+    first = LoggerProcess(out_dir, port, "first", chunk_size=1024, flush_interval_s=0.2)
+    control = session.declare_publisher(CONTROL_KEY, encoding=encoding_for(vfa_pb2.ControlTelemetry))
+    _wait_for_subscriber(control, first)
+    for seq in range(40):
+        control.put(_control(seq))
+    time.sleep(0.8)  # several flush intervals: everything so far is in finished chunks
+    for seq in range(40, 45):
+        control.put(_control(seq))
+    first.kill()
+    [killed_file] = out_dir.glob("*.mcap")
+
+    sequences, ending = _streamed_sequences(killed_file)
+    assert ending != "complete"  # no footer: the process died before closing the file
+    assert sequences[:40] == list(range(40))  # only the last chunk (seq >= 40) may be missing
+    assert sequences == list(range(len(sequences)))  # and what is there is intact and in order
+    assert read_log(killed_file).truncated
+
+    second = LoggerProcess(out_dir, port, "second", chunk_size=1024, flush_interval_s=0.2)
+    time.sleep(0.3)
+    _wait_for_subscriber(control, second, timeout_s=15)
+    for seq in range(45, 60):
+        control.put(_control(seq))
+    time.sleep(0.5)
+    assert second.stop() == 0, second.stderr
+    summary = json.loads(second.stdout)
+    new_file = Path(summary["file"])
+    assert new_file != killed_file and killed_file.exists()
+    assert summary["channels"][CONTROL_KEY]["gaps"] == []  # a fresh logger does not call the resumption a gap
+    with open(new_file, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        assert [m.sequence for _s, _c, m in reader.iter_messages()] == list(range(45, 60))
