@@ -134,7 +134,16 @@ class Plant:
         self.time_s = 0.0
         self.state = list(self._trim_state) + [0.0, 0.0]
         self.last_command = self._trim_input
+        self._outputs_cache = None
         self._rng.seed(self.config.sensors.seed)
+
+    def set_actuator_effectiveness(self, effectiveness: tuple[float, float]) -> None:
+        """Actuator degradation (a scenario fault): multipliers on [d_ao, d_ec] from now on."""
+        from dataclasses import replace
+
+        eff = (float(effectiveness[0]), float(effectiveness[1]))
+        self.config = replace(self.config, actuator=replace(self.config.actuator, effectiveness=eff)).validate()
+        self._outputs_cache = None
 
     @property
     def aircraft_state(self) -> tuple[float, ...]:
@@ -147,14 +156,19 @@ class Plant:
     # -- equations ---------------------------------------------------------------------------
     def effective_input(self, state) -> tuple[float, float, float, float, float]:
         """U_eff: seed eq. (8) deflections for [d_ao, d_ec]; commanded d_ac, d_eo, T."""
-        cmd, trim_x, trim_u = self.last_command, self._trim_state, self._trim_input
-        act = self.config.actuator
-        u_ao = act.effectiveness[0] * state[7]
-        u_ec = act.effectiveness[1] * state[8]
-        dx = [state[i] - trim_x[i] for i in X_P_INDICES]
-        th, lam = self._theta, self._lambda
-        d_ao = trim_u[1] + lam[0][0] * u_ao + lam[0][1] * u_ec + sum(a * b for a, b in zip(th[0], dx, strict=True))
-        d_ec = trim_u[2] + lam[1][0] * u_ao + lam[1][1] * u_ec + sum(a * b for a, b in zip(th[1], dx, strict=True))
+        cmd, x0, trim_u = self.last_command, self._trim_state, self._trim_input
+        eff = self.config.actuator.effectiveness
+        u_ao = eff[0] * state[7]
+        u_ec = eff[1] * state[8]
+        # x_p - x_p,trim with x_p = [V, alpha, theta, q, eta, eta_dot] (X indices 0, 1, 3, 4, 5, 6).
+        dV, da, dth = state[0] - x0[0], state[1] - x0[1], state[3] - x0[3]
+        dq, de, ded = state[4] - x0[4], state[5] - x0[5], state[6] - x0[6]
+        th0, th1 = self._theta
+        lam = self._lambda
+        d_ao = (trim_u[1] + lam[0][0] * u_ao + lam[0][1] * u_ec + th0[0] * dV + th0[1] * da + th0[2] * dth
+                + th0[3] * dq + th0[4] * de + th0[5] * ded)
+        d_ec = (trim_u[2] + lam[1][0] * u_ao + lam[1][1] * u_ec + th1[0] * dV + th1[1] * da + th1[2] * dth
+                + th1[3] * dq + th1[4] * de + th1[5] * ded)
         return cmd[0], d_ao, d_ec, cmd[3], cmd[4]
 
     def _rates(self, state, t: float):
@@ -207,8 +221,10 @@ class Plant:
                                      self._trim_normal_force, wind)
 
     def true_outputs(self) -> tuple[float, float, float]:
-        """(q, eta, A_z) without sensor errors."""
-        return self.state[4], self.state[5], self.vertical_acceleration()
+        """(q, eta, A_z) without sensor errors (computed once per state)."""
+        if self._outputs_cache is None or self._outputs_cache[0] is not self.state:
+            self._outputs_cache = (self.state, (self.state[4], self.state[5], self.vertical_acceleration()))
+        return self._outputs_cache[1]
 
     def sensors(self) -> tuple[float, float, float]:
         """Measured (q, eta, A_z): truth + bias + seeded white noise."""

@@ -1,14 +1,150 @@
-"""`vfa-sitl`: the launcher (scenario runs in-process or across the real SITL processes)."""
+"""`vfa-sitl`: the launcher. Runs a scenario in-process (plant and controller in one process, no
+sockets) or through the real SITL processes (simulator, flight software, logger), the seed study,
+and the speed benchmarks."""
 
 from __future__ import annotations
 
+import argparse
+import json
+import math
 import sys
+import tempfile
+from pathlib import Path
+
+from fsw.control.gains import points_from_table
+from fsw.design.errors import DesignCheckError
+from fsw.design.gain_table import GainTableError, build_gain_table, load_gain_table, write_gain_table
+from proto.scenario import ScenarioError, load_scenario
+
+
+def _json_safe(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def resolve_gain_table(gains: str | None, out_dir: Path | None, quiet: bool):
+    """Load ``gains`` (validated), or build the default table and write it where the run's files go
+    (the flight software always runs on a validated file)."""
+    if gains is None:
+        if not quiet:
+            print("building the default gain table ...", file=sys.stderr, flush=True)
+        table = build_gain_table()
+        target_dir = out_dir if out_dir is not None else Path(tempfile.mkdtemp(prefix="vfa-gains-"))
+        target_dir.mkdir(parents=True, exist_ok=True)
+        gains = str(target_dir / "gain-table.json")
+        write_gain_table(table, gains)
+    return gains, load_gain_table(gains)
+
+
+def cmd_run(args) -> int:
+    scenario = load_scenario(args.scenario)
+    if args.actuator_tau is not None and not (math.isfinite(args.actuator_tau) and args.actuator_tau > 0):
+        raise ScenarioError(f"--actuator-tau must be > 0 s, got {args.actuator_tau}")
+    out_dir = Path(args.out) if args.out else None
+    gains_path, table = resolve_gain_table(args.gains, out_dir, args.json)
+    if not args.inprocess:
+        from sitl.launcher import run_processes
+
+        summary = run_processes(scenario, args.scenario, gains_path, args.controller, args.actuator_tau,
+                                out_dir, progress=not args.json and sys.stderr.isatty(), plot=args.plot)
+    else:
+        from sitl.inprocess import run_inprocess
+
+        result = run_inprocess(scenario, points_from_table(table), controller=args.controller,
+                               actuator_tau_s=args.actuator_tau, progress=not args.json and sys.stderr.isatty())
+        summary = dict(result.summary)
+        summary["mode"] = "inprocess"
+        summary["gain_table"] = gains_path
+        summary["speed_factor"] = summary["sim_time_s"] / max(summary["wall_time_s"], 1e-9)
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            (out_dir / "summary.json").write_text(json.dumps(_json_safe(summary), indent=2))
+            if args.plot:
+                from sitl.plots import plot_adaptation, plot_tracking
+
+                label = f"{summary['controller']}, tau = {summary['actuator_tau_s']:g} s"
+                plot_tracking({label: result.trace}, out_dir / "tracking.png", scenario.name)
+                plot_adaptation({label: result.trace}, out_dir / "adaptation.png", scenario.name)
+                summary["plots"] = [str(out_dir / "tracking.png"), str(out_dir / "adaptation.png")]
+    print(json.dumps(_json_safe(summary)) if args.json else _human(summary))
+    return 0
+
+
+def _human(summary: dict) -> str:
+    keys = ("mode", "controller", "actuator_tau_s", "sim_time_s", "wall_time_s", "speed_factor", "diverged",
+            "divergence_reason", "az_rms_error", "eta_max_error_deg", "az_peak_error", "log", "plots")
+    lines = []
+    for k in keys:
+        if k in summary:
+            v = summary[k]
+            lines.append(f"{k:>20s}: {v:.4g}" if isinstance(v, float) else f"{k:>20s}: {v}")
+    return "\n".join(lines)
+
+
+def cmd_study(args) -> int:
+    from sitl.study import run_study
+
+    scenario = load_scenario(args.scenario)
+    out_dir = Path(args.out)
+    gains_path, table = resolve_gain_table(args.gains, out_dir, False)
+    result = run_study(scenario, table, points_from_table(table), out_dir)
+    print((out_dir / "study.md").read_text())
+    print(f"study written to {out_dir} (study.json, study.md, fig1-*.png, fig2-*.png); gains {gains_path}",
+          file=sys.stderr)
+    return 0 if result else 1
+
+
+def cmd_bench(args) -> int:
+    from sitl.bench import run_benchmark
+
+    scenario = load_scenario(args.scenario)
+    _, table = resolve_gain_table(args.gains, None, True)
+    print(json.dumps(run_benchmark(scenario, points_from_table(table), args.controller), indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vfa-sitl", description="VFA SITL launcher")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("run", help="run a scenario end to end")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--controller", choices=("baseline", "rd1", "rd2"), default=None,
+                   help="override the scenario's controller")
+    p.add_argument("--actuator-tau", type=float, default=None, help="true actuator time constant (s)")
+    p.add_argument("--gains", default=None, help="gain table file (default: build the default table)")
+    p.add_argument("--inprocess", action="store_true", help="plant and controller in this process, no sockets")
+    p.add_argument("--out", default=None, help="directory for the summary, plots, log and gain table")
+    p.add_argument("--plot", action="store_true", help="write PNG plots into --out")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON (no progress bar)")
+    p.set_defaults(func=cmd_run)
+    p = sub.add_parser("study", help="the seed's study: 3 controllers x tau in {1.5, 4} s")
+    p.add_argument("--scenario", default="scenarios/seed-fig1.toml")
+    p.add_argument("--gains", default=None)
+    p.add_argument("--out", default="docs/study")
+    p.set_defaults(func=cmd_study)
+    p = sub.add_parser("bench", help="in-process speed factor and controller step time")
+    p.add_argument("--scenario", default="scenarios/seed-fig1.toml")
+    p.add_argument("--gains", default=None)
+    p.add_argument("--controller", choices=("baseline", "rd1", "rd2"), default="rd2")
+    p.set_defaults(func=cmd_bench)
+    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    print("vfa-sitl: not available yet (the SITL launcher arrives with the controller and SITL issues)",
-          file=sys.stderr)
-    return 2
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command == "run" and args.plot and not args.out:
+        parser.error("--plot needs --out DIR")
+    try:
+        return int(args.func(args))
+    except (ScenarioError, GainTableError, DesignCheckError, ValueError) as exc:
+        print(f"vfa-sitl {args.command}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -1,0 +1,10 @@
+"""Runtime flight control: pure step functions (no I/O), seed eqs. (17)-(22), (35).
+
+- `laws`: the continuous-time right-hand sides of the relative-degree-two (seed (17)-(22), (35))
+  and relative-degree-one (seed ref. [14]) adaptive laws, with projection;
+- `discrete`: exact zero-order-hold discretization of their linear parts, precomputed per
+  gain-table point;
+- `schedule`: bumpless interpolation of a gain table on measured eta;
+- `flight_controller`: the controller the flight-software process runs at a fixed step
+  (integrators, modes, limits, anti-windup, freeze/resume, failsafe).
+"""

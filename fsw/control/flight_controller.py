@@ -1,0 +1,281 @@
+"""The flight controller the flight-software process runs at a fixed step: a pure step function
+(measurement + commands in, surface commands + telemetry out; no I/O, no clocks).
+
+What it adds around the laws of :mod:`fsw.control.laws` (and what a flight-control engineer
+expects of it, written down where the spec is silent):
+- integral states w = [int(eta - eta_cmd), int(A_z - A_z_cmd)] from the *measured* z, trapezoidal
+  rule, conditional integration (anti-windup: a channel stops integrating while the surface
+  command is at a limit in the direction that would drive it further);
+- measured y = diag(y_scale) [q - q_trim, w_eta, w_Az] exactly as the design (control-design.md:
+  w_Az scaled by 1/V0);
+- z_cmd of the design model = [eta_cmd - eta_trim(eta), A_z_cmd];
+- modes: baseline (= rd2 with adaptation off and nominal estimates, control-design.md), rd1,
+  rd2; switching keeps the CRM state (rd1 takes [x_p, w] of the rd2 CRM) and resets the estimates
+  of the mode entered to nominal;
+- adaptation freeze/resume (frozen: estimates held, the loop keeps running), and frozen
+  automatically while a surface command saturates (the CRM would otherwise learn the limit);
+- surface position limits (absolute, about zero) and rate limits on the command;
+- failsafe: trim surfaces, adaptation frozen, integrators held (the flight software decides when).
+- gain scheduling on measured eta (bumpless, :mod:`fsw.control.schedule`), trim inputs scheduled.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fsw.control.discrete import rd1_linear_part, rd2_linear_part, zoh
+from fsw.control.laws import (
+    AdaptationConfig,
+    Rd1Gains,
+    Rd1State,
+    Rd2Gains,
+    Rd2Stacked,
+    Rd2State,
+    clip_to_ball,
+    rd1_rates,
+    rd2_gamma_rows,
+    rd2_rates,
+)
+from fsw.control.schedule import GainSchedule
+
+MODES = ("baseline", "rd1", "rd2")
+X_P_INDICES = (0, 1, 3, 4, 5, 6)   # x_p = [V, alpha, theta, q, eta, eta_dot] inside the plant state
+
+
+@dataclass(frozen=True)
+class DesignPointGains:
+    """One gain-table point as the runtime uses it."""
+
+    eta_rad: float
+    trim_state: np.ndarray     # (7,)
+    trim_input: np.ndarray     # (5,)
+    y_scale: np.ndarray        # (3,)
+    rd2: Rd2Gains
+    rd1: Rd1Gains
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    rate_hz: float = 100.0
+    mode: str = "rd2"
+    adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)
+    surface_limit_rad: float | None = math.radians(30.0)    # |d_ao|, |d_ec| absolute
+    surface_rate_limit_rad_s: float | None = None            # on the command
+    freeze_adaptation_when_saturated: bool = True
+
+    def validate(self) -> ControllerConfig:
+        if not (math.isfinite(self.rate_hz) and 10.0 <= self.rate_hz <= 2000.0):
+            raise ValueError(f"controller.rate_hz must be in [10, 2000], got {self.rate_hz!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"controller.mode must be one of {MODES}, got {self.mode!r}")
+        for name in ("surface_limit_rad", "surface_rate_limit_rad_s"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"controller.{name} must be > 0 or absent, got {v!r}")
+        self.adaptation.validate()
+        return self
+
+    @property
+    def step_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True)
+class Measurement:
+    q: float          # rad/s
+    eta: float        # rad
+    az: float         # ft/s^2, frozen-speed normal acceleration, positive down
+
+
+@dataclass(frozen=True)
+class Commands:
+    az_cmd: float = 0.0        # ft/s^2
+    eta_cmd: float = math.radians(10.0)
+    adaptation_enabled: bool = True
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    surfaces: np.ndarray       # (5,) absolute [d_ac, d_ao, d_ec, d_eo, T]
+    u: np.ndarray              # (2,) command deviation [d_ao, d_ec] from trim
+    telemetry: dict
+
+
+def _fro(matrix: np.ndarray) -> float:
+    """Frobenius norm (cheaper than np.linalg.norm on small arrays)."""
+    return math.sqrt(float(np.vdot(matrix, matrix)))
+
+
+def _build_schedule(points: list[DesignPointGains], step_s: float) -> GainSchedule:
+    entries = []
+    for pt in points:
+        g2, g1 = pt.rd2, pt.rd1
+        phi2, gam2 = zoh(*rd2_linear_part(g2), step_s)
+        st2 = Rd2Stacked.from_gains(g2)
+        phi1, gam1 = zoh(*rd1_linear_part(g1), step_s)
+        entries.append({
+            "trim_state": pt.trim_state, "trim_input": pt.trim_input, "y_scale": pt.y_scale,
+            "rd2.out_map": st2.out_map, "rd2.error_map": st2.error_map, "rd2.crm_closed": st2.crm_closed,
+            "rd2.crm_input": st2.crm_input, "rd2.phi": phi2, "rd2.gamma": gam2,
+            "rd1.A": g1.A, "rd1.B": g1.B, "rd1.Bz": g1.Bz, "rd1.C": g1.C, "rd1.K": g1.K, "rd1.L": g1.L,
+            "rd1.S_m": g1.S_m, "rd1.phi": phi1, "rd1.gamma": gam1,
+        })
+    return GainSchedule(np.array([p.eta_rad for p in points]), entries)
+
+
+class FlightController:
+    """Fixed-step controller; call :meth:`step` once per control period."""
+
+    def __init__(self, points: list[DesignPointGains], config: ControllerConfig | None = None):
+        self.config = (config or ControllerConfig()).validate()
+        if not points:
+            raise ValueError("the gain table has no points")
+        a11 = {p.rd2.a1_1 for p in points}
+        a10 = {p.rd2.a1_0 for p in points}
+        if len(a11) != 1 or len(a10) != 1:
+            raise ValueError(f"filter coefficients must be the same at every point, got a1_1 {a11}, a1_0 {a10}")
+        self.a1_1, self.a1_0 = a11.pop(), a10.pop()
+        self.schedule = _build_schedule(points, self.config.step_s)
+        first = points[0]
+        self.n, self.m = first.rd2.B2.shape
+        self.p = first.rd2.C.shape[0]
+        self.n1 = first.rd1.A.shape[0]
+        self._gamma_rows = rd2_gamma_rows(self.config.adaptation, self.n, self.m)
+        self.reset()
+
+    # -- state ---------------------------------------------------------------------------------
+    def reset(self) -> None:
+        self.mode = self.config.mode
+        self.rd2_state = Rd2State.nominal(self.n, self.m, self.p)
+        self.rd1_state = Rd1State.nominal(self.n1, self.m)
+        self.w_eta = 0.0                         # int(eta - eta_cmd) dt, rad s
+        self.w_az = 0.0                          # int(A_z - A_z_cmd) dt, ft/s
+        self._last_tracking_error: tuple[float, float] | None = None
+        self._saturated = False
+        self._last_u = np.zeros(self.m)
+        self.steps = 0
+
+    def set_mode(self, mode: str) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if mode == self.mode:
+            return
+        if mode == "rd1":
+            x_m = self.rd2_state.crm_state
+            self.rd1_state = Rd1State.nominal(self.n1, self.m)
+            self.rd1_state.crm_state[:6] = x_m[:6]
+            self.rd1_state.crm_state[6:] = x_m[8:10]
+        else:
+            crm = self.rd2_state.crm_state.copy()
+            if self.mode == "rd1":
+                crm[:6] = self.rd1_state.crm_state[:6]
+                crm[8:10] = self.rd1_state.crm_state[6:]
+            self.rd2_state = Rd2State.nominal(self.n, self.m, self.p)
+            self.rd2_state.xi[:self.n] = crm
+        self.mode = mode
+
+    # -- step ----------------------------------------------------------------------------------
+    def step(self, meas: Measurement, cmd: Commands, failsafe: bool = False,
+             with_internals: bool = True) -> ControlOutput:
+        """One control period. ``with_internals`` adds the adaptive-parameter norms and e_y to the
+        telemetry (the flight software asks for them at its telemetry rate only)."""
+        h = self.config.step_s
+        sched = self.schedule.at(meas.eta)
+        v = sched.values
+        trim_state, trim_input = v["trim_state"], v["trim_input"]
+        m, n = self.m, self.n
+        if failsafe:
+            # Failsafe: trim surfaces, adaptation frozen, integrators held (module docstring).
+            self._last_u = np.zeros(m)
+            self._last_tracking_error = None
+            self._saturated = False
+            self.steps += 1
+            return ControlOutput(trim_input.copy(), np.zeros(m), {
+                "failsafe": True, "mode": self.mode, "eta_sched": sched.eta_rad, "in_envelope": sched.in_envelope,
+                "w_eta": self.w_eta, "w_az": self.w_az, "adapting": False, "saturated": False,
+            })
+
+        # Integral states from measured z (trapezoidal), seed eqs. (9)-(10): w_dot = z - z_cmd.
+        err_eta, err_az = meas.eta - cmd.eta_cmd, meas.az - cmd.az_cmd
+        last = self._last_tracking_error or (err_eta, err_az)
+        self._last_tracking_error = (err_eta, err_az)
+        if not self._saturated:   # conditional integration (anti-windup)
+            self.w_eta += 0.5 * h * (err_eta + last[0])
+            self.w_az += 0.5 * h * (err_az + last[1])
+        y_scale = v["y_scale"]
+        y = np.array((y_scale[0] * (meas.q - trim_state[4]), y_scale[1] * self.w_eta, y_scale[2] * self.w_az))
+        z_cmd = np.array((cmd.eta_cmd - trim_state[5], cmd.az_cmd))
+        adapt = cmd.adaptation_enabled and self.mode != "baseline"
+        if self.config.freeze_adaptation_when_saturated and self._saturated:
+            adapt = False
+        cfg = self.config.adaptation
+        internals: dict = {}
+
+        if self.mode == "rd1":
+            g1 = Rd1Gains(v["rd1.A"], v["rd1.B"], v["rd1.Bz"], v["rd1.C"], v["rd1.K"], v["rd1.L"], v["rd1.S_m"])
+            st1 = self.rd1_state
+            r1 = rd1_rates(g1, st1, y, z_cmd, adapt, cfg)
+            u = r1.u
+            # Exact ZOH of the linear part (fsw.control.discrete), inputs [y, z_cmd] held.
+            st1.crm_state = v["rd1.phi"] @ st1.crm_state + v["rd1.gamma"] @ np.concatenate((y, z_cmd))
+            if adapt:
+                lp = st1.lambda_psi + h * r1.lambda_psi_rate
+                lp[:m] = clip_to_ball(lp[:m], cfg.lambda_max)
+                lp[m:] = clip_to_ball(lp[m:], cfg.psi_max)
+                st1.lambda_psi = lp
+            if with_internals:
+                internals = {"e_y": r1.e_y, "u_bl": r1.u_bl, "lambda_norm": _fro(st1.lambda_psi[:m]),
+                             "psi_norm": _fro(st1.lambda_psi[m:])}
+        else:
+            g2 = Rd2Stacked(v["rd2.out_map"], v["rd2.error_map"], v["rd2.crm_closed"], v["rd2.crm_input"],
+                            self.a1_1, self.a1_0)
+            st = self.rd2_state
+            r2 = rd2_rates(g2, st, y, z_cmd, adapt, cfg, self._gamma_rows)
+            u = r2.u
+            # Exact ZOH of the linear part (fsw.control.discrete), inputs [y, z_cmd, psi_term] held.
+            st.xi = v["rd2.phi"] @ st.xi + v["rd2.gamma"] @ np.concatenate((y, z_cmd, r2.psi_term))
+            if adapt:
+                pl = st.psi_lambda + h * r2.psi_lambda_rate
+                pl[:m] = clip_to_ball(pl[:m], cfg.lambda_max)
+                pl[m:m + n] = clip_to_ball(pl[m:m + n], cfg.psi_max)
+                pl[m + n:] = clip_to_ball(pl[m + n:], cfg.psi_max)
+                st.psi_lambda = pl
+                st.psi_m = clip_to_ball(st.psi_m + h * r2.psi_m_rate, cfg.psi_max)
+            if with_internals:
+                pl = st.psi_lambda
+                internals = {"e_y": r2.e_y, "u_bl": r2.u_bl, "lambda_norm": _fro(pl[:m]),
+                             "psi1_norm": _fro(pl[m:m + n]), "psi2_norm": _fro(pl[m + n:]),
+                             "psi_m_norm": _fro(st.psi_m)}
+
+        # Surface limits on the absolute command [d_ao, d_ec]: position, then rate.
+        u0, u1 = float(u[0]), float(u[1])
+        saturated = False
+        lim = self.config.surface_limit_rad
+        if lim is not None:
+            t1, t2 = trim_input[1], trim_input[2]
+            c0, c1 = min(max(u0, -lim - t1), lim - t1), min(max(u1, -lim - t2), lim - t2)
+            saturated = c0 != u0 or c1 != u1
+            u0, u1 = c0, c1
+        rate_lim = self.config.surface_rate_limit_rad_s
+        if rate_lim is not None and self.steps > 0:
+            step_lim = rate_lim * h
+            p0, p1 = self._last_u
+            c0 = min(max(u0, p0 - step_lim), p0 + step_lim)
+            c1 = min(max(u1, p1 - step_lim), p1 + step_lim)
+            saturated = saturated or c0 != u0 or c1 != u1
+            u0, u1 = c0, c1
+        self._saturated = saturated
+        u_cmd = np.array((u0, u1))
+        self._last_u = u_cmd
+        surfaces = trim_input.copy()
+        surfaces[1] += u0
+        surfaces[2] += u1
+        self.steps += 1
+        internals.update({
+            "failsafe": False, "mode": self.mode, "eta_sched": sched.eta_rad, "in_envelope": sched.in_envelope,
+            "w_eta": self.w_eta, "w_az": self.w_az, "adapting": adapt, "saturated": saturated,
+        })
+        return ControlOutput(surfaces, u_cmd, internals)

@@ -1,0 +1,253 @@
+"""Continuous-time adaptive laws (spec control-design.md; seed Sec. IV-C, IV-F).
+
+These are the right-hand sides the discrete controller implements and the continuous-time
+reference integrates. Notation (seed): n = 10 design states x = [x_p, u_p, w], m = 2 inputs,
+p = 3 measured outputs y = [q, w_eta, w_Az / V0].
+
+Relative degree two, state of the controller (control-design.md, "Relative-degree-two adaptive
+controller"):
+- x_m (n): the closed-loop reference model (CRM), seed eq. (20);
+- ubar_bl (m), xbar_m (n), ebar_ys (p): the filters of seed eq. (22);
+- Psi_Lambda ((m + 2n) x m) = [Lambda; Psi_1; Psi_2] and Psi_m (p x m), adapted by seed eq. (35).
+
+The operator (a1^1 s + a1^0) in seed eqs. (19)-(20) is applied by the product rule,
+d/dt(Psi^T chibar) = Psi_dot^T chibar + Psi^T chibar_dot, with Psi_dot from (35) and chibar_dot from
+the filter and CRM equations: nothing is differentiated numerically.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Rd2Gains:
+    """Everything the relative-degree-two law needs at one design point (design coordinates)."""
+
+    A: np.ndarray      # (n, n)  seed eq. (10)
+    B2: np.ndarray     # (n, m)
+    Bz: np.ndarray     # (n, r)
+    C: np.ndarray      # (p, n)
+    K: np.ndarray      # (m, n)  u_bl = -K x_m, seed eq. (18)
+    L: np.ndarray      # (n, p)  seed eq. (26)
+    S: np.ndarray      # (p, p)  seed eq. (23)
+    S2: np.ndarray     # (m, p)  first m rows of S (seed, after Lemma 1)
+    Rinv: np.ndarray   # (p, p)  seed eq. (24)
+    a1_1: float
+    a1_0: float
+
+
+@dataclass(frozen=True)
+class Rd2Stacked:
+    """Rd2Gains rearranged for few matrix products per step (same equations):
+    out_map = [C; K], error_map = [Rinv S; S2], crm_closed = A - B2 K - L C, crm_input = [L, Bz, B2]."""
+
+    out_map: np.ndarray
+    error_map: np.ndarray
+    crm_closed: np.ndarray
+    crm_input: np.ndarray
+    a1_1: float
+    a1_0: float
+
+    @classmethod
+    def from_gains(cls, g: Rd2Gains) -> Rd2Stacked:
+        return cls(np.vstack([g.C, g.K]), np.vstack([g.Rinv @ g.S, g.S2]), g.A - g.B2 @ g.K - g.L @ g.C,
+                   np.hstack([g.L, g.Bz, g.B2]), g.a1_1, g.a1_0)
+
+
+@dataclass(frozen=True)
+class Rd1Gains:
+    """The relative-degree-one comparison law (seed ref. [14]): model without actuator states."""
+
+    A: np.ndarray      # (n1, n1), n1 = 8, x = [x_p, w]
+    B: np.ndarray      # (n1, m) = [B_p; 0; D_z] without the actuator states
+    Bz: np.ndarray     # (n1, r)
+    C: np.ndarray      # (p, n1)
+    K: np.ndarray      # (m, n1)
+    L: np.ndarray      # (n1, p)
+    S_m: np.ndarray    # (m, p)  first m rows of S
+
+
+@dataclass(frozen=True)
+class AdaptationConfig:
+    """Adaptation gains and projection bounds (control-design.md; seed Assumptions 5-6)."""
+
+    gamma_lambda: float = 2000.0       # Gamma on the Lambda rows of Psi_Lambda
+    gamma_psi: float = 0.2             # Gamma on the Psi_1 and Psi_2 rows
+    gamma_m: float = 400.0             # Gamma_m of Psi_m
+    lambda_max: float = 20.0           # ||Lambda estimate||_F bound (see module docstring)
+    psi_max: float = 30.0              # ||Psi_1||, ||Psi_2|| bound (Assumption 5); also used for Psi_m
+    rd1_gamma_lambda: float = 2000.0   # relative-degree-one law: Gamma on Lambda
+    rd1_gamma_psi: float = 0.2         # relative-degree-one law: Gamma on Psi
+
+    def validate(self) -> AdaptationConfig:
+        for name, value in self.__dict__.items():
+            if not (np.isfinite(value) and value > 0.0):
+                raise ValueError(f"adaptation.{name} must be a finite number > 0, got {value!r}")
+        return self
+
+
+def project_rate(param: np.ndarray, rate: np.ndarray, bound: float) -> np.ndarray:
+    """Projection operator on the ball ||param||_F <= bound: on or outside the boundary, remove
+    the outward normal component of the rate (Lavretsky & Wise 2013, ch. 11; control-design.md
+    "Add projection to the bounds of Assumptions 5-6")."""
+    norm2 = float(np.vdot(param, param))
+    if norm2 >= bound * bound * (1.0 - 1e-9):   # on the boundary up to rounding, or outside
+        outward = float(np.vdot(param, rate))
+        if outward > 0.0:
+            return rate - param * (outward / norm2)
+    return rate
+
+
+def clip_to_ball(param: np.ndarray, bound: float) -> np.ndarray:
+    """Keep a discretely updated parameter on the projection set."""
+    norm = float(np.vdot(param, param)) ** 0.5
+    if norm > bound:
+        return param * (bound / norm)
+    return param
+
+
+@dataclass
+class Rd2State:
+    """xi = [x_m (n), ubar_bl (m), xbar_m (n), ebar_ys (p)] in one array (the ZOH-discretized part)
+    and the adaptive parameters."""
+
+    xi: np.ndarray                    # (2n + m + p)
+    psi_lambda: np.ndarray            # (m + 2n, m) = [Lambda; Psi_1; Psi_2]
+    psi_m: np.ndarray                 # (p, m)
+    n: int
+    m: int
+
+    @property
+    def crm_state(self) -> np.ndarray:           # x_m, seed eq. (20)
+        return self.xi[:self.n]
+
+    @property
+    def filtered_u_bl(self) -> np.ndarray:       # ubar_bl, seed eq. (22)
+        return self.xi[self.n:self.n + self.m]
+
+    @property
+    def filtered_crm_state(self) -> np.ndarray:  # xbar_m, seed eq. (22)
+        return self.xi[self.n + self.m:2 * self.n + self.m]
+
+    @property
+    def filtered_e_ys(self) -> np.ndarray:       # ebar_ys, seed eq. (22)
+        return self.xi[2 * self.n + self.m:]
+
+    @classmethod
+    def nominal(cls, n: int, m: int, p: int) -> Rd2State:
+        """Nominal estimates: Lambda = I, Psi_1 = Psi_2 = 0, Psi_m = 0 (control-design.md, "Baseline")."""
+        psi_lambda = np.zeros((m + 2 * n, m))
+        psi_lambda[:m, :m] = np.eye(m)
+        return cls(np.zeros(2 * n + m + p), psi_lambda, np.zeros((p, m)), n, m)
+
+
+@dataclass(frozen=True)
+class Rd2Rates:
+    u: np.ndarray                 # control input to the actuators (m)
+    u_bl: np.ndarray              # baseline, seed eq. (18)
+    e_y: np.ndarray               # y - y_m, seed eq. (21)
+    psi_term: np.ndarray          # (a1^1 s + a1^0)(Psi_m^T ebar_ys), seed eq. (20)
+    xi_rate: np.ndarray           # d/dt [x_m, ubar_bl, xbar_m, ebar_ys]
+    psi_lambda_rate: np.ndarray
+    psi_m_rate: np.ndarray
+
+
+def rd2_rates(g: Rd2Stacked, st: Rd2State, y: np.ndarray, z_cmd: np.ndarray, adapt: bool,
+              cfg: AdaptationConfig, gamma_rows: np.ndarray) -> Rd2Rates:
+    """Seed eqs. (17)-(22) and (35) at one instant. ``gamma_rows`` is the diagonal of Gamma_Lambda
+    (:func:`rd2_gamma_rows`)."""
+    n, m = st.n, st.m
+    a11, a10 = g.a1_1, g.a1_0
+    xi = st.xi
+    x_m = xi[:n]
+    ubar = xi[n:n + m]
+    xbar = xi[n + m:2 * n + m]
+    ebar = xi[2 * n + m:]
+    cx_kx = g.out_map @ x_m
+    p = cx_kx.shape[0] - m
+    e_y = y - cx_kx[:p]                                 # (21): e_y = y - y_m, y_m = C x_m
+    u_bl = -cx_kx[p:]                                   # (18)
+    es = g.error_map @ e_y
+    e_ys = es[:p]                                       # (21): e_ys = R_in^-1 S e_y
+    s2_e_y = es[p:]                                     # (e_y^T S2^T)^T
+    chibar = np.concatenate((ubar, -x_m, -xbar))        # chibar = [ubar_bl; -x_m; -xbar_m]
+    psi_lambda, psi_m = st.psi_lambda, st.psi_m
+    if adapt:
+        psi_lambda_rate = np.multiply.outer(-gamma_rows * chibar, s2_e_y)          # (35), chibar for chi
+        psi_m_rate = np.multiply.outer(cfg.gamma_m * ebar, s2_e_y)                # (35)
+        psi_lambda_rate[:m] = project_rate(psi_lambda[:m], psi_lambda_rate[:m], cfg.lambda_max)
+        psi_lambda_rate[m:m + n] = project_rate(psi_lambda[m:m + n], psi_lambda_rate[m:m + n], cfg.psi_max)
+        psi_lambda_rate[m + n:] = project_rate(psi_lambda[m + n:], psi_lambda_rate[m + n:], cfg.psi_max)
+        psi_m_rate = project_rate(psi_m, psi_m_rate, cfg.psi_max)
+        ebar_rate = e_ys - (a10 / a11) * ebar                                   # (22), third line
+        # (20): (a1^1 s + a1^0)(Psi_m^T ebar_ys) by the product rule.
+        psi_term = a11 * (psi_m_rate.T @ ebar) + psi_m.T @ (a11 * ebar_rate + a10 * ebar)
+    else:
+        psi_lambda_rate = None
+        psi_m_rate = None
+        ebar_rate = e_ys - (a10 / a11) * ebar
+        psi_term = psi_m.T @ (a11 * ebar_rate + a10 * ebar)
+    v = np.concatenate((y, z_cmd, psi_term))
+    crm_rate = g.crm_closed @ x_m + g.crm_input @ v     # (20) with u_bl = -K x_m, y_m = C x_m
+    ubar_rate = (u_bl - a10 * ubar) / a11               # (22), first line
+    xbar_rate = (x_m - a10 * xbar) / a11                # (22), second line
+    chibar_rate = np.concatenate((ubar_rate, -crm_rate, -xbar_rate))
+    # (17) + (19): u = (a1^1 s + a1^0)(Psi_Lambda^T chibar), by the product rule.
+    u = psi_lambda.T @ (a11 * chibar_rate + a10 * chibar)
+    if psi_lambda_rate is not None:
+        u = u + a11 * (psi_lambda_rate.T @ chibar)
+    xi_rate = np.concatenate((crm_rate, ubar_rate, xbar_rate, ebar_rate))
+    return Rd2Rates(u, u_bl, e_y, psi_term, xi_rate, psi_lambda_rate, psi_m_rate)
+
+
+def rd2_gamma_rows(cfg: AdaptationConfig, n: int, m: int) -> np.ndarray:
+    """Diagonal of Gamma_Lambda: gamma_lambda on the Lambda rows, gamma_psi on Psi_1 and Psi_2."""
+    gamma = np.full(m + 2 * n, cfg.gamma_psi)
+    gamma[:m] = cfg.gamma_lambda
+    return gamma
+
+
+@dataclass
+class Rd1State:
+    crm_state: np.ndarray      # x_m (n1)
+    lambda_psi: np.ndarray     # [Lambda; Psi] ((m + n1) x m)
+
+    @classmethod
+    def nominal(cls, n1: int, m: int) -> Rd1State:
+        lp = np.zeros((m + n1, m))
+        lp[:m, :m] = np.eye(m)
+        return cls(np.zeros(n1), lp)
+
+
+@dataclass(frozen=True)
+class Rd1Rates:
+    u: np.ndarray
+    u_bl: np.ndarray
+    e_y: np.ndarray
+    crm_rate: np.ndarray
+    lambda_psi_rate: np.ndarray
+
+
+def rd1_rates(g: Rd1Gains, st: Rd1State, y: np.ndarray, z_cmd: np.ndarray, adapt: bool,
+              cfg: AdaptationConfig) -> Rd1Rates:
+    """Relative-degree-one CRM adaptive law (control-design.md, "Relative-degree-one adaptive
+    controller"): u = Lambda^T u_bl - Psi^T x_m, [Lambda; Psi]_dot = -Gamma [u_bl; -x_m] e_y^T S_m^T."""
+    m = g.B.shape[1]
+    x_m = st.crm_state
+    u_bl = -g.K @ x_m
+    e_y = y - g.C @ x_m
+    regressor = np.concatenate([u_bl, -x_m])
+    u = st.lambda_psi.T @ regressor            # = Lambda^T u_bl - Psi^T x_m
+    if adapt:
+        gamma = np.full(regressor.shape[0], cfg.rd1_gamma_psi)
+        gamma[:m] = cfg.rd1_gamma_lambda
+        rate = -(gamma * regressor)[:, None] * (g.S_m @ e_y)[None, :]
+        rate[:m] = project_rate(st.lambda_psi[:m], rate[:m], cfg.lambda_max)
+        rate[m:] = project_rate(st.lambda_psi[m:], rate[m:], cfg.psi_max)
+    else:
+        rate = np.zeros_like(st.lambda_psi)
+    crm_rate = g.A @ x_m + g.B @ u_bl + g.Bz @ z_cmd + g.L @ e_y
+    return Rd1Rates(u, u_bl, e_y, crm_rate, rate)

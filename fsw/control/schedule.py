@@ -1,0 +1,72 @@
+"""Gain scheduling on measured eta (control-design.md, "Gain scheduling").
+
+Every matrix of every table point, and the matrices of the exact discretization at the controller's
+step, are stacked in one array (points x values); at run time one linear interpolation between the
+two neighbouring points gives every gain at once. Linear interpolation is continuous in eta, so
+scheduling is bumpless; outside the table the end point is held and the controller says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ScheduledValues:
+    """Views into one interpolated buffer, by name."""
+
+    eta_rad: float
+    in_envelope: bool
+    values: dict[str, np.ndarray]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.values[name]
+
+
+class GainSchedule:
+    def __init__(self, etas_rad: np.ndarray, points: list[dict[str, np.ndarray]]):
+        etas = np.asarray(etas_rad, dtype=float)
+        if etas.ndim != 1 or etas.size < 1 or not np.all(np.diff(etas) > 0):
+            raise ValueError(f"schedule dihedrals must be strictly increasing, got {etas!r}")
+        if len(points) != etas.size:
+            raise ValueError(f"{len(points)} points for {etas.size} dihedrals")
+        names = list(points[0])
+        self._shapes = {k: np.asarray(points[0][k]).shape for k in names}
+        self._slices: dict[str, slice] = {}
+        offset = 0
+        for k in names:
+            size = int(np.prod(self._shapes[k])) if self._shapes[k] else 1
+            self._slices[k] = slice(offset, offset + size)
+            offset += size
+        table = np.empty((etas.size, offset))
+        for i, point in enumerate(points):
+            for k in names:
+                arr = np.asarray(point[k], dtype=float)
+                if arr.shape != self._shapes[k]:
+                    raise ValueError(f"point {i}: {k} has shape {arr.shape}, expected {self._shapes[k]}")
+                table[i, self._slices[k]] = arr.ravel()
+        self.etas_rad = etas
+        self._table = table
+        self._buffer = np.empty(offset)
+        self._views = {k: self._buffer[s].reshape(self._shapes[k]) for k, s in self._slices.items()}
+
+    @property
+    def names(self) -> list[str]:
+        return list(self._slices)
+
+    def at(self, eta_rad: float) -> ScheduledValues:
+        """Interpolated values at ``eta_rad``; the returned arrays are reused by the next call."""
+        etas = self.etas_rad
+        in_env = bool(etas[0] <= eta_rad <= etas[-1])
+        e = min(max(eta_rad, etas[0]), etas[-1])
+        if etas.size == 1:
+            self._buffer[:] = self._table[0]
+        else:
+            i = int(np.searchsorted(etas, e, side="right")) - 1
+            i = min(max(i, 0), etas.size - 2)
+            w = (e - etas[i]) / (etas[i + 1] - etas[i])
+            np.multiply(self._table[i], 1.0 - w, out=self._buffer)
+            self._buffer += w * self._table[i + 1]
+        return ScheduledValues(float(e), in_env, self._views)

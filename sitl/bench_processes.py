@@ -1,0 +1,290 @@
+"""Speed benchmark of the two SITL processes (project issue #5, item 8; docs/sitl-processes.md).
+
+Runs a scenario (default the seed study, ``scenarios/seed-fig1.toml``, 450 s) through ``vfa-sim
+serve`` and ``vfa-fsw run`` as separate OS processes over loopback UDP in lockstep and reports the
+speed factor (simulation time / wall time), the flight software's control-step time (sample in ->
+answer out, median and p99) and, from a short real-time run, the scheduler's wake-up jitter::
+
+    python -m sitl.bench_processes [--scenario FILE] [--gains FILE] [--realtime-seconds 10] [--json]
+
+``ProcessPair`` starts the two processes with free loopback ports (MAVLink and Zenoh); the tests
+of the processes (``tests/test_sitl_*.py``) use it too. Zenoh: the simulator listens, the flight
+software listens and connects to the simulator, an observer (a test) may connect to both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from proto.zenoh_session import free_loopback_port, loopback_endpoint
+
+REPO = Path(__file__).resolve().parents[1]
+SEED_SCENARIO = REPO / "scenarios" / "seed-fig1.toml"
+TARGET_SPEED_FACTOR = 20.0
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+@dataclass
+class ProcessPair:
+    """``vfa-sim serve`` and ``vfa-fsw run`` on loopback with free ports, each writing its summary.
+
+    Start with ``start_fsw()`` then ``start_sim()`` (or ``start()``); ``wait()`` returns both exit
+    codes; ``stop()`` ends whatever still runs (SIGTERM, then kill). Use as a context manager.
+    """
+
+    scenario: Path
+    gains: Path
+    workdir: Path
+    lockstep: bool = True
+    speedup: float | None = None
+    transport: str = "udp"
+    signing_key_hex: str | None = None
+    sim_args: Sequence[str] = ()
+    fsw_args: Sequence[str] = ()
+    extra_zenoh_connect: Sequence[str] = ()
+    link_port: int = field(default_factory=free_udp_port)
+    fsw_bind_port: int = field(default_factory=free_udp_port)
+    sim_zenoh_port: int = field(default_factory=free_loopback_port)
+    fsw_zenoh_port: int = field(default_factory=free_loopback_port)
+    sim: subprocess.Popen | None = None
+    fsw: subprocess.Popen | None = None
+
+    def __post_init__(self) -> None:
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        if self.transport == "tcp":
+            self.link_port = free_loopback_port()
+
+    @property
+    def link(self) -> str:
+        """The simulator's MAVLink address."""
+        return f"{self.transport}:127.0.0.1:{self.link_port}"
+
+    @property
+    def sim_summary_path(self) -> Path:
+        return self.workdir / "sim-summary.json"
+
+    @property
+    def fsw_summary_path(self) -> Path:
+        return self.workdir / "fsw-summary.json"
+
+    def _environment(self) -> dict[str, str]:
+        environment = {k: v for k, v in os.environ.items() if not k.startswith("VFA_ZENOH_")}
+        environment.pop("VFA_MAVLINK_KEY", None)
+        if self.signing_key_hex:
+            environment["VFA_MAVLINK_KEY"] = self.signing_key_hex
+        environment["PYTHONUNBUFFERED"] = "1"
+        return environment
+
+    def _spawn(self, argv: list[str], name: str) -> subprocess.Popen:
+        return subprocess.Popen(argv, cwd=self.workdir, env=self._environment(), stdin=subprocess.DEVNULL,
+                                stdout=(self.workdir / f"{name}.stdout").open("wb"),
+                                stderr=(self.workdir / f"{name}.stderr").open("wb"))
+
+    def start_fsw(self) -> subprocess.Popen:
+        """Start ``vfa-fsw run`` (it waits for the simulator)."""
+        connect = [loopback_endpoint(self.sim_zenoh_port), *self.extra_zenoh_connect]
+        argv = [sys.executable, "-m", "fsw.cli", "run", "--gains", str(self.gains), "--link", self.link,
+                "--summary-json", str(self.fsw_summary_path),
+                "--zenoh-listen", loopback_endpoint(self.fsw_zenoh_port), "--zenoh-connect", ",".join(connect)]
+        if self.transport == "udp":
+            argv += ["--bind", f"127.0.0.1:{self.fsw_bind_port}"]
+        argv += ["--lockstep" if self.lockstep else "--realtime", *self.fsw_args]
+        self.fsw = self._spawn(argv, "fsw")
+        return self.fsw
+
+    def start_sim(self) -> subprocess.Popen:
+        """Start ``vfa-sim serve``."""
+        argv = [sys.executable, "-m", "simulator.cli", "serve", "--scenario", str(self.scenario), "--link", self.link,
+                "--summary-json", str(self.sim_summary_path),
+                "--zenoh-listen", loopback_endpoint(self.sim_zenoh_port),
+                "--zenoh-connect", ",".join(self.extra_zenoh_connect),
+                "--lockstep" if self.lockstep else "--realtime"]
+        if self.speedup is not None:
+            argv += ["--speedup", f"{self.speedup:g}"]
+        argv += list(self.sim_args)
+        self.sim = self._spawn(argv, "sim")
+        return self.sim
+
+    def start(self) -> None:
+        """Start both (flight software first)."""
+        self.start_fsw()
+        self.start_sim()
+
+    def wait(self, timeout_s: float) -> tuple[int | None, int | None]:
+        """Wait up to ``timeout_s`` for both to exit; their exit codes (None: still running)."""
+        deadline = time.monotonic() + timeout_s
+        codes: list[int | None] = []
+        for process in (self.sim, self.fsw):
+            if process is None:
+                codes.append(None)
+                continue
+            try:
+                codes.append(process.wait(timeout=max(0.0, deadline - time.monotonic())))
+            except subprocess.TimeoutExpired:
+                codes.append(None)
+        return codes[0], codes[1]
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        """SIGTERM whatever still runs, then SIGKILL after ``grace_s``."""
+        for process in (self.sim, self.fsw):
+            if process is not None and process.poll() is None:
+                process.terminate()
+        for process in (self.sim, self.fsw):
+            if process is not None and process.poll() is None:
+                try:
+                    process.wait(timeout=grace_s)
+                except subprocess.TimeoutExpired:
+                    process.kill()
+                    process.wait(timeout=grace_s)
+
+    def stderr(self, name: str) -> str:
+        """What ``sim`` or ``fsw`` wrote on stderr."""
+        path = self.workdir / f"{name}.stderr"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    def summaries(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """(simulator summary, flight-software summary)."""
+        return (json.loads(self.sim_summary_path.read_text()), json.loads(self.fsw_summary_path.read_text()))
+
+    def __enter__(self) -> ProcessPair:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.stop()
+
+
+def _gain_table(path: str | None, workdir: Path) -> Path:
+    if path:
+        return Path(path)
+    from fsw.design.gain_table import build_gain_table, write_gain_table
+
+    target = workdir / "gain-table.json"
+    print("building the default gain table ...", file=sys.stderr, flush=True)
+    write_gain_table(build_gain_table(), target)
+    return target
+
+
+def _short_scenario(scenario: Path, duration_s: float, workdir: Path) -> Path:
+    """A copy of ``scenario`` cut to ``duration_s`` (for the real-time jitter run)."""
+    import tomllib
+
+    table = tomllib.loads(scenario.read_text())
+    table["scenario"]["duration_s"] = duration_s
+    table["scenario"]["evaluation_start_s"] = 0.0
+    table["commands"] = [c for c in table.get("commands", []) if c["time_s"] <= duration_s]
+    table["faults"] = [f for f in table.get("faults", []) if f["time_s"] <= duration_s]
+    lines = []
+    for section in ("scenario", "trim", "actuator", "uncertainty", "sensors", "simulation", "gust"):
+        if section in table:
+            lines.append(f"[{section}]")
+            lines += [f"{key} = {json.dumps(value)}" for key, value in table[section].items()]
+    for array in ("commands", "faults"):
+        for entry in table.get(array, []):
+            lines.append(f"[[{array}]]")
+            lines += [f"{key} = {json.dumps(value)}" for key, value in entry.items()]
+    path = workdir / f"{scenario.stem}-{duration_s:g}s.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def run_pair(pair: ProcessPair, timeout_s: float) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Start, wait, stop; the two summaries (RuntimeError with the stderr of both if a run failed)."""
+    with pair:
+        pair.start()
+        sim_code, fsw_code = pair.wait(timeout_s)
+    if sim_code != 0 or fsw_code != 0:
+        raise RuntimeError(f"vfa-sim exit {sim_code}, vfa-fsw exit {fsw_code}\n--- vfa-sim stderr:\n"
+                           f"{pair.stderr('sim')}\n--- vfa-fsw stderr:\n{pair.stderr('fsw')}")
+    return pair.summaries()
+
+
+def benchmark(scenario: Path, gains: Path, workdir: Path, realtime_seconds: float, timeout_s: float) -> dict[str, Any]:
+    """Lockstep run of ``scenario`` and a short real-time run; the measured numbers."""
+    lockstep_dir = workdir / "lockstep"
+    sim, fsw = run_pair(ProcessPair(scenario, gains, lockstep_dir, lockstep=True), timeout_s)
+    result: dict[str, Any] = {
+        "scenario": str(scenario),
+        "lockstep": {
+            "sim_time_s": sim["sim_time_s"], "wall_time_s": sim["wall_time_s"], "speed_factor": sim["speed_factor"],
+            "target_speed_factor": TARGET_SPEED_FACTOR,
+            "steps": fsw["steps"], "resends": sim["resends"], "duplicates": sim["duplicates"],
+            "control_step_us": fsw["step_time_us"],
+            "control_cycle_us": fsw["rate_groups"]["control"]["exec_us"],
+        },
+    }
+    if realtime_seconds > 0:
+        short = _short_scenario(scenario, realtime_seconds, workdir)
+        sim_rt, fsw_rt = run_pair(ProcessPair(short, gains, workdir / "realtime", lockstep=False),
+                                  realtime_seconds + 60.0)
+        result["realtime"] = {
+            "sim_time_s": sim_rt["sim_time_s"], "wall_time_s": sim_rt["wall_time_s"],
+            "wake_up_jitter_us": fsw_rt["jitter_us"], "overruns": fsw_rt["overruns"],
+            "skipped_ticks": fsw_rt["skipped_ticks"], "control_step_us": fsw_rt["step_time_us"],
+            "steps": fsw_rt["steps"], "steps_without_sample": fsw_rt["steps_without_sample"],
+            "samples_superseded": fsw_rt["samples_superseded"], "late_periods_sim": sim_rt["late_periods"],
+        }
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m sitl.bench_processes``: print the benchmark (text, or ``--json``)."""
+    parser = argparse.ArgumentParser(prog="python -m sitl.bench_processes", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenario", default=str(SEED_SCENARIO), help="scenario TOML (default the seed study)")
+    parser.add_argument("--gains", default=None, help="gain table (default: build the default table)")
+    parser.add_argument("--realtime-seconds", type=float, default=10.0,
+                        help="length of the real-time jitter run (0: skip; default 10)")
+    parser.add_argument("--timeout", type=float, default=900.0, help="give up on the lockstep run after S s")
+    parser.add_argument("--workdir", default=None, help="keep the processes' files here (default: a temp dir)")
+    parser.add_argument("--json", action="store_true", help="print the numbers as JSON")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="vfa-bench-") as temporary:
+        workdir = Path(args.workdir or temporary)
+        gains = _gain_table(args.gains, workdir)
+        try:
+            result = benchmark(Path(args.scenario), gains, workdir, args.realtime_seconds, args.timeout)
+        except RuntimeError as error:
+            print(f"bench_processes: {error}", file=sys.stderr)
+            return 1
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    lockstep = result["lockstep"]
+    step, cycle = lockstep["control_step_us"], lockstep["control_cycle_us"]
+    print(f"lockstep: {lockstep['sim_time_s']:g} s simulated in {lockstep['wall_time_s']:.2f} s wall = "
+          f"{lockstep['speed_factor']:.1f}x real time (target {TARGET_SPEED_FACTOR:g}x); {lockstep['steps']} steps, "
+          f"{lockstep['resends']} resends")
+    print(f"  control step (sample in -> answer out): median {step['p50']:.0f} us, p99 {step['p99']:.0f} us, "
+          f"max {step['max']:.0f} us; whole control group incl. telemetry: median {cycle['p50']:.0f} us, "
+          f"p99 {cycle['p99']:.0f} us")
+    if "realtime" in result:
+        realtime = result["realtime"]
+        jitter = realtime["wake_up_jitter_us"] or {}
+        print(f"real time ({realtime['sim_time_s']:g} s): wake-up jitter p50 {jitter.get('p50', 0):.0f} us, "
+              f"p99 {jitter.get('p99', 0):.0f} us, max {jitter.get('max', 0):.0f} us; overruns "
+              f"{realtime['overruns']}, periods without a new sample {realtime['steps_without_sample']}, "
+              f"superseded samples {realtime['samples_superseded']}")
+    return 0
+
+
+__all__ = ["ProcessPair", "benchmark", "free_udp_port", "main", "run_pair"]
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+

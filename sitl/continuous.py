@@ -1,0 +1,156 @@
+"""Continuous-time reference of the closed loop (project issue #4, item 4; control-design.md,
+"Discrete-time implementation": "show the discrete controller matches a continuous-time reference
+solution of the same closed loop (tight-tolerance ODE solver)").
+
+The plant (7 aircraft + 2 actuator states, :class:`simulator.plant.Plant` equations), the integral
+states w, and the controller of :mod:`fsw.control.laws` (CRM, filters, adaptive parameters) are
+integrated together by scipy's implicit Radau method (the CRM observer pole near -1000 rad/s makes
+the system stiff) between command events. The control input is the continuous law itself: no
+sampling, no hold. Gains are scheduled on the (true, noise-free) eta with the same schedule. Surface
+limits are not modelled here; compare only runs that do not saturate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from fsw.control.flight_controller import FlightController
+from fsw.control.laws import (
+    AdaptationConfig,
+    Rd1Gains,
+    Rd1State,
+    Rd2Stacked,
+    Rd2State,
+    rd1_rates,
+    rd2_gamma_rows,
+    rd2_rates,
+)
+from proto.scenario import Scenario
+from sitl.inprocess import build_plant
+
+
+def run_continuous(scenario: Scenario, fc: FlightController, controller: str, actuator_tau_s: float | None = None,
+                   t_end_s: float | None = None, rtol: float = 1e-8, atol: float = 1e-10,
+                   sample_step_s: float = 0.01) -> dict[str, np.ndarray]:
+    """Integrate the continuous closed loop; returns samples every ``sample_step_s``: time_s, az, az_cmd, eta."""
+    plant = build_plant(scenario, actuator_tau_s)
+    sched = fc.schedule
+    n, m, p, n1 = fc.n, fc.m, fc.p, fc.n1
+    adapt_cfg: AdaptationConfig = fc.config.adaptation
+    a11, a10 = fc.a1_1, fc.a1_0
+    gamma_rows = rd2_gamma_rows(adapt_cfg, n, m)
+    adapt_on = controller != "baseline"
+    t_end = scenario.duration_s if t_end_s is None else t_end_s
+
+    if controller == "rd1":
+        sizes = [9, 2, n1, (m + n1) * m]
+    else:
+        sizes = [9, 2, 2 * n + m + p, (m + 2 * n) * m, p * m]
+    offsets = np.cumsum([0, *sizes])
+    x0 = np.zeros(offsets[-1])
+    x0[:9] = plant.state
+    if controller == "rd1":
+        x0[offsets[3]:offsets[4]] = Rd1State.nominal(n1, m).lambda_psi.ravel()
+    else:
+        x0[offsets[3]:offsets[4]] = Rd2State.nominal(n, m, p).psi_lambda.ravel()
+
+    def rhs(t, x, az_cmd, eta_cmd):
+        plant_state = list(x[:9])
+        w = x[9:11]
+        v = sched.at(plant_state[5]).values
+        trim_state = v["trim_state"]
+        plant.time_s = t
+        az = _plant_az(plant, plant_state)
+        y = v["y_scale"] * np.array([plant_state[4] - trim_state[4], w[0], w[1]])
+        z_cmd = np.array([eta_cmd - trim_state[5], az_cmd])
+        dx = np.zeros_like(x)
+        if controller == "rd1":
+            g1 = Rd1Gains(v["rd1.A"], v["rd1.B"], v["rd1.Bz"], v["rd1.C"], v["rd1.K"], v["rd1.L"], v["rd1.S_m"])
+            st = Rd1State(x[offsets[2]:offsets[3]], x[offsets[3]:offsets[4]].reshape(m + n1, m))
+            r = rd1_rates(g1, st, y, z_cmd, adapt_on, adapt_cfg)
+            u = r.u
+            dx[offsets[2]:offsets[3]] = r.crm_rate
+            dx[offsets[3]:offsets[4]] = r.lambda_psi_rate.ravel()
+        else:
+            g2 = Rd2Stacked(v["rd2.out_map"], v["rd2.error_map"], v["rd2.crm_closed"], v["rd2.crm_input"], a11, a10)
+            st = Rd2State(x[offsets[2]:offsets[3]], x[offsets[3]:offsets[4]].reshape(m + 2 * n, m),
+                          x[offsets[4]:offsets[5]].reshape(p, m), n, m)
+            r = rd2_rates(g2, st, y, z_cmd, adapt_on, adapt_cfg, gamma_rows)
+            u = r.u
+            dx[offsets[2]:offsets[3]] = r.xi_rate
+            if adapt_on:
+                dx[offsets[3]:offsets[4]] = r.psi_lambda_rate.ravel()
+                dx[offsets[4]:offsets[5]] = r.psi_m_rate.ravel()
+        surfaces = v["trim_input"].copy()
+        surfaces[1:3] += u
+        plant.last_command = tuple(float(s) for s in surfaces)
+        dx[:9] = plant._rates(plant_state, t)
+        dx[9:11] = [plant_state[5] - eta_cmd, az - az_cmd]   # w_dot = z - z_cmd (seed eq. 9)
+        return dx
+
+    # Piecewise integration between command events (the commands are steps).
+    times = sorted({0.0, t_end, *[e.time_s for e in scenario.commands if 0.0 < e.time_s < t_end]})
+    out_t, out_az, out_azc, out_eta = [], [], [], []
+    x = x0
+    for t0, t1 in zip(times[:-1], times[1:], strict=True):
+        az_cmd = float(scenario.command_value_at("az", t0, 0.0))
+        eta_cmd = float(scenario.command_value_at("eta", t0, np.radians(scenario.eta0_deg)))
+        k0 = int(np.ceil(t0 / sample_step_s - 1e-9))
+        k1 = int(np.floor(t1 / sample_step_s + 1e-9))
+        t_eval = np.arange(k0, k1 + 1) * sample_step_s
+        t_eval = t_eval[(t_eval >= t0) & (t_eval <= t1)]
+        jac = _CachedJacobian(rhs, (az_cmd, eta_cmd))
+        sol = solve_ivp(rhs, (t0, t1), x, method="Radau", rtol=rtol, atol=atol, t_eval=t_eval,
+                        args=(az_cmd, eta_cmd), jac=jac)
+        if not sol.success:
+            raise RuntimeError(f"continuous reference failed at t = {t0}: {sol.message}")
+        for j, tj in enumerate(sol.t):
+            if out_t and abs(tj - out_t[-1]) < 1e-12:
+                continue
+            xs = sol.y[:, j]
+            rhs(tj, xs, az_cmd, eta_cmd)   # sets plant.last_command for the A_z output
+            out_t.append(tj)
+            out_az.append(_plant_az(plant, list(xs[:9])))
+            out_azc.append(az_cmd)
+            out_eta.append(xs[5])
+        x = sol.y[:, -1] if sol.t.size and abs(sol.t[-1] - t1) < 1e-12 else _finish(rhs, t0, t1, x, az_cmd, eta_cmd,
+                                                                                     rtol, atol)
+    return {"time_s": np.array(out_t), "az": np.array(out_az), "az_cmd": np.array(out_azc), "eta": np.array(out_eta)}
+
+
+class _CachedJacobian:
+    """Finite-difference Jacobian of the closed loop, recomputed only when the solver asks at a time
+    at least ``refresh_s`` after the last one (Radau needs a good, not an exact, Jacobian: it only
+    shapes the Newton iteration; accuracy is set by rtol/atol)."""
+
+    def __init__(self, rhs, args, refresh_s: float = 0.5):
+        self.rhs, self.args, self.refresh_s = rhs, args, refresh_s
+        self.t_last: float | None = None
+        self.matrix: np.ndarray | None = None
+
+    def __call__(self, t, x, *args):
+        if self.matrix is None or self.t_last is None or abs(t - self.t_last) >= self.refresh_s:
+            f0 = self.rhs(t, x, *self.args)
+            jac = np.empty((x.size, x.size))
+            for j in range(x.size):
+                dx = 1e-7 * max(1.0, abs(x[j]))
+                xp = x.copy()
+                xp[j] += dx
+                jac[:, j] = (self.rhs(t, xp, *self.args) - f0) / dx
+            self.matrix, self.t_last = jac, t
+        return self.matrix
+
+
+def _finish(rhs, t0, t1, x, az_cmd, eta_cmd, rtol, atol):
+    sol = solve_ivp(rhs, (t0, t1), x, method="Radau", rtol=rtol, atol=atol, args=(az_cmd, eta_cmd))
+    return sol.y[:, -1]
+
+
+def _plant_az(plant, plant_state) -> float:
+    saved = plant.state
+    plant.state = plant_state
+    try:
+        return plant.vertical_acceleration()
+    finally:
+        plant.state = saved

@@ -1,0 +1,141 @@
+"""In-process closed loop: the nonlinear plant and the flight controller with no sockets
+(project issue #4, item 2). The same step functions run inside the SITL processes.
+
+The loop per control period h (sample -> compute -> hold, like the lockstep SITL):
+  1. scenario commands and faults due at t are applied;
+  2. the plant's sensors are sampled (q, eta, A_z);
+  3. the controller computes the five surface commands;
+  4. the plant integrates over [t, t + h] with the command held.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from fsw.control.flight_controller import Commands, ControllerConfig, FlightController, Measurement
+from proto.scenario import Scenario
+from simulator.scenario_plant import build_plant, gust_function  # noqa: F401  (one plant for SITL and in-process)
+from sitl.metrics import divergence_reason, tracking_summary
+
+RECORDED = ("time_s", "az", "az_cmd", "eta", "eta_cmd", "q", "alpha", "V", "u_ao", "u_ec",
+            "lambda_norm", "psi1_norm", "psi2_norm", "psi_m_norm", "failsafe")
+
+
+# The adaptive-parameter norms are recorded at 10 Hz (every 10th step at 100 Hz).
+INTERNALS_EVERY = 10
+
+
+@dataclass
+class RunResult:
+    summary: dict
+    trace: dict[str, np.ndarray]
+    controller: FlightController
+
+
+def run_inprocess(scenario: Scenario, points, controller: str | None = None, actuator_tau_s: float | None = None,
+                  progress: bool = False, controller_config: ControllerConfig | None = None) -> RunResult:
+    """Run the scenario end to end; returns the JSON summary, the trace and the final controller."""
+    wall0 = time.perf_counter()
+    mode = controller or scenario.controller
+    plant = build_plant(scenario, actuator_tau_s)
+    cfg = controller_config or ControllerConfig()
+    cfg = replace(cfg, rate_hz=scenario.control_rate_hz, mode=mode)
+    fc = FlightController(points, cfg)
+    h = 1.0 / scenario.control_rate_hz
+    n_steps = int(round(scenario.duration_s / h))
+    eta_trim = plant.trim.eta_rad
+    trace = {k: np.full(n_steps + 1, np.nan) for k in RECORDED}
+    events = sorted(scenario.commands, key=lambda e: e.time_s)
+    next_event = 0
+    az_cmd, eta_cmd, adapt = 0.0, eta_trim, True
+    faults = list(scenario.faults)
+    frozen_sensors = None
+    reason = None
+    last_pct = -1
+    k = 0
+    for k in range(n_steps + 1):
+        t = k * h
+        while next_event < len(events) and events[next_event].time_s <= t + 1e-9:
+            ev = events[next_event]
+            if ev.channel == "az":
+                az_cmd = float(ev.value)
+            elif ev.channel == "eta":
+                eta_cmd = float(ev.value)
+            elif ev.channel == "mode":
+                fc.set_mode(str(ev.value))
+            elif ev.channel == "adaptation":
+                adapt = ev.value == "resume"
+            next_event += 1
+        active = [f for f in faults if f.time_s <= t + 1e-9 < f.time_s + f.duration_s]
+        eff = (1.0, 1.0)
+        for f in active:
+            if f.kind == "actuator_degradation":
+                eff = f.effectiveness
+        if eff != plant.config.actuator.effectiveness:
+            plant.set_actuator_effectiveness(eff)
+        q_meas, eta_meas, az_meas = plant.sensors()
+        if any(f.kind == "sensor_freeze" for f in active):
+            if frozen_sensors is None:
+                frozen_sensors = (q_meas, eta_meas, az_meas)
+            q_meas, eta_meas, az_meas = frozen_sensors
+        else:
+            frozen_sensors = None
+        link_down = any(f.kind == "link_drop" for f in active)
+        out = fc.step(Measurement(q_meas, eta_meas, az_meas), Commands(az_cmd, eta_cmd, adapt), failsafe=link_down,
+                      with_internals=k % INTERNALS_EVERY == 0)
+        state = plant.aircraft_state
+        tel = out.telemetry
+        row = trace
+        row["time_s"][k] = t
+        row["az"][k] = plant.true_outputs()[2]
+        row["az_cmd"][k] = az_cmd
+        row["eta"][k] = state[5]
+        row["eta_cmd"][k] = eta_cmd
+        row["q"][k] = state[4]
+        row["alpha"][k] = state[1]
+        row["V"][k] = state[0]
+        row["u_ao"][k], row["u_ec"][k] = out.u
+        row["lambda_norm"][k] = tel.get("lambda_norm", np.nan)
+        row["psi1_norm"][k] = tel.get("psi1_norm", tel.get("psi_norm", np.nan))
+        row["psi2_norm"][k] = tel.get("psi2_norm", np.nan)
+        row["psi_m_norm"][k] = tel.get("psi_m_norm", np.nan)
+        row["failsafe"][k] = 1.0 if tel.get("failsafe") else 0.0
+        reason = divergence_reason(state, eta_trim)
+        if reason is not None or not np.all(np.isfinite(out.surfaces)):
+            reason = reason or "non-finite surface command"
+            break
+        if k == n_steps:
+            break
+        plant.advance(out.surfaces, h)
+        if progress:
+            pct = int(100 * k / n_steps)
+            if pct != last_pct and pct % 2 == 0:
+                last_pct = pct
+                bar = "#" * (pct // 4)
+                print(f"\r[{bar:<25}] {pct:3d}%  t = {t:7.2f} s", end="", file=sys.stderr, flush=True)
+    if progress:
+        print(file=sys.stderr)
+    trace = {key: v[:k + 1] for key, v in trace.items()}
+    wall = time.perf_counter() - wall0
+    metrics = tracking_summary(trace["time_s"], trace["az"], trace["az_cmd"], trace["eta"], trace["eta_cmd"],
+                               scenario.evaluation_start_s)
+    sim_time = float(trace["time_s"][-1])
+    summary = {
+        "scenario": scenario.name,
+        "controller": mode,
+        "actuator_tau_s": float(actuator_tau_s if actuator_tau_s is not None else scenario.actuator_tau_s[0]),
+        "sim_time_s": sim_time,
+        "wall_time_s": wall,
+        "diverged": reason is not None,
+        "divergence_reason": reason,
+        **metrics,
+        "final_lambda_norm": float(trace["lambda_norm"][-1]),
+        "control_rate_hz": scenario.control_rate_hz,
+    }
+    if reason is not None:
+        summary["diverged_at_s"] = sim_time
+    return RunResult(summary, trace, fc)

@@ -1,0 +1,46 @@
+"""Tracking metrics and the divergence rule of a scenario run (the seed study's summary).
+
+- az_rms_error: RMS of A_z - A_z_cmd for t >= the scenario's evaluation start;
+- eta_max_error_deg: max |eta - eta_cmd| over the same window;
+- az_peak_error: max |A_z - A_z_cmd| over the whole run;
+- diverged: anything non-finite, |eta - eta_trim| > 10 deg, |alpha| > 20 deg, V outside
+  [20, 150] ft/s, or the run stopped early.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+ETA_EXCURSION_LIMIT_RAD = math.radians(10.0)
+ALPHA_LIMIT_RAD = math.radians(20.0)
+SPEED_RANGE_FT_S = (20.0, 150.0)
+
+
+def divergence_reason(state, eta_trim_rad: float) -> str | None:
+    """Why a plant state counts as diverged, or None."""
+    V, alpha, _, _, _, eta, _ = state[:7]
+    if not all(math.isfinite(v) for v in state):
+        return "non-finite plant state"
+    if abs(eta - eta_trim_rad) > ETA_EXCURSION_LIMIT_RAD:
+        return f"|eta - eta_trim| = {math.degrees(abs(eta - eta_trim_rad)):.2f} deg > 10 deg"
+    if abs(alpha) > ALPHA_LIMIT_RAD:
+        return f"|alpha| = {math.degrees(abs(alpha)):.2f} deg > 20 deg"
+    if not SPEED_RANGE_FT_S[0] <= V <= SPEED_RANGE_FT_S[1]:
+        return f"V = {V:.2f} ft/s outside [20, 150] ft/s"
+    return None
+
+
+def tracking_summary(time_s: np.ndarray, az: np.ndarray, az_cmd: np.ndarray, eta: np.ndarray,
+                     eta_cmd: np.ndarray, evaluation_start_s: float) -> dict:
+    err = az - az_cmd
+    window = time_s >= evaluation_start_s - 1e-9
+    if not np.any(window):
+        rms = float("nan")
+        eta_max = float("nan")
+    else:
+        rms = float(np.sqrt(np.mean(err[window] ** 2)))
+        eta_max = float(np.degrees(np.max(np.abs(eta[window] - eta_cmd[window]))))
+    peak = float(np.max(np.abs(err))) if err.size else float("nan")
+    return {"az_rms_error": rms, "eta_max_error_deg": eta_max, "az_peak_error": peak}
