@@ -59,6 +59,7 @@ class ProcessPair:
     sim_args: Sequence[str] = ()
     fsw_args: Sequence[str] = ()
     extra_zenoh_connect: Sequence[str] = ()
+    connect_timeout_s: float | None = 30.0   # each process gives up (exit 1) if the other is not heard
     link_port: int = field(default_factory=free_udp_port)
     fsw_bind_port: int = field(default_factory=free_udp_port)
     sim_zenoh_port: int = field(default_factory=free_loopback_port)
@@ -105,6 +106,8 @@ class ProcessPair:
                 "--zenoh-listen", loopback_endpoint(self.fsw_zenoh_port), "--zenoh-connect", ",".join(connect)]
         if self.transport == "udp":
             argv += ["--bind", f"127.0.0.1:{self.fsw_bind_port}"]
+        if self.connect_timeout_s is not None:
+            argv += ["--connect-timeout", f"{self.connect_timeout_s:g}"]
         argv += ["--lockstep" if self.lockstep else "--realtime", *self.fsw_args]
         self.fsw = self._spawn(argv, "fsw")
         return self.fsw
@@ -118,6 +121,8 @@ class ProcessPair:
                 "--lockstep" if self.lockstep else "--realtime"]
         if self.speedup is not None:
             argv += ["--speedup", f"{self.speedup:g}"]
+        if self.connect_timeout_s is not None:
+            argv += ["--connect-timeout", f"{self.connect_timeout_s:g}"]
         argv += list(self.sim_args)
         self.sim = self._spawn(argv, "sim")
         return self.sim
@@ -127,19 +132,18 @@ class ProcessPair:
         self.start_fsw()
         self.start_sim()
 
-    def wait(self, timeout_s: float) -> tuple[int | None, int | None]:
-        """Wait up to ``timeout_s`` for both to exit; their exit codes (None: still running)."""
+    def wait(self, timeout_s: float, stop_on_failure: bool = True) -> tuple[int | None, int | None]:
+        """Wait up to ``timeout_s`` for both to exit (or, with ``stop_on_failure``, for one to fail);
+        the (sim, fsw) exit codes, None for a process still running."""
         deadline = time.monotonic() + timeout_s
-        codes: list[int | None] = []
-        for process in (self.sim, self.fsw):
-            if process is None:
-                codes.append(None)
-                continue
-            try:
-                codes.append(process.wait(timeout=max(0.0, deadline - time.monotonic())))
-            except subprocess.TimeoutExpired:
-                codes.append(None)
-        return codes[0], codes[1]
+        processes = [process for process in (self.sim, self.fsw) if process is not None]
+        while time.monotonic() < deadline:
+            codes = [process.poll() for process in processes]
+            if all(code is not None for code in codes) or (
+                    stop_on_failure and any(code not in (None, 0) for code in codes)):
+                break
+            time.sleep(0.02)
+        return (None if self.sim is None else self.sim.poll(), None if self.fsw is None else self.fsw.poll())
 
     def stop(self, grace_s: float = 5.0) -> None:
         """SIGTERM whatever still runs, then SIGKILL after ``grace_s``."""

@@ -6,7 +6,8 @@ The plant (7 aircraft + 2 actuator states, :class:`simulator.plant.Plant` equati
 states w, and the controller of :mod:`fsw.control.laws` (CRM, filters, adaptive parameters) are
 integrated together by scipy's implicit Radau method (the CRM observer pole near -1000 rad/s makes
 the system stiff) between command events. The control input is the continuous law itself: no
-sampling, no hold. Gains are scheduled on the (true, noise-free) eta with the same schedule. Surface
+sampling, no hold. Gains are scheduled on the true eta and the trim on the eta command, as in the flight
+controller (constant eta commands only: no rate limit). Surface
 limits are not modelled here; compare only runs that do not saturate.
 """
 
@@ -58,8 +59,9 @@ def run_continuous(scenario: Scenario, fc: FlightController, controller: str, ac
     def rhs(t, x, az_cmd, eta_cmd):
         plant_state = list(x[:9])
         w = x[9:11]
-        v = sched.at(plant_state[5]).values
-        trim_state = v["trim_state"]
+        v = sched.at(plant_state[5]).values                      # gains on eta
+        trim = fc.trim_schedule.at(eta_cmd).values                # trim on the eta command
+        trim_state = trim["trim_state"]
         plant.time_s = t
         az = _plant_az(plant, plant_state)
         y = v["y_scale"] * np.array([plant_state[4] - trim_state[4], w[0], w[1]])
@@ -82,7 +84,7 @@ def run_continuous(scenario: Scenario, fc: FlightController, controller: str, ac
             if adapt_on:
                 dx[offsets[3]:offsets[4]] = r.psi_lambda_rate.ravel()
                 dx[offsets[4]:offsets[5]] = r.psi_m_rate.ravel()
-        surfaces = v["trim_input"].copy()
+        surfaces = trim["trim_input"].copy()
         surfaces[1:3] += u
         plant.last_command = tuple(float(s) for s in surfaces)
         dx[:9] = plant._rates(plant_state, t)

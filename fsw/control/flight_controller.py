@@ -16,7 +16,13 @@ expects of it, written down where the spec is silent):
   automatically while a surface command saturates (the CRM would otherwise learn the limit);
 - surface position limits (absolute, about zero) and rate limits on the command;
 - failsafe: trim surfaces, adaptation frozen, integrators held (the flight software decides when).
-- gain scheduling on measured eta (bumpless, :mod:`fsw.control.schedule`), trim inputs scheduled.
+- gain scheduling on measured eta (bumpless, :mod:`fsw.control.schedule`); the trim point (trim state
+  and trim inputs, i.e. the operating point the deviations are taken from) is scheduled on the
+  *commanded* eta, passed through a rate limiter so an eta command step moves it bumplessly.
+  Scheduling the trim on the measured eta, the regulated variable itself, closes an extra
+  eta -> surface loop (the slope d u_trim / d eta) that the design never saw; on this model it
+  sustains a 1.5-2 deg eta oscillation after every A_z step (measured: eta_max_error 1.6-2.2 deg
+  against 0.17-0.25 deg with the trim on the command).
 """
 
 from __future__ import annotations
@@ -64,6 +70,7 @@ class ControllerConfig:
     adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)
     surface_limit_rad: float | None = math.radians(30.0)    # |d_ao|, |d_ec| absolute
     surface_rate_limit_rad_s: float | None = None            # on the command
+    trim_reference_rate_rad_s: float = math.radians(1.0)     # rate limit of the trim-schedule reference
     freeze_adaptation_when_saturated: bool = True
 
     def validate(self) -> ControllerConfig:
@@ -71,6 +78,9 @@ class ControllerConfig:
             raise ValueError(f"controller.rate_hz must be in [10, 2000], got {self.rate_hz!r}")
         if self.mode not in MODES:
             raise ValueError(f"controller.mode must be one of {MODES}, got {self.mode!r}")
+        if not (math.isfinite(self.trim_reference_rate_rad_s) and self.trim_reference_rate_rad_s > 0.0):
+            raise ValueError("controller.trim_reference_rate_rad_s must be > 0, "
+                             f"got {self.trim_reference_rate_rad_s!r}")
         for name in ("surface_limit_rad", "surface_rate_limit_rad_s"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0.0):
@@ -109,6 +119,11 @@ def _fro(matrix: np.ndarray) -> float:
     return math.sqrt(float(np.vdot(matrix, matrix)))
 
 
+def _build_trim_schedule(points: list[DesignPointGains]) -> GainSchedule:
+    return GainSchedule(np.array([p.eta_rad for p in points]),
+                        [{"trim_state": p.trim_state, "trim_input": p.trim_input} for p in points])
+
+
 def _build_schedule(points: list[DesignPointGains], step_s: float) -> GainSchedule:
     entries = []
     for pt in points:
@@ -117,7 +132,7 @@ def _build_schedule(points: list[DesignPointGains], step_s: float) -> GainSchedu
         st2 = Rd2Stacked.from_gains(g2)
         phi1, gam1 = zoh(*rd1_linear_part(g1), step_s)
         entries.append({
-            "trim_state": pt.trim_state, "trim_input": pt.trim_input, "y_scale": pt.y_scale,
+            "y_scale": pt.y_scale,
             "rd2.out_map": st2.out_map, "rd2.error_map": st2.error_map, "rd2.crm_closed": st2.crm_closed,
             "rd2.crm_input": st2.crm_input, "rd2.phi": phi2, "rd2.gamma": gam2,
             "rd1.A": g1.A, "rd1.B": g1.B, "rd1.Bz": g1.Bz, "rd1.C": g1.C, "rd1.K": g1.K, "rd1.L": g1.L,
@@ -139,6 +154,7 @@ class FlightController:
             raise ValueError(f"filter coefficients must be the same at every point, got a1_1 {a11}, a1_0 {a10}")
         self.a1_1, self.a1_0 = a11.pop(), a10.pop()
         self.schedule = _build_schedule(points, self.config.step_s)
+        self.trim_schedule = _build_trim_schedule(points)
         first = points[0]
         self.n, self.m = first.rd2.B2.shape
         self.p = first.rd2.C.shape[0]
@@ -155,6 +171,7 @@ class FlightController:
         self.w_az = 0.0                          # int(A_z - A_z_cmd) dt, ft/s
         self._last_tracking_error: tuple[float, float] | None = None
         self._saturated = False
+        self.trim_reference_eta: float | None = None   # set from the first eta command
         self._last_u = np.zeros(self.m)
         self.steps = 0
 
@@ -183,9 +200,16 @@ class FlightController:
         """One control period. ``with_internals`` adds the adaptive-parameter norms and e_y to the
         telemetry (the flight software asks for them at its telemetry rate only)."""
         h = self.config.step_s
-        sched = self.schedule.at(meas.eta)
+        sched = self.schedule.at(meas.eta)              # gains on the measured eta
         v = sched.values
-        trim_state, trim_input = v["trim_state"], v["trim_input"]
+        if self.trim_reference_eta is None:
+            self.trim_reference_eta = cmd.eta_cmd
+        else:                                           # trim on the rate-limited eta command
+            max_move = self.config.trim_reference_rate_rad_s * h
+            delta = min(max(cmd.eta_cmd - self.trim_reference_eta, -max_move), max_move)
+            self.trim_reference_eta += delta
+        trim = self.trim_schedule.at(self.trim_reference_eta).values
+        trim_state, trim_input = trim["trim_state"], trim["trim_input"]
         m, n = self.m, self.n
         if failsafe:
             # Failsafe: trim surfaces, adaptation frozen, integrators held (module docstring).
