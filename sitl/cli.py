@@ -9,6 +9,7 @@ import json
 import math
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 from fsw.control.gains import points_from_table
@@ -90,6 +91,10 @@ def cmd_study(args) -> int:
     from sitl.study import run_study
 
     scenario = load_scenario(args.scenario)
+    if args.uncertainty_scale is not None:
+        if not math.isfinite(args.uncertainty_scale):
+            raise ScenarioError(f"--uncertainty-scale must be finite, got {args.uncertainty_scale}")
+        scenario = replace(scenario, uncertainty_scale=args.uncertainty_scale)
     out_dir = Path(args.out)
     gains_path, table = resolve_gain_table(args.gains, out_dir, False)
     result = run_study(scenario, table, points_from_table(table), out_dir)
@@ -126,6 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="scenarios/seed-fig1.toml")
     p.add_argument("--gains", default=None)
     p.add_argument("--out", default="docs/study")
+    p.add_argument("--uncertainty-scale", type=float, default=None,
+                   help="override the scenario's Theta_p* scale (the seed's values are 1.0)")
     p.set_defaults(func=cmd_study)
     p = sub.add_parser("bench", help="in-process speed factor and controller step time")
     p.add_argument("--scenario", default="scenarios/seed-fig1.toml")

@@ -37,14 +37,18 @@ class RunResult:
 
 
 def run_inprocess(scenario: Scenario, points, controller: str | None = None, actuator_tau_s: float | None = None,
-                  progress: bool = False, controller_config: ControllerConfig | None = None) -> RunResult:
-    """Run the scenario end to end; returns the JSON summary, the trace and the final controller."""
+                  progress: bool = False, controller_config: ControllerConfig | None = None,
+                  initial_estimates: tuple[np.ndarray, np.ndarray] | None = None) -> RunResult:
+    """Run the scenario end to end; returns the JSON summary, the trace and the final controller.
+    ``initial_estimates`` = (Psi_Lambda, Psi_m) replaces the nominal start of the rd2 law (analysis)."""
     wall0 = time.perf_counter()
     mode = controller or scenario.controller
     plant = build_plant(scenario, actuator_tau_s)
     cfg = controller_config or ControllerConfig()
     cfg = replace(cfg, rate_hz=scenario.control_rate_hz, mode=mode)
     fc = FlightController(points, cfg)
+    if initial_estimates is not None:
+        fc.set_estimates(*initial_estimates)
     h = 1.0 / scenario.control_rate_hz
     n_steps = int(round(scenario.duration_s / h))
     eta_trim = plant.trim.eta_rad

@@ -175,6 +175,18 @@ class FlightController:
         self._last_u = np.zeros(self.m)
         self.steps = 0
 
+    def set_estimates(self, psi_lambda: np.ndarray, psi_m: np.ndarray) -> None:
+        """Load adaptive-parameter estimates into the rd2 law (analysis: frozen-parameter runs)."""
+        psi_lambda = np.asarray(psi_lambda, dtype=float)
+        psi_m = np.asarray(psi_m, dtype=float)
+        if psi_lambda.shape != self.rd2_state.psi_lambda.shape or psi_m.shape != self.rd2_state.psi_m.shape:
+            raise ValueError(f"estimates must have shapes {self.rd2_state.psi_lambda.shape} and "
+                             f"{self.rd2_state.psi_m.shape}, got {psi_lambda.shape} and {psi_m.shape}")
+        if not (np.all(np.isfinite(psi_lambda)) and np.all(np.isfinite(psi_m))):
+            raise ValueError("estimates must be finite")
+        self.rd2_state.psi_lambda = psi_lambda.copy()
+        self.rd2_state.psi_m = psi_m.copy()
+
     def set_mode(self, mode: str) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
