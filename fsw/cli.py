@@ -20,6 +20,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
+from fsw import process
+
 EXIT_OK = 0
 EXIT_CHECK_FAILED = 1
 EXIT_USAGE = 2
@@ -215,6 +217,7 @@ SUBCOMMANDS: list[Subcommand] = [
                _run_margins),
     Subcommand("uncertainty", "fit Theta, Lambda at an off-equilibrium point", _add_uncertainty_arguments,
                _run_uncertainty),
+    Subcommand("run", process.RUN_HELP, process.add_run_arguments, process.run_command),  # fsw/process.py
 ]
 
 

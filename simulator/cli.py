@@ -98,6 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", default=None, metavar="FILE.png", help="write a root-locus plot")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_sweep)
+    try:
+        from simulator import serve  # noqa: F401  (registers `serve` in EXTRA_COMMANDS at its first import)
+    except ImportError:
+        pass
     for register in EXTRA_COMMANDS:
         register(sub)
     return parser
@@ -108,10 +112,6 @@ EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        from simulator import serve  # noqa: F401  (registers `serve` when present)
-    except ImportError:
-        pass
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
@@ -121,4 +121,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from simulator import cli as _importable_cli  # where `serve` registers itself (not __main__)
+
+    raise SystemExit(_importable_cli.main())

@@ -68,6 +68,8 @@ class ProcessPair:
     fsw: subprocess.Popen | None = None
 
     def __post_init__(self) -> None:
+        self.scenario, self.gains = Path(self.scenario).resolve(), Path(self.gains).resolve()
+        self.workdir = Path(self.workdir).resolve()
         self.workdir.mkdir(parents=True, exist_ok=True)
         if self.transport == "tcp":
             self.link_port = free_loopback_port()
@@ -131,6 +133,34 @@ class ProcessPair:
         """Start both (flight software first)."""
         self.start_fsw()
         self.start_sim()
+
+    def start_with_scenario_commands(self, timeout_s: float = 20.0) -> int:
+        """Start the flight software, queue every command of the scenario through the ground-command
+        path (Zenoh ``vfa/fsw/cmd``, ``apply_at_sim_time_us`` = the command's time), then start the
+        simulator: in lockstep each command then takes effect exactly at its step. Returns how many."""
+        from ground.command_client import query_status, send_command
+        from proto.generated import vfa_pb2
+        from proto.scenario import load_scenario
+        from proto.zenoh_session import open_session, peer_settings
+
+        commands = load_scenario(self.scenario).commands
+        self.start_fsw()
+        with open_session(peer_settings(connect_ports=[self.fsw_zenoh_port])) as session:
+            query_status(session, timeout_s=timeout_s)  # the flight software is ready
+            for event in commands:
+                command = vfa_pb2.Command(channel=event.channel, origin="sitl.bench_processes",
+                                          apply_at_sim_time_us=int(round(event.time_s * 1e6)))
+                if event.channel in ("az", "eta"):
+                    command.value = float(event.value)
+                elif event.channel == "mode":
+                    command.mode = str(event.value)
+                else:
+                    command.adaptation = str(event.value)
+                ack = send_command(session, command, timeout_s=timeout_s)
+                if not ack.accepted:
+                    raise RuntimeError(f"command at {event.time_s:g} s refused: {ack.reason}")
+        self.start_sim()
+        return len(commands)
 
     def wait(self, timeout_s: float, stop_on_failure: bool = True) -> tuple[int | None, int | None]:
         """Wait up to ``timeout_s`` for both to exit (or, with ``stop_on_failure``, for one to fail);
@@ -208,10 +238,14 @@ def _short_scenario(scenario: Path, duration_s: float, workdir: Path) -> Path:
     return path
 
 
-def run_pair(pair: ProcessPair, timeout_s: float) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Start, wait, stop; the two summaries (RuntimeError with the stderr of both if a run failed)."""
+def run_pair(pair: ProcessPair, timeout_s: float, with_commands: bool = True) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Start (queueing the scenario's commands first, unless told not to), wait, stop; the two
+    summaries (RuntimeError with the stderr of both if a run failed)."""
     with pair:
-        pair.start()
+        if with_commands:
+            pair.start_with_scenario_commands()
+        else:
+            pair.start()
         sim_code, fsw_code = pair.wait(timeout_s)
     if sim_code != 0 or fsw_code != 0:
         raise RuntimeError(f"vfa-sim exit {sim_code}, vfa-fsw exit {fsw_code}\n--- vfa-sim stderr:\n"
@@ -229,6 +263,7 @@ def benchmark(scenario: Path, gains: Path, workdir: Path, realtime_seconds: floa
             "sim_time_s": sim["sim_time_s"], "wall_time_s": sim["wall_time_s"], "speed_factor": sim["speed_factor"],
             "target_speed_factor": TARGET_SPEED_FACTOR,
             "steps": fsw["steps"], "resends": sim["resends"], "duplicates": sim["duplicates"],
+            "control_compute_us": fsw["compute_time_us"],
             "control_step_us": fsw["step_time_us"],
             "control_cycle_us": fsw["rate_groups"]["control"]["exec_us"],
         },
@@ -240,7 +275,8 @@ def benchmark(scenario: Path, gains: Path, workdir: Path, realtime_seconds: floa
         result["realtime"] = {
             "sim_time_s": sim_rt["sim_time_s"], "wall_time_s": sim_rt["wall_time_s"],
             "wake_up_jitter_us": fsw_rt["jitter_us"], "overruns": fsw_rt["overruns"],
-            "skipped_ticks": fsw_rt["skipped_ticks"], "control_step_us": fsw_rt["step_time_us"],
+            "skipped_ticks": fsw_rt["skipped_ticks"], "control_compute_us": fsw_rt["compute_time_us"],
+            "control_step_us": fsw_rt["step_time_us"],
             "steps": fsw_rt["steps"], "steps_without_sample": fsw_rt["steps_without_sample"],
             "samples_superseded": fsw_rt["samples_superseded"], "late_periods_sim": sim_rt["late_periods"],
         }
@@ -270,13 +306,13 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result, indent=2))
         return 0
     lockstep = result["lockstep"]
-    step, cycle = lockstep["control_step_us"], lockstep["control_cycle_us"]
+    compute, step, cycle = lockstep["control_compute_us"], lockstep["control_step_us"], lockstep["control_cycle_us"]
     print(f"lockstep: {lockstep['sim_time_s']:g} s simulated in {lockstep['wall_time_s']:.2f} s wall = "
           f"{lockstep['speed_factor']:.1f}x real time (target {TARGET_SPEED_FACTOR:g}x); {lockstep['steps']} steps, "
           f"{lockstep['resends']} resends")
-    print(f"  control step (sample in -> answer out): median {step['p50']:.0f} us, p99 {step['p99']:.0f} us, "
-          f"max {step['max']:.0f} us; whole control group incl. telemetry: median {cycle['p50']:.0f} us, "
-          f"p99 {cycle['p99']:.0f} us")
+    print(f"  control step, sample in -> surfaces computed: median {compute['p50']:.0f} us, p99 {compute['p99']:.0f} us"
+          f"; -> answer handed to the socket: median {step['p50']:.0f} us, p99 {step['p99']:.0f} us; whole "
+          f"control group incl. telemetry: median {cycle['p50']:.0f} us, p99 {cycle['p99']:.0f} us")
     if "realtime" in result:
         realtime = result["realtime"]
         jitter = realtime["wake_up_jitter_us"] or {}

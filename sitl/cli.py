@@ -108,9 +108,24 @@ def cmd_bench(args) -> int:
     from sitl.bench import run_benchmark
 
     scenario = load_scenario(args.scenario)
+    if args.uncertainty_scale is not None:
+        scenario = replace(scenario, uncertainty_scale=args.uncertainty_scale)
     _, table = resolve_gain_table(args.gains, None, True)
     print(json.dumps(run_benchmark(scenario, points_from_table(table), args.controller), indent=2))
     return 0
+
+
+def cmd_up(args) -> int:
+    from sitl.launcher import run_up
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
+    out_dir = Path(args.out)
+    gains_path, _ = resolve_gain_table(args.gains, out_dir, False)
+    result = run_up(scenario, args.scenario, gains_path, args.controller, args.duration, out_dir, args.play_commands)
+    print(json.dumps(result))
+    return 0 if result["ended_by"].startswith(("signal", "duration", "scenario")) else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -127,6 +142,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", action="store_true", help="write PNG plots into --out")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (no progress bar)")
     p.set_defaults(func=cmd_run)
+    p = sub.add_parser("up", help="the SITL processes in real time, for the ground CLI")
+    p.add_argument("scenario", nargs="?", default="scenarios/seed-fig1.toml")
+    p.add_argument("--controller", choices=("baseline", "rd1", "rd2"), default=None)
+    p.add_argument("--gains", default=None)
+    p.add_argument("--duration", type=float, default=None, help="stop after S wall-clock seconds")
+    p.add_argument("--out", default="runs/up", help="directory for the log and process outputs")
+    p.add_argument("--play-commands", action="store_true", help="also play the scenario's command sequence")
+    p.set_defaults(func=cmd_up)
     p = sub.add_parser("study", help="the seed's study: 3 controllers x tau in {1.5, 4} s")
     p.add_argument("--scenario", default="scenarios/seed-fig1.toml")
     p.add_argument("--gains", default=None)
@@ -138,6 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="scenarios/seed-fig1.toml")
     p.add_argument("--gains", default=None)
     p.add_argument("--controller", choices=("baseline", "rd1", "rd2"), default="rd2")
+    p.add_argument("--uncertainty-scale", type=float, default=0.15,
+                   help="Theta_p* scale (default 0.15: at the seed's 1.0 every controller diverges near 65 s)")
     p.set_defaults(func=cmd_bench)
     return parser
 
@@ -149,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--plot needs --out DIR")
     try:
         return int(args.func(args))
-    except (ScenarioError, GainTableError, DesignCheckError, ValueError) as exc:
+    except (ScenarioError, GainTableError, DesignCheckError, ValueError, RuntimeError) as exc:
         print(f"vfa-sitl {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -60,7 +60,7 @@ def test_failures_return_nonzero(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 def test_subcommand_table_is_extensible() -> None:
     called = []
-    extra = cli.Subcommand("run", "test entry", lambda p: p.add_argument("--x"), lambda a: called.append(a.x) or 0)
+    extra = cli.Subcommand("example", "test entry", lambda p: p.add_argument("--x"), lambda a: called.append(a.x) or 0)
     parser = cli.build_parser([*cli.SUBCOMMANDS, extra])
-    args = parser.parse_args(["run", "--x", "7"])
+    args = parser.parse_args(["example", "--x", "7"])
     assert args.handler(args) == 0 and called == ["7"]

@@ -1,0 +1,176 @@
+"""`vfa-fsw run`: command line and wiring of the flight-software process (spec sitl.md, "Processes";
+process contract docs/sitl-processes.md). The loop itself is ``fsw.flight_software``.
+
+``fsw/cli.py`` registers the subcommand as one ``SUBCOMMANDS`` entry (``RUN_HELP``,
+``add_run_arguments``, ``run_command``); this module imports only argparse-level code at import time, so that the other
+``vfa-fsw`` subcommands do not pay for Zenoh and MAVLink.
+
+Exit codes: 0 the run ended (the simulator ended it, ``--duration``, SIGTERM/SIGINT); 1 the
+simulator was never heard (``--connect-timeout``) or fell silent (``--link-timeout``); 2 bad input:
+gain table (the loader's message, naming the field), flags, signing key, Zenoh settings, or a
+simulator with another control rate or clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from proto.zenoh_session import add_zenoh_arguments
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+DEFAULT_RATE_HZ = 100.0
+DEFAULT_FAILSAFE_PERIODS = 5
+RUN_HELP = "fly the controller against the simulator (SITL flight-software process)"
+
+
+def _number(name: str, positive: bool = True) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") from None
+        if not math.isfinite(value) or (positive and value <= 0):
+            raise argparse.ArgumentTypeError(f"{name}: expected a finite number{' > 0' if positive else ''}, "
+                                             f"got {text!r}")
+        return value
+
+    return parse
+
+
+def _periods(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--failsafe-periods: expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--failsafe-periods: expected >= 1, got {value}")
+    return value
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of ``vfa-fsw run`` (docs/sitl-processes.md)."""
+    parser.add_argument("--gains", required=True, metavar="FILE", help="gain table (vfa-fsw design --out FILE)")
+    parser.add_argument("--link", required=True, metavar="udp:HOST:PORT|tcp:HOST:PORT",
+                        help="the simulator's MAVLink address")
+    parser.add_argument("--bind", default=None, metavar="HOST:PORT",
+                        help="UDP: local address to receive on (default: an ephemeral port)")
+    parser.add_argument("--rate", type=_number("--rate"), default=DEFAULT_RATE_HZ, metavar="HZ",
+                        help=f"control rate (default {DEFAULT_RATE_HZ:g}); must match the simulator's")
+    parser.add_argument("--controller", choices=("baseline", "rd1", "rd2"), default="rd2",
+                        help="initial controller mode (default rd2)")
+    clock = parser.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", dest="clock", action="store_const", const="lockstep",
+                       help="step once per received sample (refuse a real-time simulator)")
+    clock.add_argument("--realtime", dest="clock", action="store_const", const="realtime",
+                       help="run on the wall clock with the newest sample (refuse a lockstep simulator)")
+    parser.set_defaults(clock="auto")
+    parser.add_argument("--duration", type=_number("--duration"), default=None, metavar="S",
+                        help="stop after S s of simulation time (default: when the simulator ends the run)")
+    parser.add_argument("--failsafe-periods", type=_periods, default=DEFAULT_FAILSAFE_PERIODS, metavar="N",
+                        help=f"failsafe after N control periods without a sample (default {DEFAULT_FAILSAFE_PERIODS})")
+    parser.add_argument("--az-cmd", type=_number("--az-cmd", positive=False), default=0.0, metavar="FT_S2",
+                        help="initial A_z command (ft/s^2, default 0)")
+    parser.add_argument("--eta-cmd", type=_number("--eta-cmd", positive=False), default=None, metavar="DEG",
+                        help="initial dihedral command (deg, default: the first measured eta)")
+    parser.add_argument("--connect-timeout", type=_number("--connect-timeout"), default=None, metavar="S",
+                        help="exit 1 if no simulator is heard within S s (default: wait)")
+    parser.add_argument("--link-timeout", type=_number("--link-timeout"), default=None, metavar="S",
+                        help="exit 1 if the simulator falls silent for S s (default: keep waiting)")
+    parser.add_argument("--summary-json", default=None, metavar="FILE", help="write the end-of-run counters here")
+    add_zenoh_arguments(parser)
+
+
+def _error(text: str) -> int:
+    print(f"vfa-fsw run: error: {text}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def _parse_bind(text: str) -> tuple[str, int]:
+    from fsw.flight_software import RunConfigError
+
+    host, _, port = text.rpartition(":")
+    try:
+        return host or "0.0.0.0", int(port)
+    except ValueError:
+        raise RunConfigError(f"--bind: expected HOST:PORT, got {text!r}") from None
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """``vfa-fsw run`` (exit codes in the module docstring)."""
+    from fsw.control.gains import points_from_table
+    from fsw.design.gain_table import GainTableError, load_gain_table
+    from fsw.flight_software import FlightSoftwareProcess, RunConfigError, RunOptions, control_period_us
+    from proto import mavlink_link
+    from proto.mavlink_endpoint import LinkAddressError, MavlinkEndpoint, parse_link_address
+    from proto.topics import DEFAULT_COMMAND_LIMITS as LIMITS
+    from proto.zenoh_session import Role, ZenohSessionError, ZenohSettingsError, open_session, settings_from_args
+
+    try:
+        table = load_gain_table(args.gains)  # = fsw.control.gains.load_controller_points, keeping the hash
+        points = points_from_table(table)
+    except GainTableError as error:
+        return _error(f"--gains: {error}")
+    try:
+        link = parse_link_address(args.link)
+        bind = _parse_bind(args.bind) if args.bind else None
+        control_period_us(args.rate)
+        if args.eta_cmd is not None and not LIMITS.eta_min_deg <= args.eta_cmd <= LIMITS.eta_max_deg:
+            raise RunConfigError(f"--eta-cmd: {args.eta_cmd:g} deg outside [{LIMITS.eta_min_deg:g}, "
+                                 f"{LIMITS.eta_max_deg:g}] deg")
+        if not LIMITS.az_min_ft_s2 <= args.az_cmd <= LIMITS.az_max_ft_s2:
+            raise RunConfigError(f"--az-cmd: {args.az_cmd:g} ft/s^2 outside [{LIMITS.az_min_ft_s2:g}, "
+                                 f"{LIMITS.az_max_ft_s2:g}] ft/s^2")
+        options = RunOptions(link=link, bind=bind, rate_hz=args.rate, controller=args.controller, clock=args.clock,
+                             duration_s=args.duration, failsafe_periods=args.failsafe_periods,
+                             az_cmd_ft_s2=args.az_cmd,
+                             eta_cmd_rad=None if args.eta_cmd is None else math.radians(args.eta_cmd),
+                             connect_timeout_s=args.connect_timeout, link_timeout_s=args.link_timeout,
+                             summary_json=args.summary_json)
+        signing_key = mavlink_link.signing_key_from_env()
+        zenoh_settings = settings_from_args(args, Role.FSW)
+    except (LinkAddressError, RunConfigError, mavlink_link.SigningKeyError, ZenohSettingsError) as error:
+        return _error(str(error))
+    try:
+        endpoint = MavlinkEndpoint(link, serve=False, own_component_id=mavlink_link.FSW_COMPONENT_ID,
+                                   peer_component_id=mavlink_link.SIMULATOR_COMPONENT_ID, signing_key=signing_key,
+                                   signing_link_id=mavlink_link.FSW_SIGNING_LINK_ID, bind=bind)
+    except OSError as error:
+        return _error(f"--bind {args.bind or '(ephemeral)'}: cannot open the link socket: {error}")
+    try:
+        session = open_session(zenoh_settings)
+    except ZenohSessionError as error:
+        endpoint.close()
+        return _error(f"zenoh: {error}")
+    try:
+        process = FlightSoftwareProcess(points, table.content_sha256, options, endpoint, session)
+    except ValueError as error:  # RunConfigError, or the controller refusing its configuration
+        session.close()
+        endpoint.close()
+        return _error(str(error))
+    previous = {sig: signal.signal(sig, lambda *_: process.request_stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
+    refused: RunConfigError | None = None
+    try:
+        summary = process.run()
+    except RunConfigError as error:  # the simulator's VFA_SIM_CONFIG does not match this flight software
+        refused = error
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        process.close()
+        endpoint.close()
+    if refused is not None:
+        return _error(str(refused))
+    if options.summary_json:
+        Path(options.summary_json).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    if process.lost_link:
+        print(f"vfa-fsw run: {summary['end_reason']}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK

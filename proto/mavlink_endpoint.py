@@ -1,0 +1,390 @@
+"""One end of the simulator <-> flight-software MAVLink link: transport, acceptance filter, counters
+(spec sitl.md, "MAVLink link"; contract docs/sitl-contracts.md section 1, processes docs/sitl-processes.md).
+
+Both processes use this module, so that the two ends accept and count packets the same way:
+
+- transport: UDP (default) or TCP, given as ``udp:HOST:PORT`` / ``tcp:HOST:PORT``. The simulator
+  is the server (binds/listens on the address), the flight software the client (sends/connects to
+  it), the PX4 and ArduPilot SITL convention. A UDP server answers the source address of the last
+  *accepted* packet, so a foreign or forged datagram can never redirect the link.
+- acceptance, per packet, in this order; a refused packet is dropped and counted by reason, never
+  raised: ``malformed`` (not a MAVLink 2 frame: bad prefix, bad CRC, bad length, truncated, unknown
+  message id, MAVLink 1), ``foreign`` (system/component id not the expected peer), and with a
+  signing key: ``unsigned``, ``bad_signature`` (SHA-256 signature does not match the key),
+  ``replayed`` (signature timestamp not newer than the last accepted one of the same
+  (link id, system, component) stream, or a new stream more than a minute old).
+- The signature is verified *before* the stream's timestamp is advanced (pymavlink's own check
+  advances it first, so one forged packet with a future timestamp would make every genuine one
+  afterwards look replayed); pymavlink is used for framing and CRC only.
+
+Outgoing packets are built and signed by ``proto.mavlink_link.new_link`` (``endpoint.link``).
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import select
+import socket
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from proto import mavlink_link
+from proto.generated import vfa_mavlink as mavlink
+
+LINK_SCHEMES = ("udp", "tcp")
+UDP_DATAGRAM_MAX_BYTES = 65_535
+TCP_RECEIVE_CHUNK_BYTES = 65_536
+TCP_RECONNECT_INTERVAL_S = 0.25
+TCP_SEND_TIMEOUT_S = 2.0
+_SIGNATURE_BLOCK_BYTES = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN  # link id (1) + timestamp (6) + signature (6)
+_NEW_STREAM_MAX_AGE_TICKS = 60 * 100_000  # 60 s in signing ticks (10 us), as pymavlink
+
+
+class LinkAddressError(ValueError):
+    """A link address is malformed; the message names the option and the value."""
+
+
+@dataclass(frozen=True)
+class LinkAddress:
+    """``udp:HOST:PORT`` or ``tcp:HOST:PORT``."""
+
+    scheme: str
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.scheme}:{self.host}:{self.port}"
+
+
+def parse_link_address(text: str, option: str = "--link") -> LinkAddress:
+    """Parse ``udp:HOST:PORT`` / ``tcp:HOST:PORT``; ``LinkAddressError`` names ``option`` and the value."""
+    scheme, _, rest = text.partition(":")
+    host, _, port_text = rest.rpartition(":")
+    if scheme not in LINK_SCHEMES or not host or not port_text:
+        raise LinkAddressError(f"{option}: expected udp:HOST:PORT or tcp:HOST:PORT, got {text!r}")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise LinkAddressError(f"{option}: port {port_text!r} of {text!r} is not an integer") from None
+    if not 0 <= port <= 65_535:
+        raise LinkAddressError(f"{option}: port {port} of {text!r} is outside 0..65535")
+    return LinkAddress(scheme, host, port)
+
+
+class DropReason(StrEnum):
+    """Why a received packet was refused."""
+
+    MALFORMED = "malformed"
+    FOREIGN = "foreign"
+    UNSIGNED = "unsigned"
+    BAD_SIGNATURE = "bad_signature"
+    REPLAYED = "replayed"
+
+
+@dataclass
+class LinkCounters:
+    """Packet counters of one endpoint (``vfa.LinkStats`` carries them)."""
+
+    rx_packets: int = 0              # accepted packets
+    tx_packets: int = 0              # packets handed to the transport
+    tx_failed: int = 0               # packets that could not be sent (no peer yet, socket error)
+    dropped: dict[str, int] = field(default_factory=lambda: {reason.value: 0 for reason in DropReason})
+
+    def drop(self, reason: DropReason) -> None:
+        """Count one refused packet."""
+        self.dropped[reason.value] += 1
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready copy."""
+        return {"rx_packets": self.rx_packets, "tx_packets": self.tx_packets, "tx_failed": self.tx_failed,
+                "dropped": dict(self.dropped)}
+
+
+class PacketFilter:
+    """Accepts MAVLink 2 packets from one peer (system, component), signed with the key if there is one."""
+
+    def __init__(self, peer_component_id: int, signing_key: bytes | None, counters: LinkCounters) -> None:
+        self.peer = (mavlink_link.VEHICLE_SYSTEM_ID, peer_component_id)
+        self.signing_key = signing_key
+        self.counters = counters
+        self._stream_timestamps: dict[tuple[int, int, int], int] = {}
+
+    def accept(self, message: mavlink.MAVLink_message) -> bool:
+        """Whether ``message`` (as framed by pymavlink) is accepted; refusals are counted."""
+        if isinstance(message, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
+            self.counters.drop(DropReason.MALFORMED)
+            return False
+        frame = message.get_msgbuf()
+        if not frame or frame[0] != mavlink.PROTOCOL_MARKER_V2:
+            self.counters.drop(DropReason.MALFORMED)
+            return False
+        if (message.get_srcSystem(), message.get_srcComponent()) != self.peer:
+            self.counters.drop(DropReason.FOREIGN)
+            return False
+        if self.signing_key is not None:
+            reason = self._signature_problem(bytes(frame), message.get_srcSystem(), message.get_srcComponent())
+            if reason is not None:
+                self.counters.drop(reason)
+                return False
+        self.counters.rx_packets += 1
+        return True
+
+    def _signature_problem(self, frame: bytes, system_id: int, component_id: int) -> DropReason | None:
+        if not frame[2] & mavlink.MAVLINK_IFLAG_SIGNED or len(frame) < _SIGNATURE_BLOCK_BYTES + 12:
+            return DropReason.UNSIGNED
+        digest = hashlib.sha256(self.signing_key + frame[:-6]).digest()[:6]  # type: ignore[operator]
+        if digest != frame[-6:]:
+            return DropReason.BAD_SIGNATURE
+        link_id = frame[-_SIGNATURE_BLOCK_BYTES]
+        timestamp = int.from_bytes(frame[-12:-6], "little")
+        stream = (link_id, system_id, component_id)
+        last = self._stream_timestamps.get(stream)
+        if last is not None:
+            if timestamp <= last:
+                return DropReason.REPLAYED
+        elif timestamp + _NEW_STREAM_MAX_AGE_TICKS < mavlink_link.signing_timestamp_now():
+            return DropReason.REPLAYED
+        self._stream_timestamps[stream] = timestamp
+        return None
+
+
+class _FrameParser:
+    """pymavlink framing (prefix, length, CRC) without its signature handling."""
+
+    def __init__(self) -> None:
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+
+    def feed(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        try:
+            return self._parser.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - a hostile byte string must never take the process down
+            self.reset()
+            return [mavlink.MAVLink_bad_data(bytearray(data[:64]), "parser error")]
+
+    @property
+    def pending_bytes(self) -> int:
+        return self._parser.buf_len()
+
+    def reset(self) -> None:
+        self._parser.buf = bytearray()
+        self._parser.buf_index = 0
+        self._parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+
+
+class MavlinkEndpoint:
+    """A MAVLink link end: ``link`` builds and signs outgoing packets, ``poll`` returns accepted ones.
+
+    :param address: the simulator's address (``udp:HOST:PORT`` / ``tcp:HOST:PORT``).
+    :param serve: True for the simulator (bind / listen on ``address``), False for the flight
+        software (send / connect to it).
+    :param own_component_id: component id this end sends as; ``peer_component_id``: the one it accepts.
+    :param signing_key: 32-byte MAVLink 2 signing key or None (signing off).
+    :param signing_link_id: signing link id of this end (``proto.mavlink_link``).
+    :param bind: client only: local ``(host, port)`` to bind the UDP socket to (default: an
+        ephemeral port on the interface that reaches the server).
+    """
+
+    def __init__(self, address: LinkAddress, serve: bool, own_component_id: int, peer_component_id: int,
+                 signing_key: bytes | None, signing_link_id: int, bind: tuple[str, int] | None = None) -> None:
+        self.address = address
+        self.serve = serve
+        self.counters = LinkCounters()
+        self.filter = PacketFilter(peer_component_id, signing_key, self.counters)
+        self.signing = signing_key is not None
+        self.link = mavlink_link.new_link(self, own_component_id, signing_key, signing_link_id)
+        self._parser = _FrameParser()
+        self._peer: tuple[str, int] | None = None      # UDP: where packets go
+        self._listener: socket.socket | None = None    # TCP server
+        self._stream: socket.socket | None = None      # TCP connection
+        self._next_connect_s = 0.0
+        self.last_accepted_s: float | None = None      # monotonic time of the last accepted packet
+        self.connections = 0                           # TCP connections made or accepted
+        if address.scheme == "udp":
+            self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            if serve:
+                self._socket.bind((address.host, address.port))
+            else:
+                if bind is None:
+                    bind = ("127.0.0.1", 0) if _is_loopback(address.host) else ("0.0.0.0", 0)
+                self._socket.bind(bind)
+                self._peer = _resolve(address)
+            self._socket.setblocking(False)
+        elif serve:
+            self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            self._listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self._listener.bind((address.host, address.port))
+            self._listener.listen(1)
+            self._listener.setblocking(False)
+            self._socket = self._listener
+        else:
+            self._socket = None  # type: ignore[assignment]
+
+    # -- information -------------------------------------------------------------------------
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The bound local (host, port) of the UDP socket or TCP listener/connection."""
+        sock = self._listener or self._stream or (self._socket if self.address.scheme == "udp" else None)
+        return sock.getsockname() if sock is not None else None
+
+    @property
+    def has_peer(self) -> bool:
+        """Whether outgoing packets have somewhere to go (a UDP client retries resolving the server's name)."""
+        if self.address.scheme == "tcp":
+            return self._stream is not None
+        if self._peer is None and not self.serve:
+            self._peer = _resolve(self.address)
+        return self._peer is not None
+
+    def describe(self) -> str:
+        """e.g. ``udp:127.0.0.1:14560`` (``vfa.LinkStats.endpoint``)."""
+        return str(self.address)
+
+    # -- sending -----------------------------------------------------------------------------
+    def write(self, data: bytes) -> None:
+        """Transport of ``self.link`` (pymavlink calls it with each packed packet)."""
+        try:
+            if self.address.scheme == "udp":
+                if self._peer is None and not self.serve:
+                    self._peer = _resolve(self.address)
+                if self._peer is None:
+                    self.counters.tx_failed += 1
+                    return
+                self._socket.sendto(data, self._peer)
+            else:
+                if self._stream is None:
+                    self.counters.tx_failed += 1
+                    return
+                self._stream.sendall(data)
+            self.counters.tx_packets += 1
+        except OSError:
+            self.counters.tx_failed += 1
+            if self.address.scheme == "tcp":
+                self._close_stream()
+
+    # -- receiving ---------------------------------------------------------------------------
+    def poll(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
+        """Wait up to ``timeout_s`` for packets; return the accepted ones received so far, in order."""
+        self._maintain_tcp()
+        sockets = [sock for sock in (self._socket if self.address.scheme == "udp" else None, self._listener,
+                                     self._stream) if sock is not None]
+        if not sockets:
+            if timeout_s > 0:
+                time.sleep(min(timeout_s, TCP_RECONNECT_INTERVAL_S))
+            return []
+        try:
+            readable, _, _ = select.select(sockets, [], [], max(0.0, timeout_s))
+        except InterruptedError:  # a signal arrived; the caller checks its stop flag
+            return []
+        accepted: list[mavlink.MAVLink_message] = []
+        for sock in readable:
+            if sock is self._listener:
+                self._accept_connection()
+            elif self.address.scheme == "udp":
+                accepted.extend(self._receive_datagrams())
+            else:
+                accepted.extend(self._receive_stream())
+        if accepted:
+            self.last_accepted_s = time.monotonic()
+        return accepted
+
+    def _receive_datagrams(self) -> Iterator[mavlink.MAVLink_message]:
+        while True:
+            try:
+                data, source = self._socket.recvfrom(UDP_DATAGRAM_MAX_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as error:  # e.g. ICMP port unreachable reported on some systems
+                if error.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
+                    continue
+                return
+            # One datagram holds whole frames: what is left over is a truncated frame.
+            messages = self._parser.feed(data)
+            if self._parser.pending_bytes:
+                self.counters.drop(DropReason.MALFORMED)
+                self._parser.reset()
+            for message in messages:
+                if self.filter.accept(message):
+                    if self.serve:
+                        self._peer = source
+                    yield message
+
+    def _receive_stream(self) -> Iterator[mavlink.MAVLink_message]:
+        stream = self._stream
+        if stream is None:
+            return
+        try:
+            data = stream.recv(TCP_RECEIVE_CHUNK_BYTES)
+        except (BlockingIOError, InterruptedError, TimeoutError):
+            return
+        except OSError:
+            data = b""
+        if not data:
+            if self._parser.pending_bytes:
+                self.counters.drop(DropReason.MALFORMED)
+            self._close_stream()
+            return
+        for message in self._parser.feed(data):
+            if self.filter.accept(message):
+                yield message
+
+    # -- TCP connection management -----------------------------------------------------------
+    def _accept_connection(self) -> None:
+        try:
+            connection, _ = self._listener.accept()  # type: ignore[union-attr]
+        except (BlockingIOError, InterruptedError):
+            return
+        self._close_stream()  # the newest connection replaces the previous one (a restarted peer)
+        self._use_stream(connection)
+
+    def _maintain_tcp(self) -> None:
+        if self.address.scheme != "tcp" or self.serve or self._stream is not None:
+            return
+        now = time.monotonic()
+        if now < self._next_connect_s:
+            return
+        self._next_connect_s = now + TCP_RECONNECT_INTERVAL_S
+        try:
+            connection = socket.create_connection((self.address.host, self.address.port),
+                                                  timeout=TCP_RECONNECT_INTERVAL_S)
+        except OSError:
+            return
+        self._use_stream(connection)
+
+    def _use_stream(self, connection: socket.socket) -> None:
+        connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        connection.settimeout(TCP_SEND_TIMEOUT_S)  # recv runs only when select says readable
+        self._stream = connection
+        self._parser.reset()
+        self.connections += 1
+
+    def _close_stream(self) -> None:
+        if self._stream is not None:
+            try:
+                self._stream.close()
+            finally:
+                self._stream = None
+                self._parser.reset()
+
+    def close(self) -> None:
+        """Close every socket."""
+        self._close_stream()
+        for sock in (self._listener, self._socket if self.address.scheme == "udp" else None):
+            if sock is not None:
+                sock.close()
+
+
+def _is_loopback(host: str) -> bool:
+    return host in ("localhost", "::1") or host.startswith("127.")
+
+
+def _resolve(address: LinkAddress) -> tuple[str, int] | None:
+    """IPv4 (host, port) of ``address``, or None while the name does not resolve (e.g. a container not up)."""
+    try:
+        info = socket.getaddrinfo(address.host, address.port, socket.AF_INET, socket.SOCK_DGRAM)
+    except OSError:
+        return None
+    return info[0][4][:2] if info else None

@@ -1,0 +1,50 @@
+"""The truth-model plant of a scenario (spec sitl.md, "Scenarios and the launcher"; vfa-model.md).
+
+One place builds the plant from a scenario, so that the in-process loop (``sitl/inprocess.py``)
+and the simulator process (``vfa-sim serve``) fly exactly the same plant: the trim of
+``[trim]``, the true actuators of ``[actuator]``, the matched uncertainty of ``[uncertainty]``,
+the sensor errors of ``[sensors]``, the internal step of ``[simulation]`` and the gust of
+``[gust]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from proto.scenario import Scenario
+from simulator.plant import ActuatorConfig, Plant, PlantConfig, SensorConfig, UncertaintyConfig, WindFunction
+from simulator.trim import trim
+
+
+def gust_function(scenario: Scenario) -> WindFunction | None:
+    """The scenario's 1 - cos vertical gust on all panels (inertial Z, positive down), or None.
+
+    w(t) = A/2 (1 - cos(2 pi (t - t0) / T)) for t0 <= t <= t0 + T, else 0; returned as the
+    panel winds [w2X, w2Z, w3X, w3Z] = [0, w, 0, w] (ft/s) that ``simulator.model`` expects.
+    """
+    gust = scenario.gust
+    if gust is None:
+        return None
+
+    def wind(t: float) -> tuple[float, float, float, float]:
+        if gust.start_s <= t <= gust.start_s + gust.duration_s:
+            w = 0.5 * gust.amplitude_ft_s * (1.0 - math.cos(2.0 * math.pi * (t - gust.start_s) / gust.duration_s))
+            return (0.0, w, 0.0, w)
+        return (0.0, 0.0, 0.0, 0.0)
+
+    return wind
+
+
+def build_plant(scenario: Scenario, actuator_tau_s: float | None = None) -> Plant:
+    """The scenario's plant at its trim; ``actuator_tau_s`` overrides both true time constants."""
+    trim_point = trim(scenario.eta0_deg, scenario.speed_ft_s, scenario.altitude_ft, scenario.alpha_deg)
+    taus = scenario.actuator_tau_s if actuator_tau_s is None else (actuator_tau_s, actuator_tau_s)
+    config = PlantConfig(
+        internal_step_s=scenario.internal_step_s,
+        actuator=ActuatorConfig(time_constant_s=taus, position_limit_rad=scenario.position_limit_rad,
+                                rate_limit_rad_s=scenario.rate_limit_rad_s),
+        uncertainty=UncertaintyConfig(scenario.uncertainty_theta_p_t, scenario.uncertainty_lambda,
+                                      scenario.uncertainty_scale),
+        sensors=SensorConfig(scenario.noise_std, scenario.bias, scenario.noise_seed),
+    )
+    return Plant(trim_point, config, gust_function(scenario))

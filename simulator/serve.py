@@ -1,0 +1,661 @@
+"""`vfa-sim serve`: the simulator process, MAVLink server of the SITL (spec sitl.md, "Processes",
+"MAVLink link"; process contract docs/sitl-processes.md; wire contract docs/sitl-contracts.md).
+
+It flies the scenario's plant (``simulator.scenario_plant.build_plant``, float64 throughout), one
+control period h at a time, in the order of the in-process loop (``sitl/inprocess.py``):
+
+  1. the faults due at t are applied (``simulator.faults``) and the sensors sampled;
+  2. the sample goes to the flight software (VFA_SENSORS, float32 on the wire) - or, while a
+     ``link_drop`` is active, it is not sent;
+  3. the flight software's HIL_ACTUATOR_CONTROLS is applied: lockstep waits for the one that
+     answers this sample, real time takes the newest at the next period;
+  4. the plant integrates over [t, t + h] with that command held.
+
+Lockstep (default): the plant advances only when the answer to the last sample has arrived; over
+UDP the sample is re-sent (flag RESEND, same seq) after ``--resend-timeout`` and answers for other
+times are dropped as duplicates, so a lost datagram neither stalls nor changes the run. While a
+``link_drop`` is active the simulator keeps the lockstep clock going with SYSTEM_TIME ticks (no
+sensor data, ``time_boot_ms`` = simulation time), which the flight software answers like samples;
+its watchdog then sees the missing samples period by period, as it would in real time.
+
+Real time (``--realtime``): samples leave at t0 + k h / speedup of the wall clock whatever the
+flight software does; the newest answer received before a period's deadline is held over it.
+
+The run ends at the scenario duration: the last sample carries END_OF_RUN, then HEARTBEAT with
+MAV_STATE_POWEROFF is sent (also on SIGTERM/SIGINT). Plant truth goes to ``vfa/sim/truth`` every
+period, fault and run events to ``vfa/sim/event``, link counters to ``vfa/sim/link`` at 1 Hz.
+Nothing is written to stdout; ``--summary-json FILE`` writes the end-of-run record.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import signal
+import struct
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from proto import mavlink_link
+from proto.generated import vfa_mavlink as mavlink
+from proto.generated import vfa_pb2
+from proto.mavlink_endpoint import LinkAddress, LinkAddressError, MavlinkEndpoint, parse_link_address
+from proto.scenario import Scenario, ScenarioError, load_scenario
+from proto.topics import SIM_EVENT_KEY, SIM_LINK_KEY, TOPIC_BY_KEY, TRUTH_KEY
+from proto.zenoh_session import (
+    Role,
+    TopicPublisher,
+    ZenohSessionError,
+    ZenohSettingsError,
+    add_zenoh_arguments,
+    open_session,
+    settings_from_args,
+)
+from simulator import cli
+from simulator.faults import FaultedSample, FaultInjector
+from simulator.plant import Plant
+from simulator.scenario_plant import build_plant
+
+PROCESS_NAME = "vfa-sim"
+DEFAULT_LINK = f"udp:127.0.0.1:{mavlink_link.DEFAULT_SIMULATOR_UDP_PORT}"
+DEFAULT_RESEND_TIMEOUT_S = 0.1
+DEFAULT_END_TIMEOUT_S = 2.0
+HEARTBEAT_INTERVAL_S = 1.0
+LINK_STATS_INTERVAL_S = 1.0
+MAX_POLL_S = 0.05             # longest a wait blocks before looking at the stop flag and the timers
+POWEROFF_HEARTBEATS = 3       # sent at the end (UDP may lose one)
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+
+
+class ServeConfigError(ValueError):
+    """Bad input to ``vfa-sim serve``; the message names the option or field and the value."""
+
+
+@dataclass(frozen=True)
+class ServeOptions:
+    """How one simulator run goes (the ``serve`` flags)."""
+
+    link: LinkAddress
+    lockstep: bool = True
+    speedup: float | None = None           # real time: pacing factor (default 1); lockstep: cap (default none)
+    actuator_tau_s: float | None = None
+    resend_timeout_s: float = DEFAULT_RESEND_TIMEOUT_S
+    connect_timeout_s: float | None = None  # None: wait for the flight software forever
+    end_timeout_s: float = DEFAULT_END_TIMEOUT_S
+    summary_json: str | None = None
+
+    @property
+    def wall_pacing(self) -> float | None:
+        """Simulation seconds per wall second to pace at, or None for as fast as lockstep allows."""
+        if self.lockstep:
+            return self.speedup
+        return 1.0 if self.speedup is None else self.speedup
+
+
+def check_lockstep_faults(scenario: Scenario, period_us: int) -> None:
+    """A lockstep ``link_drop`` is clocked by SYSTEM_TIME ticks, which carry milliseconds: refuse
+    it when two periods could fall in the same millisecond."""
+    for index, fault in enumerate(scenario.faults):
+        if fault.kind == "link_drop" and period_us < 1000:
+            raise ServeConfigError(
+                f"faults[{index}]: a link_drop in lockstep needs a control period >= 1000 us, the scenario's is "
+                f"{period_us} us (simulation.control_rate_hz = {scenario.control_rate_hz:g}); run it --realtime")
+
+
+def control_period_us(scenario: Scenario) -> int:
+    """The control period in whole microseconds (the simulation-time grid of samples and answers)."""
+    period_us = 1e6 / scenario.control_rate_hz
+    if abs(period_us - round(period_us)) > 1e-6:
+        raise ServeConfigError(
+            f"simulation.control_rate_hz: {scenario.control_rate_hz:g} Hz gives a control period of "
+            f"{period_us:.4f} us, not a whole number of microseconds (sample times are integers in us)")
+    return int(round(period_us))
+
+
+@dataclass
+class SimulatorCounters:
+    """End-of-run counters (``--summary-json``)."""
+
+    samples_sent: int = 0           # distinct VFA_SENSORS samples (seq values)
+    clock_ticks_sent: int = 0       # lockstep SYSTEM_TIME ticks sent while the samples were dropped
+    samples_withheld: int = 0       # periods whose sample a link_drop fault withheld
+    resends: int = 0                # samples or ticks sent again after the resend timeout
+    answers: int = 0                # HIL_ACTUATOR_CONTROLS applied
+    duplicates: int = 0             # answers for an earlier sample (already applied, or superseded)
+    unexpected_answers: int = 0     # answers for a time not sampled yet
+    late_periods: int = 0           # real time: periods started more than one period late
+    fsw_heartbeats: int = 0
+
+
+class SimulatorTelemetry:
+    """The simulator's Zenoh publishers (truth, events, link counters); publishing never raises."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self.truth = TopicPublisher(session, TOPIC_BY_KEY[TRUTH_KEY])
+        self.events = TopicPublisher(session, TOPIC_BY_KEY[SIM_EVENT_KEY])
+        self.link = TopicPublisher(session, TOPIC_BY_KEY[SIM_LINK_KEY])
+
+    def close(self) -> None:
+        """Undeclare the publishers and close the session."""
+        for publisher in (self.truth, self.events, self.link):
+            try:
+                publisher.close()
+            except Exception:  # noqa: BLE001 - closing must not fail the run
+                pass
+        try:
+            self.session.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+@dataclass
+class _PendingSample:
+    """The sample (or lockstep tick) whose answer the simulator waits for."""
+
+    sim_time_us: int
+    seq: int
+    measurement: tuple[float, float, float] | None   # None: a clock tick (samples withheld)
+    flags: int
+    final: bool
+    answered: bool = False
+    controls: tuple[float, float, float, float, float] | None = None
+
+
+class SimulatorProcess:
+    """One scenario run of the simulator process (``telemetry`` None: no Zenoh)."""
+
+    def __init__(self, scenario: Scenario, options: ServeOptions, endpoint: MavlinkEndpoint,
+                 telemetry: SimulatorTelemetry | None) -> None:
+        self.scenario = scenario
+        self.options = options
+        self.endpoint = endpoint
+        self.telemetry = telemetry
+        self.stop_requested = False
+        self.plant: Plant = build_plant(scenario, options.actuator_tau_s)
+        self.faults = FaultInjector(self.scenario.faults)
+        self.period_us = control_period_us(self.scenario)
+        self.period_s = 1.0 / self.scenario.control_rate_hz
+        self.n_steps = int(round(self.scenario.duration_s / self.period_s))
+        self.counters = SimulatorCounters()
+        self.trajectory = hashlib.sha256()
+        self.sim_time_us = 0
+        self.seq = 0                         # seq of the next new sample
+        self.answered_sample_us = 0          # time_usec of the command the plant holds
+        self.active_kinds: tuple[str, ...] = ()
+        self.state = mavlink.MAV_STATE_STANDBY
+        self.end_reason = ""
+        self.final_answer_received = False
+        self.fsw_connected = False
+        self.run_started_s: float | None = None
+        self.run_ended_s: float | None = None
+        self._next_heartbeat_s = 0.0
+        self._next_link_stats_s = 0.0
+        self._newest_controls = self.plant.last_command   # real time: the command held next period
+        self._newest_answer_us = 0
+        # lockstep: where the wall time of the run goes (summary), seconds
+        self.wall_breakdown_s = {"plant": 0.0, "sample_and_send": 0.0, "truth": 0.0, "waiting_for_answer": 0.0}
+
+    # -- entry point -------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        """Wait for the flight software, fly the scenario, say the run is over; the summary."""
+        if self._wait_for_fsw():
+            self.state = mavlink.MAV_STATE_ACTIVE
+            self.run_started_s = time.monotonic()
+            self._send_heartbeat()
+            self._send_config()
+            self._event(vfa_pb2.SEVERITY_INFO, "run.start",
+                        f"scenario {self.scenario.name}: {self.scenario.duration_s:g} s, "
+                        f"{'lockstep' if self.options.lockstep else 'real time'}")
+            if self.options.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        self.run_ended_s = time.monotonic()
+        self._finish()
+        return self.summary()
+
+    def request_stop(self) -> None:
+        """Ask the run to end at the next wait (signal handler)."""
+        self.stop_requested = True
+
+    # -- waiting for the flight software -----------------------------------------------------
+    def _wait_for_fsw(self) -> bool:
+        deadline = None if self.options.connect_timeout_s is None else time.monotonic() + self.options.connect_timeout_s
+        while not self.stop_requested:
+            self._periodic()
+            for message in self.endpoint.poll(MAX_POLL_S):
+                self._handle(message, None)
+            if self.endpoint.has_peer and self.fsw_connected:
+                return True
+            if deadline is not None and time.monotonic() > deadline:
+                self.end_reason = (f"no flight software on {self.endpoint.describe()} within "
+                                   f"{self.options.connect_timeout_s:g} s")
+                return False
+        self.end_reason = "stopped by signal before the flight software connected"
+        return False
+
+    # -- lockstep ----------------------------------------------------------------------------
+    def _run_lockstep(self) -> None:
+        pacing = self.options.wall_pacing
+        for k in range(self.n_steps + 1):
+            if pacing is not None:
+                self._pump_until(self.run_started_s + k * self.period_s / pacing, None)
+            started = time.monotonic()
+            pending = self._sample(k)
+            self._send_pending(pending, resend=False)
+            sent = time.monotonic()
+            self._publish_truth(pending)
+            published = time.monotonic()
+            answered = self._await_answer(pending)
+            waited = time.monotonic()
+            self.wall_breakdown_s["sample_and_send"] += sent - started
+            self.wall_breakdown_s["truth"] += published - sent
+            self.wall_breakdown_s["waiting_for_answer"] += waited - published
+            if not answered:
+                return
+            if k == self.n_steps:
+                self.end_reason = "scenario duration reached"
+                return
+            advanced = self._advance(pending.controls)
+            self.wall_breakdown_s["plant"] += time.monotonic() - waited
+            if not advanced:
+                return
+        self.end_reason = "scenario duration reached"
+
+    def _await_answer(self, pending: _PendingSample) -> bool:
+        """Wait for the answer to ``pending``, re-sending it; False if the run must end without it."""
+        now = time.monotonic()
+        resend_at = now + self.options.resend_timeout_s
+        give_up_at = now + self.options.end_timeout_s if pending.final else None
+        while not self.stop_requested:
+            self._periodic()
+            now = time.monotonic()
+            for message in self.endpoint.poll(max(0.0, min(MAX_POLL_S, resend_at - now))):
+                self._handle(message, pending)
+            if pending.answered:
+                if pending.final:
+                    self.final_answer_received = True
+                return True
+            now = time.monotonic()
+            if give_up_at is not None and now >= give_up_at:
+                self.end_reason = (f"scenario duration reached (no answer to the final sample within "
+                                   f"{self.options.end_timeout_s:g} s)")
+                return False
+            if now >= resend_at:
+                self._send_pending(pending, resend=True)
+                self.counters.resends += 1
+                resend_at = now + self.options.resend_timeout_s
+        self.end_reason = "stopped by signal"
+        return False
+
+    # -- real time ---------------------------------------------------------------------------
+    def _run_realtime(self) -> None:
+        pacing = self.options.wall_pacing or 1.0
+        period_wall_s = self.period_s / pacing
+        pending: _PendingSample | None = None
+        for k in range(self.n_steps + 1):
+            deadline = self.run_started_s + k * period_wall_s
+            self._pump_until(deadline, pending)
+            if self.stop_requested:
+                self.end_reason = "stopped by signal"
+                return
+            if time.monotonic() - deadline > period_wall_s:
+                self.counters.late_periods += 1
+            if k > 0:
+                self.answered_sample_us = self._newest_answer_us
+                if not self._advance(self._newest_controls):
+                    return
+            pending = self._sample(k)
+            if pending.measurement is not None:
+                self._send_pending(pending, resend=False)
+            self._publish_truth(pending)
+        if pending is not None and pending.measurement is not None:
+            self._pump_until(time.monotonic() + min(self.options.end_timeout_s, 10 * period_wall_s), pending,
+                             until_answered=True)
+            self.final_answer_received = pending.answered
+        self.end_reason = "scenario duration reached"
+
+    def _pump_until(self, deadline_s: float, pending: _PendingSample | None, until_answered: bool = False) -> None:
+        """Receive and handle packets until the wall-clock ``deadline_s`` (or the answer, if asked)."""
+        while not self.stop_requested:
+            self._periodic()
+            remaining = deadline_s - time.monotonic()
+            if remaining <= 0:
+                return
+            for message in self.endpoint.poll(min(MAX_POLL_S, remaining)):
+                self._handle(message, pending)
+            if until_answered and pending is not None and pending.answered:
+                return
+
+    # -- one period --------------------------------------------------------------------------
+    def _sample(self, k: int) -> _PendingSample:
+        """Faults due at t_k, sensor sample, what to send for it."""
+        t_s = k * self.period_s
+        self.sim_time_us = k * self.period_us
+        faulted: FaultedSample = self.faults.sample(self.plant, t_s)
+        self._fault_events(faulted.active_kinds)
+        final = k == self.n_steps
+        flags = mavlink.VFA_SENSOR_FLAGS_LOCKSTEP if self.options.lockstep else 0
+        if final:
+            flags |= mavlink.VFA_SENSOR_FLAGS_END_OF_RUN
+        if faulted.sensors_lost:
+            self.counters.samples_withheld += 1
+            return _PendingSample(self.sim_time_us, self.seq, None, flags, final)
+        pending = _PendingSample(self.sim_time_us, self.seq, faulted.measurement, flags, final)
+        self.seq += 1
+        self.counters.samples_sent += 1
+        return pending
+
+    def _send_pending(self, pending: _PendingSample, resend: bool) -> None:
+        if pending.measurement is None:
+            if not self.options.lockstep:
+                return
+            # Lockstep clock tick while the sensor samples are withheld (no sensor data).
+            self.endpoint.link.system_time_send(int(time.time() * 1e6), pending.sim_time_us // 1000)
+            if not resend:
+                self.counters.clock_ticks_sent += 1
+            return
+        q, eta, az = pending.measurement
+        flags = pending.flags | (mavlink.VFA_SENSOR_FLAGS_RESEND if resend else 0)
+        self.endpoint.link.vfa_sensors_send(pending.sim_time_us, pending.seq, q, eta, az, flags)
+
+    def _advance(self, controls: tuple[float, float, float, float, float] | None) -> bool:
+        """Integrate one period with ``controls`` held; False (run over) on a non-finite command or state."""
+        if controls is None or not all(math.isfinite(value) for value in controls):
+            self.end_reason = (f"non-finite actuator command {controls!r} from the flight software at "
+                               f"t = {self.sim_time_us / 1e6:.6f} s")
+            self._event(vfa_pb2.SEVERITY_ERROR, "run.abort", self.end_reason)
+            return False
+        self.plant.advance(controls, self.period_s)
+        state = self.plant.state
+        self.trajectory.update(struct.pack("<9d5d", *state, *controls))
+        if not all(math.isfinite(value) for value in state):
+            self.end_reason = f"non-finite plant state at t = {self.plant.time_s:.6f} s"
+            self._event(vfa_pb2.SEVERITY_ERROR, "run.abort", self.end_reason)
+            return False
+        return True
+
+    # -- incoming packets --------------------------------------------------------------------
+    def _handle(self, message: mavlink.MAVLink_message, pending: _PendingSample | None) -> None:
+        kind = message.get_type()
+        if kind == "HIL_ACTUATOR_CONTROLS":
+            self._handle_answer(message, pending)
+        elif kind == "HEARTBEAT":
+            self.counters.fsw_heartbeats += 1
+            if not self.fsw_connected:
+                self.fsw_connected = True
+                self._event(vfa_pb2.SEVERITY_INFO, "link.connected",
+                            f"flight software heard on {self.endpoint.describe()}")
+                self._next_heartbeat_s = 0.0  # answer the first heartbeat at once (readiness)
+
+    def _handle_answer(self, message: mavlink.MAVLink_message, pending: _PendingSample | None) -> None:
+        self.fsw_connected = True
+        time_us = int(message.time_usec)
+        if not self.options.lockstep:
+            # Real time: the newest answer wins (a failsafe command repeats the last answered time).
+            if time_us > self.sim_time_us:
+                self.counters.unexpected_answers += 1
+            elif time_us < self._newest_answer_us:
+                self.counters.duplicates += 1
+            else:
+                self._newest_answer_us = time_us
+                self._newest_controls = mavlink_link.plant_inputs(message.controls)
+                self.counters.answers += 1
+                if pending is not None and time_us == pending.sim_time_us:
+                    pending.answered = True
+            return
+        if pending is None or pending.answered:
+            self.counters.duplicates += 1
+            return
+        matches = time_us == pending.sim_time_us
+        if pending.measurement is None and not matches:  # a tick carries ms: accept its ms-rounded time
+            matches = time_us == (pending.sim_time_us // 1000) * 1000
+        if matches:
+            pending.answered = True
+            pending.controls = mavlink_link.plant_inputs(message.controls)
+            self.answered_sample_us = pending.sim_time_us
+            self.counters.answers += 1
+        elif time_us < pending.sim_time_us:
+            self.counters.duplicates += 1
+        else:
+            self.counters.unexpected_answers += 1
+
+    # -- periodic, on the wall clock ---------------------------------------------------------
+    def _periodic(self) -> None:
+        now = time.monotonic()
+        if now >= self._next_heartbeat_s:
+            self._next_heartbeat_s = now + HEARTBEAT_INTERVAL_S
+            if self.endpoint.has_peer:
+                self._send_heartbeat()
+                self._send_config()
+                if not self.options.lockstep and self.run_started_s is not None:
+                    self.endpoint.link.system_time_send(int(time.time() * 1e6), self.sim_time_us // 1000)
+        if now >= self._next_link_stats_s:
+            self._next_link_stats_s = now + LINK_STATS_INTERVAL_S
+            self._publish_link_stats()
+
+    def _send_heartbeat(self) -> None:
+        self.endpoint.link.heartbeat_send(mavlink_link.SIMULATOR_MAV_TYPE, mavlink_link.SIMULATOR_AUTOPILOT,
+                                          mavlink.MAV_MODE_FLAG_HIL_ENABLED, 0, self.state)
+
+    def _send_config(self) -> None:
+        pacing = self.options.wall_pacing
+        self.endpoint.link.vfa_sim_config_send(self.period_us, float(pacing or 0.0), int(self.options.lockstep),
+                                               self.scenario.name.encode("ascii", errors="replace")[:32])
+
+    # -- telemetry ---------------------------------------------------------------------------
+    def _publish_truth(self, pending: _PendingSample) -> None:
+        if self.telemetry is None:
+            return
+        plant = self.plant
+        state = plant.state
+        truth = vfa_pb2.Truth(sim_time_us=pending.sim_time_us, az=plant.true_outputs()[2],
+                              sensor_seq=max(self.seq - 1, 0), answered_sample_sim_time_us=self.answered_sample_us,
+                              active_faults=self.active_kinds)
+        ps = truth.state
+        ps.v, ps.alpha, ps.h, ps.theta, ps.q, ps.eta, ps.eta_dot = state[:7]
+        _fill_surfaces(truth.surfaces_commanded, plant.last_command)
+        trim_input = plant.trim.input
+        actual = plant.last_command
+        _fill_surfaces(truth.surfaces_actual, (actual[0], float(trim_input[1]) + state[7],
+                                               float(trim_input[2]) + state[8], actual[3], actual[4]))
+        _fill_surfaces(truth.surfaces_effective, plant.effective_input(state))
+        if plant.wind is not None:
+            truth.wind.extend(plant.wind(plant.time_s))
+        self.telemetry.truth.publish(truth)
+
+    def _publish_link_stats(self) -> None:
+        if self.telemetry is None:
+            return
+        counters = self.endpoint.counters
+        dropped = counters.dropped
+        connected = (self.endpoint.last_accepted_s is not None
+                     and time.monotonic() - self.endpoint.last_accepted_s < 2 * HEARTBEAT_INTERVAL_S)
+        self.telemetry.link.publish(vfa_pb2.LinkStats(
+            sim_time_us=self.sim_time_us, endpoint=self.endpoint.describe(), connected=connected,
+            signing=self.endpoint.signing, rx_packets=counters.rx_packets, tx_packets=counters.tx_packets,
+            dropped_malformed=dropped["malformed"], dropped_unsigned=dropped["unsigned"],
+            dropped_bad_signature=dropped["bad_signature"], dropped_replayed=dropped["replayed"],
+            dropped_foreign=dropped["foreign"], dropped_duplicate=self.counters.duplicates,
+            resends=self.counters.resends, timeouts=self.counters.resends))
+
+    def _fault_events(self, kinds: tuple[str, ...]) -> None:
+        if kinds == self.active_kinds:
+            return
+        for kind in kinds:
+            if kind not in self.active_kinds:
+                self._event(vfa_pb2.SEVERITY_WARNING, f"fault.{kind}.start",
+                            f"{kind} begins at t = {self.sim_time_us / 1e6:g} s")
+        for kind in self.active_kinds:
+            if kind not in kinds:
+                self._event(vfa_pb2.SEVERITY_INFO, f"fault.{kind}.end",
+                            f"{kind} ends at t = {self.sim_time_us / 1e6:g} s")
+        self.active_kinds = kinds
+
+    def _event(self, severity: int, code: str, text: str) -> None:
+        if self.telemetry is None:
+            return
+        self.telemetry.events.publish(vfa_pb2.Event(sim_time_us=self.sim_time_us, severity=severity,
+                                                    source=PROCESS_NAME, code=code, text=text))
+
+    # -- the end -----------------------------------------------------------------------------
+    def _finish(self) -> None:
+        self.state = mavlink.MAV_STATE_POWEROFF
+        if self.endpoint.has_peer:
+            for _ in range(POWEROFF_HEARTBEATS):
+                self._send_heartbeat()
+                time.sleep(0.01)
+        self._event(vfa_pb2.SEVERITY_INFO, "run.end", self.end_reason)
+        self._publish_link_stats()
+
+    def summary(self) -> dict[str, Any]:
+        """The end-of-run record (``--summary-json``)."""
+        started, ended = self.run_started_s, self.run_ended_s
+        wall = (ended - started) if started is not None and ended is not None else 0.0
+        sim_time_s = self.sim_time_us / 1e6
+        return {
+            "process": PROCESS_NAME,
+            "scenario": self.scenario.name,
+            "clock": "lockstep" if self.options.lockstep else "realtime",
+            "speedup": self.options.wall_pacing,
+            "link": self.endpoint.describe(),
+            "signing": self.endpoint.signing,
+            "end_reason": self.end_reason,
+            "completed": self.end_reason.startswith("scenario duration reached"),
+            "final_answer_received": self.final_answer_received,
+            "control_period_us": self.period_us,
+            "sim_time_s": sim_time_s,
+            "plant_time_s": self.plant.time_s,
+            "wall_time_s": wall,
+            "speed_factor": sim_time_s / wall if wall > 0 else None,
+            **{name: getattr(self.counters, name) for name in SimulatorCounters.__dataclass_fields__},
+            "link_counters": self.endpoint.counters.to_dict(),
+            "wall_breakdown_s": dict(self.wall_breakdown_s) if self.options.lockstep else None,
+            "final_state": list(self.plant.state),
+            "trajectory_sha256": self.trajectory.hexdigest(),
+        }
+
+
+def _fill_surfaces(message: Any, values: tuple[float, ...]) -> None:
+    message.d_ac, message.d_ao, message.d_ec, message.d_eo, message.thrust = (float(v) for v in values[:5])
+
+
+# -- command line ----------------------------------------------------------------------------
+
+def _positive(name: str) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") from None
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"{name}: expected a finite number > 0, got {text!r}")
+        return value
+
+    return parse
+
+
+def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of ``vfa-sim serve`` (docs/sitl-processes.md)."""
+    parser.add_argument("--scenario", required=True, metavar="FILE", help="scenario TOML (scenarios/*.toml)")
+    parser.add_argument("--link", default=DEFAULT_LINK, metavar="udp:HOST:PORT|tcp:HOST:PORT",
+                        help=f"MAVLink address to serve on (default {DEFAULT_LINK})")
+    clock = parser.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
+                       help="advance only when the flight software has answered the last sample (default)")
+    clock.add_argument("--realtime", dest="lockstep", action="store_false", help="pace by the wall clock")
+    parser.add_argument("--speedup", type=_positive("--speedup"), default=None, metavar="X",
+                        help="real time: simulation seconds per wall second (default 1); "
+                             "lockstep: never run faster than X (default: as fast as possible)")
+    parser.add_argument("--actuator-tau", type=_positive("--actuator-tau"), default=None, metavar="S",
+                        help="true actuator time constant for d_ao and d_ec, overriding the scenario (s)")
+    parser.add_argument("--resend-timeout", type=_positive("--resend-timeout"), default=DEFAULT_RESEND_TIMEOUT_S,
+                        metavar="S", help=f"lockstep: re-send an unanswered sample after S s "
+                                          f"(default {DEFAULT_RESEND_TIMEOUT_S:g})")
+    parser.add_argument("--connect-timeout", type=_positive("--connect-timeout"), default=None, metavar="S",
+                        help="give up (exit 1) if no flight software is heard within S s (default: wait)")
+    parser.add_argument("--end-timeout", type=_positive("--end-timeout"), default=DEFAULT_END_TIMEOUT_S,
+                        metavar="S", help="how long to wait for the answer to the final sample "
+                                          f"(default {DEFAULT_END_TIMEOUT_S:g})")
+    parser.add_argument("--summary-json", default=None, metavar="FILE", help="write the end-of-run record here")
+    add_zenoh_arguments(parser)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``serve`` to the ``vfa-sim`` parser (``simulator.cli.EXTRA_COMMANDS``)."""
+    parser = subparsers.add_parser("serve", help="run a scenario as the MAVLink server of the SITL",
+                                   description=__doc__.split("\n\n")[0])
+    add_serve_arguments(parser)
+    parser.set_defaults(func=cmd_serve)
+
+
+def _error(text: str) -> int:
+    print(f"vfa-sim serve: error: {text}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """``vfa-sim serve``: exit 0 when the run ended (duration reached or stopped by a signal),
+    1 when it could not run (no flight software within --connect-timeout), 2 on bad input."""
+    try:
+        scenario = load_scenario(args.scenario)
+        link = parse_link_address(args.link)
+        options = ServeOptions(link=link, lockstep=args.lockstep, speedup=args.speedup,
+                               actuator_tau_s=args.actuator_tau, resend_timeout_s=args.resend_timeout,
+                               connect_timeout_s=args.connect_timeout, end_timeout_s=args.end_timeout,
+                               summary_json=args.summary_json)
+        if options.lockstep:
+            check_lockstep_faults(scenario, control_period_us(scenario))
+        else:
+            control_period_us(scenario)
+        signing_key = mavlink_link.signing_key_from_env()
+        zenoh_settings = settings_from_args(args, Role.SIM)
+    except (ScenarioError, LinkAddressError, ServeConfigError, mavlink_link.SigningKeyError,
+            ZenohSettingsError) as error:
+        return _error(str(error))
+    try:
+        endpoint = MavlinkEndpoint(link, serve=True, own_component_id=mavlink_link.SIMULATOR_COMPONENT_ID,
+                                   peer_component_id=mavlink_link.FSW_COMPONENT_ID, signing_key=signing_key,
+                                   signing_link_id=mavlink_link.SIMULATOR_SIGNING_LINK_ID)
+    except OSError as error:
+        return _error(f"--link {link}: cannot serve there: {error}")
+    try:
+        session = open_session(zenoh_settings)
+    except ZenohSessionError as error:
+        endpoint.close()
+        return _error(f"zenoh: {error}")
+    telemetry = SimulatorTelemetry(session)
+    try:
+        process = SimulatorProcess(scenario, options, endpoint, telemetry)
+    except ValueError as error:  # trim or plant configuration of the scenario
+        telemetry.close()
+        endpoint.close()
+        return _error(f"scenario {args.scenario}: {error}")
+    previous = {sig: signal.signal(sig, lambda *_: process.request_stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        summary = process.run()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        telemetry.close()
+        endpoint.close()
+    if options.summary_json:
+        Path(options.summary_json).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    if summary["end_reason"].startswith("no flight software"):
+        print(f"vfa-sim serve: {summary['end_reason']}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+cli.EXTRA_COMMANDS.append(register)

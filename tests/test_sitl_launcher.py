@@ -1,0 +1,107 @@
+"""Issue 5, item 5: the launcher runs a scenario through the real processes (logger, flight
+software, simulator), and its result equals the in-process run; the MCAP opens with the standard
+reader and decodes with its embedded schemas; `vfa-sitl up` serves the ground CLI live."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.sitl
+
+SHORT = """
+[scenario]
+name = "launcher-short"
+duration_s = 30.0
+evaluation_start_s = 10.0
+[trim]
+eta_deg = 10.0
+[actuator]
+time_constant_s = 1.5
+[uncertainty]
+preset = "seed"
+scale = 0.15
+[[commands]]
+time_s = 0.0
+eta_deg = 10.0
+[[commands]]
+time_s = 5.0
+az = -1.0
+[[commands]]
+time_s = 20.0
+az = -2.0
+"""
+
+
+def _run(args: list[str], timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sitl.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_sitl_run_equals_inprocess_and_writes_a_standard_mcap(tmp_path: Path, small_gain_table_path: Path):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SHORT)
+    sitl = _run(["run", str(scenario), "--controller", "rd2", "--gains", str(small_gain_table_path), "--out",
+                 str(tmp_path / "sitl"), "--json", "--plot"], timeout=240)
+    assert sitl.returncode == 0, sitl.stderr
+    inproc = _run(["run", str(scenario), "--controller", "rd2", "--gains", str(small_gain_table_path), "--inprocess",
+                   "--json"], timeout=120)
+    assert inproc.returncode == 0, inproc.stderr
+    a, b = json.loads(sitl.stdout), json.loads(inproc.stdout)
+    assert a["mode"] == "processes" and b["mode"] == "inprocess"
+    assert a["diverged"] is False and b["diverged"] is False
+    assert a["sim_time_s"] == b["sim_time_s"] == 30.0
+    for key in ("az_rms_error", "eta_max_error_deg", "az_peak_error"):
+        assert a[key] == pytest.approx(b[key], rel=0.05), key
+    assert a["speed_factor"] > 0 and a["log_sequence_gaps"] == 0
+    assert a["fsw"]["commands_applied"] == 3 and a["fsw"]["failsafe_entries"] == 0
+
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    log = Path(a["log"])
+    with log.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        topics = {ch.topic for ch in summary.channels.values()}
+        assert {"vfa/sim/truth", "vfa/fsw/control", "vfa/fsw/adaptation", "vfa/fsw/timing"} <= topics
+        assert all(summary.schemas[ch.schema_id].encoding == "protobuf" for ch in summary.channels.values())
+        assert summary.chunk_indexes, "the log is chunked and indexed"
+        truth = [m for _, ch, _, m in reader.iter_decoded_messages(topics=["vfa/sim/truth"])]
+    assert len(truth) == 3001
+    assert truth[-1].sim_time_us == 30_000_000
+    assert (tmp_path / "sitl" / "tracking.png").stat().st_size > 1000
+
+
+def test_up_serves_the_ground_cli_live(tmp_path: Path, small_gain_table_path: Path):
+    up = subprocess.Popen([sys.executable, "-m", "sitl.cli", "up", "--gains", str(small_gain_table_path),
+                           "--duration", "20", "--out", str(tmp_path / "up")], stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 40
+        status = None
+        while time.monotonic() < deadline:
+            status = subprocess.run([sys.executable, "-m", "ground.cli", "status", "--json", "--timeout", "2"],
+                                    capture_output=True, text=True, timeout=20)
+            if status.returncode == 0 and json.loads(status.stdout).get("link_up"):
+                break
+            time.sleep(0.5)
+        assert status is not None and status.returncode == 0, status.stderr if status else "no status"
+        step = subprocess.run([sys.executable, "-m", "ground.cli", "step", "az", "-1", "--json"],
+                              capture_output=True, text=True, timeout=20)
+        assert step.returncode == 0, step.stdout + step.stderr
+        ack = json.loads(step.stdout)
+        assert ack["accepted"] is True and ack["effective_sim_time_us"] > 0
+        bad = subprocess.run([sys.executable, "-m", "ground.cli", "step", "az", "nan", "--json"],
+                             capture_output=True, text=True, timeout=20)
+        assert bad.returncode != 0 and json.loads(bad.stdout)["accepted"] is False
+    finally:
+        out, err = up.communicate(timeout=60)
+    assert up.returncode == 0, err
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["ended_by"].startswith("duration") and result["exit_codes"] == [0, 0]
+    assert Path(result["log"]).stat().st_size > 0
