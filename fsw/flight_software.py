@@ -489,7 +489,7 @@ class FlightSoftwareProcess:
         cmd = message.surface_cmd
         cmd.d_ac, cmd.d_ao, cmd.d_ec, cmd.d_eo, cmd.thrust = (float(value) for value in surfaces)
         message.u_cmd.extend(float(value) for value in output.u)
-        for field_name, key in (("u_baseline", "u_bl"), ("y", "y"), ("e_y", "e_y")):
+        for field_name, key in (("u_baseline", "u_bl"), ("y", "y"), ("e_y", "e_y"), ("x_crm", "x_crm")):
             values = tel.get(key)
             if values is not None:
                 getattr(message, field_name).extend(float(value) for value in values)
@@ -503,12 +503,12 @@ class FlightSoftwareProcess:
             return
 
         tel = self._last_internals
+        norms = self.controller.adaptation_norms()   # always the current estimates, whatever step this is
         publisher.publish(vfa_pb2.Adaptation(
             sim_time_us=step_us, mode=CONTROLLER_MODE_BY_NAME.get(self.controller.mode, 0),
             frozen=self.failsafe or not self.adaptation_enabled or not tel.get("adapting", True),
-            lambda_norm=float(tel.get("lambda_norm", 0.0)),
-            psi1_norm=float(tel.get("psi1_norm", tel.get("psi_norm", 0.0))),
-            psi2_norm=float(tel.get("psi2_norm", 0.0)), psi_m_norm=float(tel.get("psi_m_norm", 0.0))))
+            lambda_norm=norms["lambda_norm"], psi1_norm=norms.get("psi1_norm", norms.get("psi_norm", 0.0)),
+            psi2_norm=norms.get("psi2_norm", 0.0), psi_m_norm=norms.get("psi_m_norm", 0.0)))
 
     def _health_group(self, step_us: int) -> None:
         if not self.telemetry:

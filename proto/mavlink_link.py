@@ -19,6 +19,7 @@ module fixes what the XML cannot: who is who on the link and how the signing key
 from __future__ import annotations
 
 import os
+import struct
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -136,3 +137,11 @@ def plant_inputs(controls: Sequence[float]) -> tuple[float, float, float, float,
         float(controls[mavlink.VFA_ACTUATOR_INDEX_D_EO]),
         float(controls[mavlink.VFA_ACTUATOR_INDEX_THRUST]),
     )
+
+
+def wire_float(value: float) -> float:
+    """A value as the link carries it: MAVLink ``float`` is IEEE-754 single precision. The in-process
+    loop rounds its sensors and surface commands with this, so that it flies exactly what the lockstep
+    SITL flies (an unstable run is sensitive even to this rounding: without it, the seed scenario's
+    divergence time moves by several seconds)."""
+    return struct.unpack("<f", struct.pack("<f", value))[0]

@@ -133,7 +133,7 @@ class Plant:
     def reset(self) -> None:
         self.time_s = 0.0
         self.state = list(self._trim_state) + [0.0, 0.0]
-        self.last_command = self._trim_input
+        self.set_command(self._trim_input)
         self._outputs_cache = None
         self._rng.seed(self.config.sensors.seed)
 
@@ -171,29 +171,38 @@ class Plant:
                 + th1[3] * dq + th1[4] * de + th1[5] * ded)
         return cmd[0], d_ao, d_ec, cmd[3], cmd[4]
 
+    def set_command(self, command) -> None:
+        """Hold ``command`` (5 absolute inputs); precompute the actuator targets it implies."""
+        self.last_command = tuple(float(c) for c in command)
+        lim = self.config.actuator.position_limit_rad
+        targets = []
+        for i_u in CONTROLLED_INPUTS:
+            u_cmd = self.last_command[i_u] - self._trim_input[i_u]
+            if lim is not None:   # position limit on trim + u_p
+                u_cmd = min(max(u_cmd, -lim - self._trim_input[i_u]), lim - self._trim_input[i_u])
+            targets.append(u_cmd)
+        self._actuator_targets = (targets[0], targets[1])
+
     def _rates(self, state, t: float):
+        """X_dot (vfa-model.md) and the actuator rates tau du_p/dt = -u_p + u (rate-limited)."""
         U = self.effective_input(state)
         wind = self.wind(t) if self.wind is not None else NO_WIND
         xd = derivatives(self.constants, state[:7], U, wind)
-        act = self.config.actuator
-        cmd, trim_u = self.last_command, self._trim_input
-        rates = []
-        for j, (i_u, inv_tau) in enumerate(zip(CONTROLLED_INPUTS, self._inv_tau, strict=True)):
-            u_cmd = cmd[i_u] - trim_u[i_u]
-            if act.position_limit_rad is not None:
-                lim = act.position_limit_rad
-                u_cmd = min(max(u_cmd, -lim - trim_u[i_u]), lim - trim_u[i_u])
-            rate = inv_tau * (u_cmd - state[7 + j])
-            if act.rate_limit_rad_s is not None:
-                rate = min(max(rate, -act.rate_limit_rad_s), act.rate_limit_rad_s)
-            rates.append(rate)
-        return (*xd, rates[0], rates[1])
+        target_ao, target_ec = self._actuator_targets
+        inv_ao, inv_ec = self._inv_tau
+        rate_ao = inv_ao * (target_ao - state[7])
+        rate_ec = inv_ec * (target_ec - state[8])
+        rate_lim = self.config.actuator.rate_limit_rad_s
+        if rate_lim is not None:
+            rate_ao = min(max(rate_ao, -rate_lim), rate_lim)
+            rate_ec = min(max(rate_ec, -rate_lim), rate_lim)
+        return (*xd, rate_ao, rate_ec)
 
     def advance(self, command, duration_s: float) -> None:
         """Hold ``command`` (5 absolute inputs) for ``duration_s`` and integrate (RK4)."""
         if len(command) != 5:
             raise ValueError(f"command must have 5 entries [d_ac, d_ao, d_ec, d_eo, T], got {len(command)}")
-        self.last_command = tuple(float(c) for c in command)
+        self.set_command(command)
         n_steps = max(1, round(duration_s / self.config.internal_step_s))
         h = duration_s / n_steps
         y = self.state

@@ -60,6 +60,7 @@ from proto.zenoh_session import (
     settings_from_args,
 )
 from simulator import cli
+from simulator.envelope import divergence_reason
 from simulator.faults import FaultedSample, FaultInjector
 from simulator.plant import Plant
 from simulator.scenario_plant import build_plant
@@ -382,6 +383,11 @@ class SimulatorProcess:
         self.trajectory.update(struct.pack("<9d5d", *state, *controls))
         if not all(math.isfinite(value) for value in state):
             self.end_reason = f"non-finite plant state at t = {self.plant.time_s:.6f} s"
+            self._event(vfa_pb2.SEVERITY_ERROR, "run.abort", self.end_reason)
+            return False
+        reason = divergence_reason(state, self.plant.trim.eta_rad)
+        if reason is not None:   # the envelope of the summary (simulator/envelope.py), as in-process
+            self.end_reason = f"plant left the flight envelope at t = {self.plant.time_s:.6f} s: {reason}"
             self._event(vfa_pb2.SEVERITY_ERROR, "run.abort", self.end_reason)
             return False
         return True

@@ -23,6 +23,7 @@ from fsw.control.laws import (
     Rd1State,
     Rd2Stacked,
     Rd2State,
+    chi_selection,
     rd1_rates,
     rd2_gamma_rows,
     rd2_rates,
@@ -41,6 +42,7 @@ def run_continuous(scenario: Scenario, fc: FlightController, controller: str, ac
     adapt_cfg: AdaptationConfig = fc.config.adaptation
     a11, a10 = fc.a1_1, fc.a1_0
     gamma_rows = rd2_gamma_rows(adapt_cfg, n, m)
+    chi_select = chi_selection(n, m, p)
     adapt_on = controller != "baseline"
     t_end = scenario.duration_s if t_end_s is None else t_end_s
 
@@ -75,7 +77,8 @@ def run_continuous(scenario: Scenario, fc: FlightController, controller: str, ac
             dx[offsets[2]:offsets[3]] = r.crm_rate
             dx[offsets[3]:offsets[4]] = r.lambda_psi_rate.ravel()
         else:
-            g2 = Rd2Stacked(v["rd2.out_map"], v["rd2.error_map"], v["rd2.crm_closed"], v["rd2.crm_input"], a11, a10)
+            g2 = Rd2Stacked(v["rd2.out_map"], v["rd2.error_map"], v["rd2.xi_matrix"], v["rd2.xi_input"], chi_select,
+                            a11, a10)
             st = Rd2State(x[offsets[2]:offsets[3]], x[offsets[3]:offsets[4]].reshape(m + 2 * n, m),
                           x[offsets[4]:offsets[5]].reshape(p, m), n, m)
             r = rd2_rates(g2, st, y, z_cmd, adapt_on, adapt_cfg, gamma_rows)
@@ -86,7 +89,7 @@ def run_continuous(scenario: Scenario, fc: FlightController, controller: str, ac
                 dx[offsets[4]:offsets[5]] = r.psi_m_rate.ravel()
         surfaces = trim["trim_input"].copy()
         surfaces[1:3] += u
-        plant.last_command = tuple(float(s) for s in surfaces)
+        plant.set_command(surfaces)
         dx[:9] = plant._rates(plant_state, t)
         dx[9:11] = [plant_state[5] - eta_cmd, az - az_cmd]   # w_dot = z - z_cmd (seed eq. 9)
         return dx

@@ -10,6 +10,7 @@ The loop per control period h (sample -> compute -> hold, like the lockstep SITL
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -17,7 +18,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fsw.control.flight_controller import Commands, ControllerConfig, FlightController, Measurement
+from fsw.process import DEFAULT_FAILSAFE_PERIODS
+from proto.mavlink_link import wire_float
 from proto.scenario import Scenario
+from simulator.faults import FaultInjector
 from simulator.scenario_plant import build_plant, gust_function  # noqa: F401  (one plant for SITL and in-process)
 from sitl.metrics import divergence_reason, tracking_summary
 
@@ -52,12 +56,13 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
     h = 1.0 / scenario.control_rate_hz
     n_steps = int(round(scenario.duration_s / h))
     eta_trim = plant.trim.eta_rad
-    trace = {k: np.full(n_steps + 1, np.nan) for k in RECORDED}
+    rows = np.full((n_steps + 1, len(RECORDED)), np.nan)   # one row per step, columns RECORDED
+    nan = float("nan")
     events = sorted(scenario.commands, key=lambda e: e.time_s)
     next_event = 0
     az_cmd, eta_cmd, adapt = 0.0, eta_trim, True
-    faults = list(scenario.faults)
-    frozen_sensors = None
+    injector = FaultInjector(scenario.faults)
+    missed, last_meas, last_out = 0, None, None
     reason = None
     last_pct = -1
     k = 0
@@ -74,47 +79,42 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
             elif ev.channel == "adaptation":
                 adapt = ev.value == "resume"
             next_event += 1
-        active = [f for f in faults if f.time_s <= t + 1e-9 < f.time_s + f.duration_s]
-        eff = (1.0, 1.0)
-        for f in active:
-            if f.kind == "actuator_degradation":
-                eff = f.effectiveness
-        if eff != plant.config.actuator.effectiveness:
-            plant.set_actuator_effectiveness(eff)
-        q_meas, eta_meas, az_meas = plant.sensors()
-        if any(f.kind == "sensor_freeze" for f in active):
-            if frozen_sensors is None:
-                frozen_sensors = (q_meas, eta_meas, az_meas)
-            q_meas, eta_meas, az_meas = frozen_sensors
+        # Faults (simulator/faults.py, the simulator's own injector) and the flight software's
+        # watchdog (fsw/flight_software.py): a lost sample holds the last command for up to N - 1
+        # periods; from the N-th the controller runs its failsafe (trim surfaces, adaptation frozen).
+        faulted = injector.sample(plant, t)
+        commands = Commands(az_cmd, eta_cmd, adapt)
+        if faulted.sensors_lost:
+            missed += 1
+            if missed >= DEFAULT_FAILSAFE_PERIODS or last_out is None:
+                fallback = last_meas or Measurement(0.0, eta_cmd, 0.0)
+                out = fc.step(fallback, commands, failsafe=True)
+            else:
+                out = last_out
         else:
-            frozen_sensors = None
-        link_down = any(f.kind == "link_drop" for f in active)
-        out = fc.step(Measurement(q_meas, eta_meas, az_meas), Commands(az_cmd, eta_cmd, adapt), failsafe=link_down,
-                      with_internals=k % INTERNALS_EVERY == 0)
+            missed = 0
+            # The link's resolution (proto.mavlink_link.wire_float): what the lockstep SITL carries.
+            last_meas = Measurement(*(wire_float(v) for v in faulted.measurement))
+            out = fc.step(last_meas, commands, with_internals=k % INTERNALS_EVERY == 0)
+        last_out = out
         state = plant.aircraft_state
         tel = out.telemetry
-        row = trace
-        row["time_s"][k] = t
-        row["az"][k] = plant.true_outputs()[2]
-        row["az_cmd"][k] = az_cmd
-        row["eta"][k] = state[5]
-        row["eta_cmd"][k] = eta_cmd
-        row["q"][k] = state[4]
-        row["alpha"][k] = state[1]
-        row["V"][k] = state[0]
-        row["u_ao"][k], row["u_ec"][k] = out.u
-        row["lambda_norm"][k] = tel.get("lambda_norm", np.nan)
-        row["psi1_norm"][k] = tel.get("psi1_norm", tel.get("psi_norm", np.nan))
-        row["psi2_norm"][k] = tel.get("psi2_norm", np.nan)
-        row["psi_m_norm"][k] = tel.get("psi_m_norm", np.nan)
-        row["failsafe"][k] = 1.0 if tel.get("failsafe") else 0.0
+        if "lambda_norm" in tel:
+            norms = (tel["lambda_norm"], tel.get("psi1_norm", tel.get("psi_norm", nan)), tel.get("psi2_norm", nan),
+                     tel.get("psi_m_norm", nan))
+        else:
+            norms = (nan, nan, nan, nan)
+        u_ao, u_ec = out.u
+        rows[k] = (t, plant.true_outputs()[2], az_cmd, state[5], eta_cmd, state[4], state[1], state[0], u_ao, u_ec,
+                   *norms, 1.0 if tel["failsafe"] else 0.0)
         reason = divergence_reason(state, eta_trim)
-        if reason is not None or not np.all(np.isfinite(out.surfaces)):
+        command = [wire_float(float(v)) for v in out.surfaces]
+        if reason is not None or not all(math.isfinite(v) for v in command):
             reason = reason or "non-finite surface command"
             break
         if k == n_steps:
             break
-        plant.advance(out.surfaces, h)
+        plant.advance(command, h)
         if progress:
             pct = int(100 * k / n_steps)
             if pct != last_pct and pct % 2 == 0:
@@ -123,7 +123,7 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
                 print(f"\r[{bar:<25}] {pct:3d}%  t = {t:7.2f} s", end="", file=sys.stderr, flush=True)
     if progress:
         print(file=sys.stderr)
-    trace = {key: v[:k + 1] for key, v in trace.items()}
+    trace = {key: rows[:k + 1, j].copy() for j, key in enumerate(RECORDED)}
     wall = time.perf_counter() - wall0
     metrics = tracking_summary(trace["time_s"], trace["az"], trace["az_cmd"], trace["eta"], trace["eta_cmd"],
                                scenario.evaluation_start_s)

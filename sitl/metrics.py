@@ -9,27 +9,9 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-ETA_EXCURSION_LIMIT_RAD = math.radians(10.0)
-ALPHA_LIMIT_RAD = math.radians(20.0)
-SPEED_RANGE_FT_S = (20.0, 150.0)
-
-
-def divergence_reason(state, eta_trim_rad: float) -> str | None:
-    """Why a plant state counts as diverged, or None."""
-    V, alpha, _, _, _, eta, _ = state[:7]
-    if not all(math.isfinite(v) for v in state):
-        return "non-finite plant state"
-    if abs(eta - eta_trim_rad) > ETA_EXCURSION_LIMIT_RAD:
-        return f"|eta - eta_trim| = {math.degrees(abs(eta - eta_trim_rad)):.2f} deg > 10 deg"
-    if abs(alpha) > ALPHA_LIMIT_RAD:
-        return f"|alpha| = {math.degrees(abs(alpha)):.2f} deg > 20 deg"
-    if not SPEED_RANGE_FT_S[0] <= V <= SPEED_RANGE_FT_S[1]:
-        return f"V = {V:.2f} ft/s outside [20, 150] ft/s"
-    return None
+from simulator.envelope import divergence_reason  # noqa: F401  (the rule lives with the plant)
 
 
 def tracking_summary(time_s: np.ndarray, az: np.ndarray, az_cmd: np.ndarray, eta: np.ndarray,

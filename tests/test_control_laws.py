@@ -112,7 +112,8 @@ def test_projection_never_pushes_outward():
         inside = param * 0.5
         np.testing.assert_array_equal(project_rate(inside, rate, 3.0), rate)
     big = np.ones((2, 2)) * 10
-    assert np.linalg.norm(clip_to_ball(big, 2.0)) == pytest.approx(2.0)
+    clipped, norm2 = clip_to_ball(big, 2.0)
+    assert np.linalg.norm(clipped) == pytest.approx(2.0) and norm2 == pytest.approx(4.0)
 
 
 def test_schedule_interpolates_bumplessly_and_flags_the_envelope():
@@ -210,3 +211,34 @@ def test_bad_controller_configuration_is_refused(small_points):
         FlightController(small_points, ControllerConfig(adaptation=AdaptationConfig(gamma_m=-1.0)))
     with pytest.raises(ValueError, match="controller.mode"):
         FlightController(small_points, ControllerConfig(mode="lqg"))
+
+
+def test_stacked_rates_equal_the_seed_equations_written_out(small_points):
+    """rd2_rates uses stacked matrices for speed; here seed eqs. (18), (20)-(22), (17)/(19) one by one."""
+    g = small_points[2].rd2
+    stacked = Rd2Stacked.from_gains(g)
+    rng = np.random.default_rng(5)
+    st = _random_state(rng)
+    y, z_cmd = rng.normal(size=3) * 0.01, rng.normal(size=2) * 0.1
+    r = rd2_rates(stacked, st, y, z_cmd, True, CFG, rd2_gamma_rows(CFG, 10, 2))
+    n, m, a11, a10 = 10, 2, g.a1_1, g.a1_0
+    x_m, ubar, xbar, ebar = st.xi[:n], st.xi[n:n + m], st.xi[n + m:2 * n + m], st.xi[2 * n + m:]
+    u_bl = -g.K @ x_m                                                    # (18)
+    e_y = y - g.C @ x_m                                                  # (21)
+    e_ys = g.Rinv @ g.S @ e_y                                            # (21)
+    chibar = np.concatenate([ubar, -x_m, -xbar])
+    gamma = np.r_[np.full(m, CFG.gamma_lambda), np.full(2 * n, CFG.gamma_psi)]
+    psi_l_rate = -np.outer(gamma * chibar, g.S2 @ e_y)                   # (35)
+    psi_m_rate = CFG.gamma_m * np.outer(ebar, g.S2 @ e_y)                # (35)
+    ebar_rate = (a11 * e_ys - a10 * ebar) / a11                          # (22)
+    psi_term = a11 * (psi_m_rate.T @ ebar + st.psi_m.T @ ebar_rate) + a10 * (st.psi_m.T @ ebar)
+    x_m_rate = g.A @ x_m + g.B2 @ u_bl + g.B2 @ psi_term + g.Bz @ z_cmd + g.L @ e_y      # (20)
+    ubar_rate = (u_bl - a10 * ubar) / a11                                # (22)
+    xbar_rate = (x_m - a10 * xbar) / a11                                 # (22)
+    chibar_rate = np.concatenate([ubar_rate, -x_m_rate, -xbar_rate])
+    u = a11 * (psi_l_rate.T @ chibar + st.psi_lambda.T @ chibar_rate) + a10 * (st.psi_lambda.T @ chibar)  # (17), (19)
+    np.testing.assert_allclose(r.xi_rate, np.concatenate([x_m_rate, ubar_rate, xbar_rate, ebar_rate]),
+                               rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(r.psi_term, psi_term, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(r.u, u, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(r.psi_lambda_rate, psi_l_rate, rtol=1e-12, atol=1e-15)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-from fsw.control.laws import Rd1Gains, Rd2Gains
+from fsw.control.laws import Rd1Gains, rd2_linear_part  # noqa: F401  (re-exported)
 
 
 def zoh(F: np.ndarray, G: np.ndarray, step_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -34,29 +34,6 @@ def zoh(F: np.ndarray, G: np.ndarray, step_s: float) -> tuple[np.ndarray, np.nda
     if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(gamma))):
         raise ValueError("zero-order-hold discretization produced non-finite matrices")
     return phi, gamma
-
-
-def rd2_linear_part(g: Rd2Gains) -> tuple[np.ndarray, np.ndarray]:
-    """F (2n + m + p square) and G (2n + m + p) x (p + r + m) of the module docstring."""
-    n, m = g.B2.shape
-    p, r = g.C.shape[0], g.Bz.shape[1]
-    a11, a10 = g.a1_1, g.a1_0
-    size = 2 * n + m + p
-    F = np.zeros((size, size))
-    G = np.zeros((size, p + r + m))
-    ix, iu, ixb, ie = slice(0, n), slice(n, n + m), slice(n + m, 2 * n + m), slice(2 * n + m, size)
-    F[ix, ix] = g.A - g.B2 @ g.K - g.L @ g.C
-    F[iu, ix] = -g.K / a11
-    F[iu, iu] = -(a10 / a11) * np.eye(m)
-    F[ixb, ix] = np.eye(n) / a11
-    F[ixb, ixb] = -(a10 / a11) * np.eye(n)
-    F[ie, ix] = -g.Rinv @ g.S @ g.C
-    F[ie, ie] = -(a10 / a11) * np.eye(p)
-    G[ix, :p] = g.L
-    G[ix, p:p + r] = g.Bz
-    G[ix, p + r:] = g.B2
-    G[ie, :p] = g.Rinv @ g.S
-    return F, G
 
 
 def rd1_linear_part(g: Rd1Gains) -> tuple[np.ndarray, np.ndarray]:

@@ -40,6 +40,7 @@ from fsw.control.laws import (
     Rd2Gains,
     Rd2Stacked,
     Rd2State,
+    chi_selection,
     clip_to_ball,
     rd1_rates,
     rd2_gamma_rows,
@@ -133,8 +134,8 @@ def _build_schedule(points: list[DesignPointGains], step_s: float) -> GainSchedu
         phi1, gam1 = zoh(*rd1_linear_part(g1), step_s)
         entries.append({
             "y_scale": pt.y_scale,
-            "rd2.out_map": st2.out_map, "rd2.error_map": st2.error_map, "rd2.crm_closed": st2.crm_closed,
-            "rd2.crm_input": st2.crm_input, "rd2.phi": phi2, "rd2.gamma": gam2,
+            "rd2.out_map": st2.out_map, "rd2.error_map": st2.error_map, "rd2.xi_matrix": st2.xi_matrix,
+            "rd2.xi_input": st2.xi_input, "rd2.phi": phi2, "rd2.gamma": gam2,
             "rd1.A": g1.A, "rd1.B": g1.B, "rd1.Bz": g1.Bz, "rd1.C": g1.C, "rd1.K": g1.K, "rd1.L": g1.L,
             "rd1.S_m": g1.S_m, "rd1.phi": phi1, "rd1.gamma": gam1,
         })
@@ -160,6 +161,12 @@ class FlightController:
         self.p = first.rd2.C.shape[0]
         self.n1 = first.rd1.A.shape[0]
         self._gamma_rows = rd2_gamma_rows(self.config.adaptation, self.n, self.m)
+        # Gains objects over the schedule's in-place views: built once, current after every at().
+        v = self.schedule.views
+        self._rd2_gains = Rd2Stacked(v["rd2.out_map"], v["rd2.error_map"], v["rd2.xi_matrix"], v["rd2.xi_input"],
+                                     chi_selection(self.n, self.m, self.p), self.a1_1, self.a1_0)
+        self._rd1_gains = Rd1Gains(v["rd1.A"], v["rd1.B"], v["rd1.Bz"], v["rd1.C"], v["rd1.K"], v["rd1.L"],
+                                   v["rd1.S_m"])
         self.reset()
 
     # -- state ---------------------------------------------------------------------------------
@@ -175,6 +182,16 @@ class FlightController:
         self._last_u = np.zeros(self.m)
         self.steps = 0
 
+    def adaptation_norms(self) -> dict[str, float]:
+        """Frobenius norms of the current adaptive estimates of the active law (telemetry)."""
+        m, n = self.m, self.n
+        if self.mode == "rd1":
+            lp = self.rd1_state.lambda_psi
+            return {"lambda_norm": _fro(lp[:m]), "psi_norm": _fro(lp[m:])}
+        pl = self.rd2_state.psi_lambda
+        return {"lambda_norm": _fro(pl[:m]), "psi1_norm": _fro(pl[m:m + n]), "psi2_norm": _fro(pl[m + n:]),
+                "psi_m_norm": _fro(self.rd2_state.psi_m)}
+
     def set_estimates(self, psi_lambda: np.ndarray, psi_m: np.ndarray) -> None:
         """Load adaptive-parameter estimates into the rd2 law (analysis: frozen-parameter runs)."""
         psi_lambda = np.asarray(psi_lambda, dtype=float)
@@ -186,6 +203,7 @@ class FlightController:
             raise ValueError("estimates must be finite")
         self.rd2_state.psi_lambda = psi_lambda.copy()
         self.rd2_state.psi_m = psi_m.copy()
+        self.rd2_state.block_norms2 = None   # unknown until the next update
 
     def set_mode(self, mode: str) -> None:
         if mode not in MODES:
@@ -251,40 +269,36 @@ class FlightController:
         internals: dict = {}
 
         if self.mode == "rd1":
-            g1 = Rd1Gains(v["rd1.A"], v["rd1.B"], v["rd1.Bz"], v["rd1.C"], v["rd1.K"], v["rd1.L"], v["rd1.S_m"])
             st1 = self.rd1_state
-            r1 = rd1_rates(g1, st1, y, z_cmd, adapt, cfg)
+            r1 = rd1_rates(self._rd1_gains, st1, y, z_cmd, adapt, cfg)
             u = r1.u
             # Exact ZOH of the linear part (fsw.control.discrete), inputs [y, z_cmd] held.
             st1.crm_state = v["rd1.phi"] @ st1.crm_state + v["rd1.gamma"] @ np.concatenate((y, z_cmd))
             if adapt:
                 lp = st1.lambda_psi + h * r1.lambda_psi_rate
-                lp[:m] = clip_to_ball(lp[:m], cfg.lambda_max)
-                lp[m:] = clip_to_ball(lp[m:], cfg.psi_max)
+                lp[:m] = clip_to_ball(lp[:m], cfg.lambda_max)[0]
+                lp[m:] = clip_to_ball(lp[m:], cfg.psi_max)[0]
                 st1.lambda_psi = lp
             if with_internals:
-                internals = {"e_y": r1.e_y, "u_bl": r1.u_bl, "lambda_norm": _fro(st1.lambda_psi[:m]),
-                             "psi_norm": _fro(st1.lambda_psi[m:])}
+                internals = {"e_y": r1.e_y, "u_bl": r1.u_bl, "y": y, "x_crm": st1.crm_state.copy(),
+                             **self.adaptation_norms()}
         else:
-            g2 = Rd2Stacked(v["rd2.out_map"], v["rd2.error_map"], v["rd2.crm_closed"], v["rd2.crm_input"],
-                            self.a1_1, self.a1_0)
             st = self.rd2_state
-            r2 = rd2_rates(g2, st, y, z_cmd, adapt, cfg, self._gamma_rows)
+            r2 = rd2_rates(self._rd2_gains, st, y, z_cmd, adapt, cfg, self._gamma_rows)
             u = r2.u
             # Exact ZOH of the linear part (fsw.control.discrete), inputs [y, z_cmd, psi_term] held.
             st.xi = v["rd2.phi"] @ st.xi + v["rd2.gamma"] @ np.concatenate((y, z_cmd, r2.psi_term))
             if adapt:
                 pl = st.psi_lambda + h * r2.psi_lambda_rate
-                pl[:m] = clip_to_ball(pl[:m], cfg.lambda_max)
-                pl[m:m + n] = clip_to_ball(pl[m:m + n], cfg.psi_max)
-                pl[m + n:] = clip_to_ball(pl[m + n:], cfg.psi_max)
+                pl[:m], n_lam = clip_to_ball(pl[:m], cfg.lambda_max)
+                pl[m:m + n], n_psi1 = clip_to_ball(pl[m:m + n], cfg.psi_max)
+                pl[m + n:], n_psi2 = clip_to_ball(pl[m + n:], cfg.psi_max)
                 st.psi_lambda = pl
-                st.psi_m = clip_to_ball(st.psi_m + h * r2.psi_m_rate, cfg.psi_max)
+                st.psi_m, n_psim = clip_to_ball(st.psi_m + h * r2.psi_m_rate, cfg.psi_max)
+                st.block_norms2 = [n_lam, n_psi1, n_psi2, n_psim]
             if with_internals:
-                pl = st.psi_lambda
-                internals = {"e_y": r2.e_y, "u_bl": r2.u_bl, "lambda_norm": _fro(pl[:m]),
-                             "psi1_norm": _fro(pl[m:m + n]), "psi2_norm": _fro(pl[m + n:]),
-                             "psi_m_norm": _fro(st.psi_m)}
+                internals = {"e_y": r2.e_y, "u_bl": r2.u_bl, "y": y, "x_crm": st.crm_state.copy(),
+                             **self.adaptation_norms()}
 
         # Surface limits on the absolute command [d_ao, d_ec]: position, then rate.
         u0, u1 = float(u[0]), float(u[1])

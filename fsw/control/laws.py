@@ -41,20 +41,61 @@ class Rd2Gains:
 
 @dataclass(frozen=True)
 class Rd2Stacked:
-    """Rd2Gains rearranged for few matrix products per step (same equations):
-    out_map = [C; K], error_map = [Rinv S; S2], crm_closed = A - B2 K - L C, crm_input = [L, Bz, B2]."""
+    """Rd2Gains rearranged for few matrix products per step (the same equations):
+    out_map = [C; K] (e_y and u_bl from one product), error_map = [Rinv S; S2] (e_ys and S2 e_y),
+    xi_matrix, xi_input = F, G of xi' = F xi + G [y; z_cmd; psi_term] (:func:`rd2_linear_part`:
+    seed eqs. (18), (20)-(22) for xi = [x_m, ubar_bl, xbar_m, ebar_ys]), and chi_select, the signed
+    selection chibar = [ubar_bl; -x_m; -xbar_m] = chi_select xi."""
 
     out_map: np.ndarray
     error_map: np.ndarray
-    crm_closed: np.ndarray
-    crm_input: np.ndarray
+    xi_matrix: np.ndarray
+    xi_input: np.ndarray
+    chi_select: np.ndarray
     a1_1: float
     a1_0: float
 
     @classmethod
     def from_gains(cls, g: Rd2Gains) -> Rd2Stacked:
-        return cls(np.vstack([g.C, g.K]), np.vstack([g.Rinv @ g.S, g.S2]), g.A - g.B2 @ g.K - g.L @ g.C,
-                   np.hstack([g.L, g.Bz, g.B2]), g.a1_1, g.a1_0)
+        F, G = rd2_linear_part(g)
+        return cls(np.vstack([g.C, g.K]), np.vstack([g.Rinv @ g.S, g.S2]), F, G, chi_selection(*g.B2.shape,
+                   g.C.shape[0]), g.a1_1, g.a1_0)
+
+
+def chi_selection(n: int, m: int, p: int) -> np.ndarray:
+    """chibar = [ubar_bl; -x_m; -xbar_m] (seed, after eq. 19) as a signed selection of xi."""
+    sel = np.zeros((m + 2 * n, 2 * n + m + p))
+    sel[:m, n:n + m] = np.eye(m)
+    sel[m:m + n, :n] = -np.eye(n)
+    sel[m + n:, n + m:2 * n + m] = -np.eye(n)
+    return sel
+
+
+def rd2_linear_part(g: Rd2Gains) -> tuple[np.ndarray, np.ndarray]:
+    """F (2n + m + p square) and G ((2n + m + p) x (p + r + m)) of xi' = F xi + G [y; z_cmd; psi_term]:
+      x_m'     = (A - B2 K - L C) x_m + L y + Bz z_cmd + B2 psi_term      (20), u_bl = -K x_m (18)
+      ubar_bl' = (-K x_m - a1^0 ubar_bl) / a1^1                            (22)
+      xbar_m'  = (x_m - a1^0 xbar_m) / a1^1                                (22)
+      ebar_ys' = Rinv S (y - C x_m) - (a1^0 / a1^1) ebar_ys                (21), (22)"""
+    n, m = g.B2.shape
+    p, r = g.C.shape[0], g.Bz.shape[1]
+    a11, a10 = g.a1_1, g.a1_0
+    size = 2 * n + m + p
+    F = np.zeros((size, size))
+    G = np.zeros((size, p + r + m))
+    ix, iu, ixb, ie = slice(0, n), slice(n, n + m), slice(n + m, 2 * n + m), slice(2 * n + m, size)
+    F[ix, ix] = g.A - g.B2 @ g.K - g.L @ g.C
+    F[iu, ix] = -g.K / a11
+    F[iu, iu] = -(a10 / a11) * np.eye(m)
+    F[ixb, ix] = np.eye(n) / a11
+    F[ixb, ixb] = -(a10 / a11) * np.eye(n)
+    F[ie, ix] = -g.Rinv @ g.S @ g.C
+    F[ie, ie] = -(a10 / a11) * np.eye(p)
+    G[ix, :p] = g.L
+    G[ix, p:p + r] = g.Bz
+    G[ix, p + r:] = g.B2
+    G[ie, :p] = g.Rinv @ g.S
+    return F, G
 
 
 @dataclass(frozen=True)
@@ -101,12 +142,12 @@ def project_rate(param: np.ndarray, rate: np.ndarray, bound: float) -> np.ndarra
     return rate
 
 
-def clip_to_ball(param: np.ndarray, bound: float) -> np.ndarray:
-    """Keep a discretely updated parameter on the projection set."""
-    norm = float(np.vdot(param, param)) ** 0.5
-    if norm > bound:
-        return param * (bound / norm)
-    return param
+def clip_to_ball(param: np.ndarray, bound: float) -> tuple[np.ndarray, float]:
+    """Keep a discretely updated parameter on the projection set; returns it and its squared norm."""
+    norm2 = float(np.vdot(param, param))
+    if norm2 > bound * bound:
+        return param * (bound / norm2 ** 0.5), bound * bound
+    return param, norm2
 
 
 @dataclass
@@ -119,6 +160,10 @@ class Rd2State:
     psi_m: np.ndarray                 # (p, m)
     n: int
     m: int
+    # Squared Frobenius norms of [Lambda, Psi_1, Psi_2, Psi_m] if the owner keeps them current (the
+    # discrete controller does, after each update): projection is skipped for a block well inside
+    # its ball. None: always evaluate the projection operator.
+    block_norms2: list[float] | None = None
 
     @property
     def crm_state(self) -> np.ndarray:           # x_m, seed eq. (20)
@@ -162,44 +207,42 @@ def rd2_rates(g: Rd2Stacked, st: Rd2State, y: np.ndarray, z_cmd: np.ndarray, ada
     n, m = st.n, st.m
     a11, a10 = g.a1_1, g.a1_0
     xi = st.xi
-    x_m = xi[:n]
-    ubar = xi[n:n + m]
-    xbar = xi[n + m:2 * n + m]
     ebar = xi[2 * n + m:]
-    cx_kx = g.out_map @ x_m
+    cx_kx = g.out_map @ xi[:n]
     p = cx_kx.shape[0] - m
     e_y = y - cx_kx[:p]                                 # (21): e_y = y - y_m, y_m = C x_m
     u_bl = -cx_kx[p:]                                   # (18)
     es = g.error_map @ e_y
     e_ys = es[:p]                                       # (21): e_ys = R_in^-1 S e_y
     s2_e_y = es[p:]                                     # (e_y^T S2^T)^T
-    chibar = np.concatenate((ubar, -x_m, -xbar))        # chibar = [ubar_bl; -x_m; -xbar_m]
+    chibar = g.chi_select @ xi                          # chibar = [ubar_bl; -x_m; -xbar_m]
     psi_lambda, psi_m = st.psi_lambda, st.psi_m
     if adapt:
         psi_lambda_rate = np.multiply.outer(-gamma_rows * chibar, s2_e_y)          # (35), chibar for chi
         psi_m_rate = np.multiply.outer(cfg.gamma_m * ebar, s2_e_y)                # (35)
-        psi_lambda_rate[:m] = project_rate(psi_lambda[:m], psi_lambda_rate[:m], cfg.lambda_max)
-        psi_lambda_rate[m:m + n] = project_rate(psi_lambda[m:m + n], psi_lambda_rate[m:m + n], cfg.psi_max)
-        psi_lambda_rate[m + n:] = project_rate(psi_lambda[m + n:], psi_lambda_rate[m + n:], cfg.psi_max)
-        psi_m_rate = project_rate(psi_m, psi_m_rate, cfg.psi_max)
-        ebar_rate = e_ys - (a10 / a11) * ebar                                   # (22), third line
-        # (20): (a1^1 s + a1^0)(Psi_m^T ebar_ys) by the product rule.
-        psi_term = a11 * (psi_m_rate.T @ ebar) + psi_m.T @ (a11 * ebar_rate + a10 * ebar)
+        norms2 = st.block_norms2
+        lam2, psi2 = (cfg.lambda_max * (1 - 1e-6)) ** 2, (cfg.psi_max * (1 - 1e-6)) ** 2
+        if norms2 is None or norms2[0] >= lam2:
+            psi_lambda_rate[:m] = project_rate(psi_lambda[:m], psi_lambda_rate[:m], cfg.lambda_max)
+        if norms2 is None or norms2[1] >= psi2:
+            psi_lambda_rate[m:m + n] = project_rate(psi_lambda[m:m + n], psi_lambda_rate[m:m + n], cfg.psi_max)
+        if norms2 is None or norms2[2] >= psi2:
+            psi_lambda_rate[m + n:] = project_rate(psi_lambda[m + n:], psi_lambda_rate[m + n:], cfg.psi_max)
+        if norms2 is None or norms2[3] >= psi2:
+            psi_m_rate = project_rate(psi_m, psi_m_rate, cfg.psi_max)
+        # (20): (a1^1 s + a1^0)(Psi_m^T ebar_ys) by the product rule; with (22),
+        # a1^1 ebar_ys' + a1^0 ebar_ys = a1^1 e_ys.
+        psi_term = a11 * (psi_m_rate.T @ ebar + psi_m.T @ e_ys)
     else:
         psi_lambda_rate = None
         psi_m_rate = None
-        ebar_rate = e_ys - (a10 / a11) * ebar
-        psi_term = psi_m.T @ (a11 * ebar_rate + a10 * ebar)
-    v = np.concatenate((y, z_cmd, psi_term))
-    crm_rate = g.crm_closed @ x_m + g.crm_input @ v     # (20) with u_bl = -K x_m, y_m = C x_m
-    ubar_rate = (u_bl - a10 * ubar) / a11               # (22), first line
-    xbar_rate = (x_m - a10 * xbar) / a11                # (22), second line
-    chibar_rate = np.concatenate((ubar_rate, -crm_rate, -xbar_rate))
-    # (17) + (19): u = (a1^1 s + a1^0)(Psi_Lambda^T chibar), by the product rule.
-    u = psi_lambda.T @ (a11 * chibar_rate + a10 * chibar)
+        psi_term = a11 * (psi_m.T @ e_ys)
+    xi_rate = g.xi_matrix @ xi + g.xi_input @ np.concatenate((y, z_cmd, psi_term))   # (18), (20)-(22)
+    # (17) + (19): u = (a1^1 s + a1^0)(Psi_Lambda^T chibar), by the product rule:
+    # Psi^T (a1^1 chibar' + a1^0 chibar) + a1^1 Psi'^T chibar, chibar' = chi_select xi'.
+    u = psi_lambda.T @ (g.chi_select @ (a11 * xi_rate + a10 * xi))
     if psi_lambda_rate is not None:
         u = u + a11 * (psi_lambda_rate.T @ chibar)
-    xi_rate = np.concatenate((crm_rate, ubar_rate, xbar_rate, ebar_rate))
     return Rd2Rates(u, u_bl, e_y, psi_term, xi_rate, psi_lambda_rate, psi_m_rate)
 
 

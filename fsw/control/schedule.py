@@ -8,6 +8,7 @@ scheduling is bumpless; outside the table the end point is held and the controll
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,25 +49,39 @@ class GainSchedule:
                     raise ValueError(f"point {i}: {k} has shape {arr.shape}, expected {self._shapes[k]}")
                 table[i, self._slices[k]] = arr.ravel()
         self.etas_rad = etas
+        self._etas_list = [float(e) for e in etas]
         self._table = table
+        self._slopes = np.diff(table, axis=0) if etas.size > 1 else np.zeros((0, offset))
         self._buffer = np.empty(offset)
         self._views = {k: self._buffer[s].reshape(self._shapes[k]) for k, s in self._slices.items()}
+        self._last_eta: float | None = None
+        self._last_result: ScheduledValues | None = None
+
+    @property
+    def views(self) -> dict[str, np.ndarray]:
+        """The arrays every :meth:`at` call fills in place (build objects on them once)."""
+        return self._views
 
     @property
     def names(self) -> list[str]:
         return list(self._slices)
 
     def at(self, eta_rad: float) -> ScheduledValues:
-        """Interpolated values at ``eta_rad``; the returned arrays are reused by the next call."""
-        etas = self.etas_rad
-        in_env = bool(etas[0] <= eta_rad <= etas[-1])
-        e = min(max(eta_rad, etas[0]), etas[-1])
-        if etas.size == 1:
+        """Interpolated values at ``eta_rad``; the returned arrays are reused by the next call (and
+        not recomputed when eta has not changed)."""
+        if eta_rad == self._last_eta and self._last_result is not None:
+            return self._last_result
+        etas = self._etas_list
+        lo, hi = etas[0], etas[-1]
+        in_env = lo <= eta_rad <= hi
+        e = min(max(eta_rad, lo), hi)
+        if len(etas) == 1:
             self._buffer[:] = self._table[0]
         else:
-            i = int(np.searchsorted(etas, e, side="right")) - 1
-            i = min(max(i, 0), etas.size - 2)
+            i = min(max(bisect.bisect_right(etas, e) - 1, 0), len(etas) - 2)
             w = (e - etas[i]) / (etas[i + 1] - etas[i])
-            np.multiply(self._table[i], 1.0 - w, out=self._buffer)
-            self._buffer += w * self._table[i + 1]
-        return ScheduledValues(float(e), in_env, self._views)
+            np.multiply(self._slopes[i], w, out=self._buffer)   # table[i] + w (table[i+1] - table[i])
+            self._buffer += self._table[i]
+        self._last_eta = eta_rad
+        self._last_result = ScheduledValues(float(e), bool(in_env), self._views)
+        return self._last_result
