@@ -105,9 +105,17 @@ def cmd_study(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    if args.processes:
+        from sitl.bench_processes import main as bench_processes_main
+
+        argv = ["--scenario", args.scenario if args.scenario_given else
+                str(Path(__file__).resolve().parents[1] / "scenarios" / "seed-fig1-scale0.15.toml")]
+        if args.gains:
+            argv += ["--gains", args.gains]
+        return bench_processes_main(argv)
     from sitl.bench import run_benchmark
 
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario or "scenarios/seed-fig1.toml")
     if args.uncertainty_scale is not None:
         scenario = replace(scenario, uncertainty_scale=args.uncertainty_scale)
     _, table = resolve_gain_table(args.gains, None, True)
@@ -143,7 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as JSON (no progress bar)")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("up", help="the SITL processes in real time, for the ground CLI")
-    p.add_argument("scenario", nargs="?", default="scenarios/seed-fig1.toml")
+    p.add_argument("scenario", nargs="?", default="scenarios/seed-fig1-scale0.15.toml",
+                   help="scenario (default: the flyable scale-0.15 seed study)")
     p.add_argument("--controller", choices=("baseline", "rd1", "rd2"), default=None)
     p.add_argument("--gains", default=None)
     p.add_argument("--duration", type=float, default=None, help="stop after S wall-clock seconds")
@@ -157,8 +166,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--uncertainty-scale", type=float, default=None,
                    help="override the scenario's Theta_p* scale (the seed's values are 1.0)")
     p.set_defaults(func=cmd_study)
-    p = sub.add_parser("bench", help="in-process speed factor and controller step time")
-    p.add_argument("--scenario", default="scenarios/seed-fig1.toml")
+    p = sub.add_parser("bench", help="speed factor and controller step time (in-process, or --processes)")
+    p.add_argument("--scenario", default=None)
+    p.add_argument("--processes", action="store_true",
+                   help="the lockstep SITL processes (speed factor, step time, real-time wake-up jitter)")
     p.add_argument("--gains", default=None)
     p.add_argument("--controller", choices=("baseline", "rd1", "rd2"), default="rd2")
     p.add_argument("--uncertainty-scale", type=float, default=0.15,
@@ -172,6 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "run" and args.plot and not args.out:
         parser.error("--plot needs --out DIR")
+    if args.command == "bench":
+        args.scenario_given = args.scenario is not None
     try:
         return int(args.func(args))
     except (ScenarioError, GainTableError, DesignCheckError, ValueError, RuntimeError) as exc:
