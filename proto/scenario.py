@@ -70,6 +70,7 @@ class Scenario:
     gust: GustSpec | None = None
     source: str = ""
     description: str = ""
+    sensor_latency_s: float = 0.0
     extra: dict = field(default_factory=dict)
 
     def command_value_at(self, channel: str, time_s: float, default):
@@ -92,7 +93,7 @@ _KNOWN = {
     "trim": {"eta_deg", "speed_ft_s", "altitude_ft", "alpha_deg"},
     "actuator": {"time_constant_s", "position_limit_deg", "rate_limit_deg_s"},
     "uncertainty": {"preset", "theta_p_t", "lambda_star", "scale"},
-    "sensors": {"noise_std", "bias", "seed"},
+    "sensors": {"noise_std", "bias", "seed", "latency_s"},
     "simulation": {"control_rate_hz", "internal_step_s"},
     "gust": {"start_s", "duration_s", "amplitude_ft_s"},
     "commands": set(),
@@ -203,12 +204,15 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ScenarioError(f"sensors.seed must be an integer >= 0, got {seed!r}")
 
+    latency = _num(se, "latency_s", "sensors", 0.0, lo=0.0, hi=10.0)
     sim = table.get("simulation", {})
     rate = _num(sim, "control_rate_hz", "simulation", 100.0, lo=10.0, hi=2000.0)
     internal = _num(sim, "internal_step_s", "simulation", 1.0 / rate, positive=True, hi=0.05)
     period = 1.0 / rate
     if abs(round(period / internal) * internal - period) > 1e-9:
         raise ScenarioError(f"simulation.internal_step_s ({internal}) must divide the control period ({period} s)")
+    if abs(round(latency * rate) - latency * rate) > 1e-6:
+        raise ScenarioError(f"sensors.latency_s ({latency}) must be a whole number of control periods ({period} s)")
 
     gust = None
     if "gust" in table:
@@ -276,7 +280,7 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
         uncertainty_theta_p_t=theta, uncertainty_lambda=lam, uncertainty_scale=scale,
         noise_std=noise, bias=bias, noise_seed=seed, control_rate_hz=rate, internal_step_s=internal,
         commands=tuple(commands), faults=tuple(faults), gust=gust, source=source,
-        description=str(sc.get("description", "")),
+        description=str(sc.get("description", "")), sensor_latency_s=latency,
     )
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -55,6 +56,7 @@ class SensorConfig:
     noise_std: tuple[float, float, float] = (0.0, 0.0, 0.0)   # [q rad/s, eta rad, A_z ft/s^2]
     bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
     seed: int = 0
+    latency_samples: int = 0      # the sensors report the value of this many samples ago
 
 
 @dataclass(frozen=True)
@@ -100,6 +102,10 @@ class PlantConfig:
             vals = getattr(self.sensors, name)
             if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
                 raise PlantConfigError(f"sensors.{name} must be 3 finite numbers [q, eta, az], got {vals!r}")
+        if isinstance(self.sensors.latency_samples, bool) or not isinstance(self.sensors.latency_samples, int) \
+                or not 0 <= self.sensors.latency_samples <= 1000:
+            raise PlantConfigError(f"sensors.latency_samples must be an integer in [0, 1000], "
+                                   f"got {self.sensors.latency_samples!r}")
         if any(v < 0 for v in self.sensors.noise_std):
             raise PlantConfigError(f"sensors.noise_std must be >= 0, got {self.sensors.noise_std!r}")
         return self
@@ -135,6 +141,7 @@ class Plant:
         self.state = list(self._trim_state) + [0.0, 0.0]
         self.set_command(self._trim_input)
         self._outputs_cache = None
+        self._sensor_delay: deque = deque()
         self._rng.seed(self.config.sensors.seed)
 
     def set_actuator_effectiveness(self, effectiveness: tuple[float, float]) -> None:
@@ -236,10 +243,18 @@ class Plant:
         return self._outputs_cache[1]
 
     def sensors(self) -> tuple[float, float, float]:
-        """Measured (q, eta, A_z): truth + bias + seeded white noise."""
+        """Measured (q, eta, A_z): truth + bias + seeded white noise, delayed by ``latency_samples``
+        calls (call once per sample period; until the delay line fills, the first sample repeats)."""
         cfg = self.config.sensors
         truth = self.true_outputs()
-        return tuple(
+        sample = tuple(
             v + b + (self._rng.gauss(0.0, s) if s > 0.0 else 0.0)
             for v, b, s in zip(truth, cfg.bias, cfg.noise_std, strict=True)
         )
+        if cfg.latency_samples == 0:
+            return sample
+        delay = self._sensor_delay
+        if not delay:
+            delay.extend([sample] * cfg.latency_samples)
+        delay.append(sample)
+        return delay.popleft()

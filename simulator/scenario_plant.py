@@ -45,6 +45,7 @@ def build_plant(scenario: Scenario, actuator_tau_s: float | None = None) -> Plan
                                 rate_limit_rad_s=scenario.rate_limit_rad_s),
         uncertainty=UncertaintyConfig(scenario.uncertainty_theta_p_t, scenario.uncertainty_lambda,
                                       scenario.uncertainty_scale),
-        sensors=SensorConfig(scenario.noise_std, scenario.bias, scenario.noise_seed),
+        sensors=SensorConfig(scenario.noise_std, scenario.bias, scenario.noise_seed,
+                             int(round(scenario.sensor_latency_s * scenario.control_rate_hz))),
     )
     return Plant(trim_point, config, gust_function(scenario))

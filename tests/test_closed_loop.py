@@ -136,3 +136,22 @@ az = -1.0
                           "--gains", str(small_gain_table_path), "--actuator-tau", "-2"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--actuator-tau must be > 0" in bad.stderr
+
+
+def test_sensor_latency_delays_the_measurement(seed_scenario):
+    from simulator.scenario_plant import build_plant
+
+    sc = dataclasses.replace(seed_scenario, sensor_latency_s=0.03)
+    plant = build_plant(sc)
+    command = list(plant.trim.input)
+    command[2] += 0.02
+    truths, measured = [], []
+    for _ in range(20):
+        measured.append(plant.sensors())
+        truths.append(plant.true_outputs())
+        plant.advance(command, 0.01)
+    for k in range(3, 20):
+        assert measured[k] == truths[k - 3]
+    with pytest.raises(ScenarioError, match="sensors.latency_s"):
+        parse_scenario({"scenario": {"duration_s": 1.0}, "trim": {"eta_deg": 10.0},
+                        "sensors": {"latency_s": 0.015}}, "x.toml")
