@@ -25,16 +25,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+# The seed's uncertainty (Sec. V), rows reordered to [d_ao, d_ec]: defined once, in the scenario contract.
+from proto.scenario import SEED_LAMBDA, SEED_THETA_P_T
 from simulator.model import NO_WIND, ModelConstants, derivatives, vertical_acceleration
 from simulator.trim import TrimPoint
 
-# The seed's uncertainty (Sec. V), printed with rows (elevator, aileron); reordered here to the
-# plant's control order [d_ao, d_ec] (vfa-model.md, "Actuators and uncertainty").
-SEED_THETA_P_T = ((0.001, 1.83, 0.0, -0.002, -0.035, -0.59),    # d_ao row
-                  (0.006, -4.52, 0.0, 0.005, 0.041, 1.47))      # d_ec row
-# Lambda* = [[0.91, 0.53], [0.52, 0.79]] in (e, a) order -> P Lambda P^T in (a, e) order.
-SEED_LAMBDA = ((0.79, 0.52),
-               (0.53, 0.91))
 X_P_INDICES = (0, 1, 3, 4, 5, 6)   # x_p = [V, alpha, theta, q, eta, eta_dot] inside X
 CONTROLLED_INPUTS = (1, 2)          # u_p = [d_ao, d_ec] inside U
 
