@@ -185,8 +185,8 @@ def test_surface_limit_and_anti_windup(small_points):
     w_after = fc.w_az
     for _ in range(200):
         out = fc.step(dataclasses.replace(meas, az=5.0), Commands(-4.0, meas.eta, True))
-    if out.telemetry["saturated"]:
-        assert fc.w_az == w_after
+    assert out.telemetry["saturated"], "a 9 ft/s^2 error held for 32 s must saturate a 2 deg surface"
+    assert fc.w_az == w_after
 
 
 def test_mode_switch_keeps_the_crm_state(small_points):
