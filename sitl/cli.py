@@ -9,6 +9,7 @@ import json
 import math
 import sys
 import tempfile
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -136,6 +137,41 @@ def cmd_up(args) -> int:
     return 0 if result["ended_by"].startswith(("signal", "duration", "scenario")) else 1
 
 
+def cmd_reference(args) -> int:
+    """The fixed-step loop against its continuous-time reference on a whole scenario."""
+    import numpy as np
+
+    from sitl.continuous import run_continuous
+    from sitl.inprocess import run_inprocess
+
+    scenario = load_scenario(args.scenario)
+    if args.rate is not None:
+        if not (math.isfinite(args.rate) and 10.0 <= args.rate <= 2000.0):
+            raise ScenarioError(f"--rate must be in [10, 2000] Hz, got {args.rate}")
+        scenario = replace(scenario, control_rate_hz=args.rate, internal_step_s=min(scenario.internal_step_s,
+                                                                                    1.0 / args.rate))
+    _, table = resolve_gain_table(args.gains, None, True)
+    discrete = run_inprocess(scenario, points_from_table(table), controller=args.controller,
+                             actuator_tau_s=args.actuator_tau)
+    if discrete.summary["diverged"]:
+        raise ScenarioError("the fixed-step run diverged: compare only runs that stay in the envelope")
+    t0 = time.perf_counter()
+    ref = run_continuous(scenario, discrete.controller, args.controller or scenario.controller, args.actuator_tau,
+                         rtol=args.rtol, atol=args.rtol * 1e-2, sample_step_s=1.0 / scenario.control_rate_hz)
+    n = min(ref["az"].size, discrete.trace["az"].size)
+    diff = ref["az"][:n] - discrete.trace["az"][:n]
+    az_events = [e.value for e in scenario.commands if e.channel == "az"]
+    steps = [abs(b - a) for a, b in zip(az_events[:-1], az_events[1:], strict=True)]
+    step = max(steps) if steps else 1.0
+    rms = float(np.sqrt(np.mean(diff ** 2)))
+    print(json.dumps({"scenario": scenario.name, "controller": discrete.summary["controller"],
+                      "actuator_tau_s": discrete.summary["actuator_tau_s"], "control_rate_hz": scenario.control_rate_hz,
+                      "samples": int(n), "az_rms_difference": rms, "az_max_difference": float(np.max(np.abs(diff))),
+                      "largest_az_step": step, "rms_difference_percent_of_step": 100.0 * rms / step,
+                      "reference_rtol": args.rtol, "reference_wall_time_s": time.perf_counter() - t0}))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vfa-sitl", description="VFA SITL launcher")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -166,6 +202,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--uncertainty-scale", type=float, default=None,
                    help="override the scenario's Theta_p* scale (the seed's values are 1.0)")
     p.set_defaults(func=cmd_study)
+    p = sub.add_parser("reference", help="fixed-step loop vs its continuous-time (Radau) reference")
+    p.add_argument("scenario")
+    p.add_argument("--controller", choices=("baseline", "rd1", "rd2"), default=None)
+    p.add_argument("--actuator-tau", type=float, default=None)
+    p.add_argument("--rate", type=float, default=None, help="control rate override (Hz)")
+    p.add_argument("--rtol", type=float, default=1e-6, help="reference relative tolerance (atol = rtol / 100)")
+    p.add_argument("--gains", default=None)
+    p.set_defaults(func=cmd_reference)
     p = sub.add_parser("bench", help="speed factor and controller step time (in-process, or --processes)")
     p.add_argument("--scenario", default=None)
     p.add_argument("--processes", action="store_true",

@@ -155,3 +155,20 @@ def test_sensor_latency_delays_the_measurement(seed_scenario):
     with pytest.raises(ScenarioError, match="sensors.latency_s"):
         parse_scenario({"scenario": {"duration_s": 1.0}, "trim": {"eta_deg": 10.0},
                         "sensors": {"latency_s": 0.015}}, "x.toml")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller, tau", [("rd2", 1.5), ("baseline", 4.0)])
+def test_whole_flyable_seed_scenario_matches_continuous_reference(small_points, controller, tau):
+    """The whole 450 s scale-0.15 seed study (8 A_z steps of 1 ft/s^2): A_z RMS difference < 2 % of a step.
+    (rd2 at tau = 4 s, a lightly damped loop, is at 2.007 % at 100 Hz and 1.13 % at 200 Hz: docs/controllers.md.)"""
+    from tests.conftest import REPO
+
+    sc = load_scenario(REPO / "scenarios" / "seed-fig1-scale0.15.toml")
+    discrete = run_inprocess(sc, small_points, controller=controller, actuator_tau_s=tau)
+    assert not discrete.summary["diverged"]
+    ref = run_continuous(sc, discrete.controller, controller, tau, rtol=1e-6, atol=1e-8)
+    n = min(ref["az"].size, discrete.trace["az"].size)
+    assert n == 45001
+    rms = float(np.sqrt(np.mean((ref["az"][:n] - discrete.trace["az"][:n]) ** 2)))
+    assert rms < 0.02, rms
