@@ -47,6 +47,9 @@ services:
     depends_on:
       zenoh-router:
         condition: service_healthy
+      # the seed's A_z steps are queued (timed by simulation time) before the run starts
+      commander:
+        condition: service_completed_successfully
     healthcheck:
       test: ["CMD", "vfa-ground", "echo", "vfa/sim/truth", "--count", "1", "--timeout", "5"]
       interval: 15s
@@ -65,14 +68,24 @@ services:
     depends_on:
       zenoh-router:
         condition: service_healthy
-      simulator:
-        condition: service_started
     healthcheck:
       test: ["CMD", "vfa-ground", "status", "--timeout", "3"]
       interval: 10s
       timeout: 8s
       retries: 3
       start_period: 20s
+
+  # one-shot: queue the scenario's command sequence through the ground command path (vfa/fsw/cmd),
+  # each command applied by the flight software at its scenario time; then the simulator starts
+  commander:
+    <<: *vfa-image
+    command: ["vfa-ground", "play", "/opt/vfa/scenarios/seed-fig1.toml", "--timeout", "120"]
+    environment:
+      <<: *zenoh-client
+    restart: "no"
+    depends_on:
+      flight-software:
+        condition: service_healthy
 
   logger:
     <<: *vfa-image

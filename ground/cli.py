@@ -10,6 +10,7 @@ Subcommands::
     vfa-ground status [--json]                    flight-software status
     vfa-ground echo KEY [--count N] [--json]      print decoded samples of a key expression
     vfa-ground plot LOG.mcap -o FILE.png          Fig. 1/2 style plot of a log
+    vfa-ground play SCENARIO.toml [--json]        queue the scenario's commands (timed by sim time)
 
 Commands are validated by the flight software (``fsw/commands.py``) against the limits of
 ``proto/topics.py``; this CLI does not second-guess them. Output: an accepted command prints
@@ -336,6 +337,35 @@ def _add_query_options(parser: argparse.ArgumentParser, commands: bool = True) -
     add_zenoh_arguments(parser)
 
 
+def run_play(args: argparse.Namespace) -> int:
+    """``play SCENARIO``: queue the scenario's command sequence on the flight software (ground/play.py)."""
+    from ground.play import play_scenario_commands
+    from proto.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as error:
+        print(f"vfa-ground play: {error}", file=sys.stderr)
+        return EXIT_USAGE
+
+    def play(session: Any, _settings: ZenohSettings) -> int:
+        try:
+            acks = play_scenario_commands(session, scenario, args.timeout)
+        except RuntimeError as error:
+            if args.json:
+                _print_json({"accepted": False, "answered": True, "reason": str(error)})
+            print(f"vfa-ground play: {error}", file=sys.stderr)
+            return EXIT_REJECTED
+        if args.json:
+            _print_json({"accepted": True, "answered": True, "commands": len(acks),
+                         "effective_sim_time_us": [ack.effective_sim_time_us for ack in acks]})
+        else:
+            print(f"queued {len(acks)} commands of {scenario.name}", flush=True)
+        return EXIT_OK
+
+    return _with_session(args, Role.GROUND, play)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``vfa-ground`` (also used by tests to check compose commands)."""
     parser = argparse.ArgumentParser(prog="vfa-ground", description="VFA SITL ground station.")
@@ -385,6 +415,11 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("-o", "--output", required=True, metavar="FILE.png")
     plot.add_argument("--title", default=None)
     plot.set_defaults(handler=run_plot)
+
+    play = subcommands.add_parser("play", help="queue a scenario's command sequence (timed by simulation time)")
+    play.add_argument("scenario", metavar="SCENARIO.toml")
+    _add_query_options(play, commands=False)
+    play.set_defaults(handler=run_play)
     return parser
 
 

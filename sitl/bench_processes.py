@@ -140,27 +140,14 @@ class ProcessPair:
         """Start the flight software, queue every command of the scenario through the ground-command
         path (Zenoh ``vfa/fsw/cmd``, ``apply_at_sim_time_us`` = the command's time), then start the
         simulator: in lockstep each command then takes effect exactly at its step. Returns how many."""
-        from ground.command_client import query_status, send_command
-        from proto.generated import vfa_pb2
+        from ground.play import play_scenario_commands
         from proto.scenario import load_scenario
         from proto.zenoh_session import open_session, peer_settings
 
-        commands = load_scenario(self.scenario).commands
+        scenario = load_scenario(self.scenario)
         self.start_fsw()
         with open_session(peer_settings(connect_ports=[self.fsw_zenoh_port])) as session:
-            query_status(session, timeout_s=timeout_s)  # the flight software is ready
-            for event in commands:
-                command = vfa_pb2.Command(channel=event.channel, origin="sitl.bench_processes",
-                                          apply_at_sim_time_us=int(round(event.time_s * 1e6)))
-                if event.channel in ("az", "eta"):
-                    command.value = float(event.value)
-                elif event.channel == "mode":
-                    command.mode = str(event.value)
-                else:
-                    command.adaptation = str(event.value)
-                ack = send_command(session, command, timeout_s=timeout_s)
-                if not ack.accepted:
-                    raise RuntimeError(f"command at {event.time_s:g} s refused: {ack.reason}")
+            commands = play_scenario_commands(session, scenario, timeout_s, origin="sitl.bench_processes")
         self.start_sim()
         return len(commands)
 

@@ -24,6 +24,7 @@ COMPOSE_SPEC = REPO.parent / "shared" / "data" / "compose-spec.json"
 ZENOH_IMAGE = "eclipse/zenoh"
 ZENOHD_FLAGS = {"-l", "--listen", "-e", "--connect", "--no-multicast-scouting", "--rest-http-port", "-c",
                 "--config", "--cfg", "--id", "--adminspace-permissions"}
+ONE_SHOT_SERVICE = "commander"   # plays the scenario's commands, then exits
 EXPECTED_SERVICES = {"zenoh-router", "simulator", "flight-software", "logger"}
 
 
@@ -74,9 +75,21 @@ def test_compose_file_is_valid_against_the_compose_spec() -> None:
 
 def test_services_are_router_simulator_flight_software_and_logger_each_with_a_health_check() -> None:
     services = _compose()["services"]
-    assert set(services) == EXPECTED_SERVICES
+    assert set(services) == EXPECTED_SERVICES | {ONE_SHOT_SERVICE}
     for name, service in services.items():
+        if name == ONE_SHOT_SERVICE:
+            continue
         assert "healthcheck" in service and service["healthcheck"]["test"][0] in ("CMD", "CMD-SHELL"), name
+
+
+def test_the_scenario_commands_are_queued_before_the_simulator_starts() -> None:
+    services = _compose()["services"]
+    commander = services[ONE_SHOT_SERVICE]
+    _check_argv(commander["command"])
+    assert commander["command"][:2] == ["vfa-ground", "play"]
+    assert commander["depends_on"]["flight-software"]["condition"] == "service_healthy"
+    assert services["simulator"]["depends_on"][ONE_SHOT_SERVICE]["condition"] == "service_completed_successfully"
+    assert "simulator" not in services["flight-software"].get("depends_on", {})   # no cycle
 
 
 def test_router_runs_the_zenoh_image_with_zenohd_flags() -> None:
