@@ -48,6 +48,7 @@ from fsw.control.flight_controller import (
     FlightController,
     Measurement,
 )
+from fsw.control.watchdog import SensorWatchdog
 from fsw.process import DEFAULT_FAILSAFE_PERIODS, DEFAULT_RATE_HZ
 from fsw.scheduler import RateGroupSchedule, RunSamples, WallClockTicker, percentile
 from proto import mavlink_link
@@ -154,16 +155,13 @@ class FlightSoftwareProcess:
         self.next_step_time_us = 0
         self.last_answer: mavlink.MAVLink_hil_actuator_controls_message | None = None
         self.last_answer_time_us: int | None = None
-        self.last_measurement: Measurement | None = None
-        self.last_output: ControlOutput | None = None
         self._newest_sample: mavlink.MAVLink_vfa_sensors_message | None = None  # real time: not yet used
         self.end_reason = ""
         self.end_requested = False
         self.final_step_done = False
         self.stop_requested = False
-        # watchdog
-        self.missed_samples = 0
-        self.failsafe = False
+        # watchdog (fsw/control/watchdog.py: the rule shared with the in-process loop)
+        self.watchdog = SensorWatchdog(self.controller, options.failsafe_periods)
         self.failsafe_reason = ""
         # counters
         self.counters: dict[str, int] = {
@@ -353,6 +351,22 @@ class FlightSoftwareProcess:
             self.counters["samples_superseded"] += 1
         self._newest_sample = message
 
+    @property
+    def failsafe(self) -> bool:
+        return self.watchdog.failsafe
+
+    @property
+    def missed_samples(self) -> int:
+        return self.watchdog.missed_samples
+
+    @property
+    def last_measurement(self) -> Measurement | None:
+        return self.watchdog.last_measurement
+
+    @property
+    def last_output(self) -> ControlOutput | None:
+        return self.watchdog.last_output
+
     # -- the control cycle -------------------------------------------------------------------
     def _control_cycle(self, step_us: int, sample: mavlink.MAVLink_vfa_sensors_message | None, lockstep_flag: bool,
                        lateness_s: float | None = None, wall_period_s: float | None = None) -> None:
@@ -366,32 +380,24 @@ class FlightSoftwareProcess:
         if self.command_server is not None:
             for command in self.command_server.take_due(step_us):
                 self._apply_command(command, step_us)
+        measurement = None
         if sample is not None:
             measurement = Measurement(float(sample.q), float(sample.eta), float(sample.az))
             if self.eta_cmd is None:
                 self.eta_cmd = measurement.eta
-            self.last_measurement = measurement
             self.last_seq = int(sample.seq)
             self.last_sample_time_us = int(sample.sim_time_us)
-            self.missed_samples = 0
             self.counters["samples_used"] += 1
-            if self.failsafe:
-                self._leave_failsafe(step_us)
-            output = self.controller.step(measurement, self._commands(), failsafe=False,
-                                          with_internals=want_internals)
         else:
-            self.missed_samples += 1
             self.counters["steps_without_sample"] += 1
-            if self.missed_samples >= self.options.failsafe_periods or self.last_output is None:
-                if not self.failsafe and self.missed_samples >= self.options.failsafe_periods:
-                    self._enter_failsafe(step_us)
-                fallback = self.last_measurement or Measurement(0.0, self._commands().eta_cmd, 0.0)
-                output = self.controller.step(fallback, self._commands(), failsafe=True)
-                if self.failsafe:
-                    self.counters["failsafe_steps"] += 1
-            else:
-                output = self.last_output  # hold the last command until the watchdog decides
-        self.last_output = output
+        decision = self.watchdog.step(measurement, self._commands(), with_internals=want_internals)
+        if decision.left_failsafe:
+            self._leave_failsafe(step_us)
+        if decision.entered_failsafe:
+            self._enter_failsafe(step_us)
+        if decision.ran_failsafe_step and self.failsafe:
+            self.counters["failsafe_steps"] += 1
+        output = decision.output
         # The answer names what it answers: in lockstep the sample or clock tick of this step; in real
         # time a period without a new sample still answers the last sample (the simulator keeps the newest).
         answered_us = step_us if self.lockstep or sample is not None else self.last_sample_time_us
@@ -456,14 +462,12 @@ class FlightSoftwareProcess:
         self._event("INFO", "command.applied", f"command {command.command_id}: {command.describe()}", step_us)
 
     def _enter_failsafe(self, step_us: int) -> None:
-        self.failsafe = True
         self.failsafe_reason = (f"no sensor sample for {self.missed_samples} control periods "
                                 f"({self.missed_samples * self.period_s * 1e3:g} ms)")
         self.counters["failsafe_entries"] += 1
         self._event("WARNING", "failsafe.enter", f"{self.failsafe_reason}: trim surfaces, adaptation frozen", step_us)
 
     def _leave_failsafe(self, step_us: int) -> None:
-        self.failsafe = False
         self.failsafe_reason = ""
         self.counters["failsafe_exits"] += 1
         self._event("NOTICE", "failsafe.exit", "sensor samples are back: control resumed", step_us)

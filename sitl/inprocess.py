@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fsw.control.flight_controller import Commands, ControllerConfig, FlightController, Measurement
+from fsw.control.watchdog import SensorWatchdog
 from fsw.process import DEFAULT_FAILSAFE_PERIODS
 from proto.mavlink_link import wire_float
 from proto.scenario import Scenario
@@ -62,7 +63,7 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
     next_event = 0
     az_cmd, eta_cmd, adapt = 0.0, eta_trim, True
     injector = FaultInjector(scenario.faults)
-    missed, last_meas, last_out = 0, None, None
+    watchdog = SensorWatchdog(fc, DEFAULT_FAILSAFE_PERIODS)
     reason = None
     last_pct = -1
     k = 0
@@ -80,23 +81,14 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
                 adapt = ev.value == "resume"
             next_event += 1
         # Faults (simulator/faults.py, the simulator's own injector) and the flight software's
-        # watchdog (fsw/flight_software.py): a lost sample holds the last command for up to N - 1
-        # periods; from the N-th the controller runs its failsafe (trim surfaces, adaptation frozen).
+        # sensor watchdog (fsw/control/watchdog.py), the same rules the SITL processes run.
         faulted = injector.sample(plant, t)
-        commands = Commands(az_cmd, eta_cmd, adapt)
-        if faulted.sensors_lost:
-            missed += 1
-            if missed >= DEFAULT_FAILSAFE_PERIODS or last_out is None:
-                fallback = last_meas or Measurement(0.0, eta_cmd, 0.0)
-                out = fc.step(fallback, commands, failsafe=True)
-            else:
-                out = last_out
-        else:
-            missed = 0
+        measurement = None
+        if not faulted.sensors_lost:
             # The link's resolution (proto.mavlink_link.wire_float): what the lockstep SITL carries.
-            last_meas = Measurement(*(wire_float(v) for v in faulted.measurement))
-            out = fc.step(last_meas, commands, with_internals=k % INTERNALS_EVERY == 0)
-        last_out = out
+            measurement = Measurement(*(wire_float(v) for v in faulted.measurement))
+        out = watchdog.step(measurement, Commands(az_cmd, eta_cmd, adapt),
+                            with_internals=k % INTERNALS_EVERY == 0).output
         state = plant.aircraft_state
         tel = out.telemetry
         if "lambda_norm" in tel:

@@ -242,3 +242,24 @@ def test_stacked_rates_equal_the_seed_equations_written_out(small_points):
     np.testing.assert_allclose(r.psi_term, psi_term, rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(r.u, u, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(r.psi_lambda_rate, psi_l_rate, rtol=1e-12, atol=1e-15)
+
+
+def test_sensor_watchdog_holds_then_fails_safe_then_recovers(small_points):
+    from fsw.control.watchdog import SensorWatchdog
+
+    meas, pt = _trim_measurement(small_points)
+    fc = FlightController(small_points, ControllerConfig(mode="rd2"))
+    dog = SensorWatchdog(fc, failsafe_periods=5)
+    cmd = Commands(-1.0, meas.eta, True)
+    first = dog.step(dataclasses.replace(meas, az=0.4), cmd)
+    assert not first.entered_failsafe and not dog.failsafe
+    for k in range(1, 5):   # periods 1-4 without a sample: the last command is held
+        held = dog.step(None, cmd)
+        assert held.output is first.output and not dog.failsafe, k
+    entered = dog.step(None, cmd)   # the 5th: failsafe
+    assert entered.entered_failsafe and dog.failsafe and entered.ran_failsafe_step
+    np.testing.assert_array_equal(entered.output.surfaces, pt.trim_input)
+    back = dog.step(meas, cmd)
+    assert back.left_failsafe and not dog.failsafe and dog.missed_samples == 0
+    with pytest.raises(ValueError, match="failsafe_periods"):
+        SensorWatchdog(fc, 0)
