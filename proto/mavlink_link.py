@@ -21,6 +21,7 @@ from __future__ import annotations
 import os
 import struct
 import time
+from array import array
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -137,6 +138,11 @@ def plant_inputs(controls: Sequence[float]) -> tuple[float, float, float, float,
         float(controls[mavlink.VFA_ACTUATOR_INDEX_D_EO]),
         float(controls[mavlink.VFA_ACTUATOR_INDEX_THRUST]),
     )
+
+
+def wire_floats(values) -> list[float]:
+    """:func:`wire_float` of every value (one conversion through a C float array)."""
+    return array("f", values).tolist()
 
 
 def wire_float(value: float) -> float:

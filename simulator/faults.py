@@ -54,6 +54,8 @@ class FaultInjector:
 
     def sample(self, plant: Plant, t_s: float) -> FaultedSample:
         """Apply the faults due at ``t_s`` to ``plant``, sample its sensors, freeze or drop the sample."""
+        if not self.faults:
+            return FaultedSample(plant.sensors(), (), False)
         active = self.active_at(t_s)
         effectiveness = NO_DEGRADATION
         for fault in active:

@@ -242,6 +242,8 @@ class Plant:
         calls (call once per sample period; until the delay line fills, the first sample repeats)."""
         cfg = self.config.sensors
         truth = self.true_outputs()
+        if cfg.latency_samples == 0 and cfg.noise_std == (0.0, 0.0, 0.0) and cfg.bias == (0.0, 0.0, 0.0):
+            return truth                                  # ideal sensors
         sample = tuple(
             v + b + (self._rng.gauss(0.0, s) if s > 0.0 else 0.0)
             for v, b, s in zip(truth, cfg.bias, cfg.noise_std, strict=True)

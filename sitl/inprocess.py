@@ -20,7 +20,7 @@ import numpy as np
 from fsw.control.flight_controller import Commands, ControllerConfig, FlightController, Measurement
 from fsw.control.watchdog import SensorWatchdog
 from fsw.process import DEFAULT_FAILSAFE_PERIODS
-from proto.mavlink_link import wire_float
+from proto.mavlink_link import wire_floats
 from proto.scenario import Scenario
 from simulator.faults import FaultInjector
 from simulator.scenario_plant import build_plant, gust_function  # noqa: F401  (one plant for SITL and in-process)
@@ -86,7 +86,7 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
         measurement = None
         if not faulted.sensors_lost:
             # The link's resolution (proto.mavlink_link.wire_float): what the lockstep SITL carries.
-            measurement = Measurement(*(wire_float(v) for v in faulted.measurement))
+            measurement = Measurement(*wire_floats(faulted.measurement))
         out = watchdog.step(measurement, Commands(az_cmd, eta_cmd, adapt),
                             with_internals=k % INTERNALS_EVERY == 0).output
         state = plant.aircraft_state
@@ -100,7 +100,7 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
         rows[k] = (t, plant.true_outputs()[2], az_cmd, state[5], eta_cmd, state[4], state[1], state[0], u_ao, u_ec,
                    *norms, 1.0 if tel["failsafe"] else 0.0)
         reason = divergence_reason(state, eta_trim)
-        command = [wire_float(float(v)) for v in out.surfaces]
+        command = wire_floats(out.surfaces)
         if reason is not None or not all(math.isfinite(v) for v in command):
             reason = reason or "non-finite surface command"
             break

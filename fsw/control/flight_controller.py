@@ -41,6 +41,7 @@ from fsw.control.laws import (
     Rd2Stacked,
     Rd2State,
     chi_selection,
+    clip_in_place,
     clip_to_ball,
     rd1_rates,
     rd2_gamma_rows,
@@ -259,8 +260,7 @@ class FlightController:
         if not self._saturated:   # conditional integration (anti-windup)
             self.w_eta += 0.5 * h * (err_eta + last[0])
             self.w_az += 0.5 * h * (err_az + last[1])
-        y_scale = v["y_scale"]
-        y = np.array((y_scale[0] * (meas.q - trim_state[4]), y_scale[1] * self.w_eta, y_scale[2] * self.w_az))
+        y = v["y_scale"] * np.array((meas.q - trim_state[4], self.w_eta, self.w_az))
         z_cmd = np.array((cmd.eta_cmd - trim_state[5], cmd.az_cmd))
         adapt = cmd.adaptation_enabled and self.mode != "baseline"
         if self.config.freeze_adaptation_when_saturated and self._saturated:
@@ -288,14 +288,12 @@ class FlightController:
             u = r2.u
             # Exact ZOH of the linear part (fsw.control.discrete), inputs [y, z_cmd, psi_term] held.
             st.xi = v["rd2.phi"] @ st.xi + v["rd2.gamma"] @ np.concatenate((y, z_cmd, r2.psi_term))
-            if adapt:
+            if adapt:   # explicit step of the projected rate (35), kept on the projection set
                 pl = st.psi_lambda + h * r2.psi_lambda_rate
-                pl[:m], n_lam = clip_to_ball(pl[:m], cfg.lambda_max)
-                pl[m:m + n], n_psi1 = clip_to_ball(pl[m:m + n], cfg.psi_max)
-                pl[m + n:], n_psi2 = clip_to_ball(pl[m + n:], cfg.psi_max)
-                st.psi_lambda = pl
-                st.psi_m, n_psim = clip_to_ball(st.psi_m + h * r2.psi_m_rate, cfg.psi_max)
-                st.block_norms2 = [n_lam, n_psi1, n_psi2, n_psim]
+                psi_m = st.psi_m + h * r2.psi_m_rate
+                st.block_norms2 = [clip_in_place(pl[:m], cfg.lambda_max), clip_in_place(pl[m:m + n], cfg.psi_max),
+                                   clip_in_place(pl[m + n:], cfg.psi_max), clip_in_place(psi_m, cfg.psi_max)]
+                st.psi_lambda, st.psi_m = pl, psi_m
             if with_internals:
                 internals = {"e_y": r2.e_y, "u_bl": r2.u_bl, "y": y, "x_crm": st.crm_state.copy(),
                              **self.adaptation_norms()}

@@ -142,6 +142,15 @@ def project_rate(param: np.ndarray, rate: np.ndarray, bound: float) -> np.ndarra
     return rate
 
 
+def clip_in_place(block: np.ndarray, bound: float) -> float:
+    """:func:`clip_to_ball` on a view, in place; returns the squared norm after clipping."""
+    norm2 = float(np.vdot(block, block))
+    if norm2 > bound * bound:
+        block *= bound / norm2 ** 0.5
+        return bound * bound
+    return norm2
+
+
 def clip_to_ball(param: np.ndarray, bound: float) -> tuple[np.ndarray, float]:
     """Keep a discretely updated parameter on the projection set; returns it and its squared norm."""
     norm2 = float(np.vdot(param, param))
