@@ -11,7 +11,8 @@ import numpy as np
 
 from fsw.control.flight_controller import Commands, ControllerConfig, FlightController, Measurement
 from proto.scenario import Scenario
-from sitl.inprocess import build_plant, run_inprocess
+from simulator.scenario_plant import build_plant
+from sitl.inprocess import run_inprocess
 
 
 def run_benchmark(scenario: Scenario, points, controller: str = "rd2", step_samples: int = 20_000) -> dict:

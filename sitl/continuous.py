@@ -29,7 +29,7 @@ from fsw.control.laws import (
     rd2_rates,
 )
 from proto.scenario import Scenario
-from sitl.inprocess import build_plant
+from simulator.scenario_plant import build_plant
 
 
 def run_continuous(scenario: Scenario, fc: FlightController, controller: str, actuator_tau_s: float | None = None,
@@ -105,13 +105,16 @@ def run_continuous(scenario: Scenario, fc: FlightController, controller: str, ac
         k1 = int(np.floor(t1 / sample_step_s + 1e-9))
         t_eval = np.arange(k0, k1 + 1) * sample_step_s
         t_eval = t_eval[(t_eval >= t0) & (t_eval <= t1)]
+        if t_eval.size == 0 or abs(t_eval[-1] - t1) > 1e-12:
+            t_eval = np.append(t_eval, t1)   # the segment's end state starts the next segment
+        on_grid = np.abs(t_eval / sample_step_s - np.round(t_eval / sample_step_s)) < 1e-6
         jac = _CachedJacobian(rhs, (az_cmd, eta_cmd))
         sol = solve_ivp(rhs, (t0, t1), x, method="Radau", rtol=rtol, atol=atol, t_eval=t_eval,
                         args=(az_cmd, eta_cmd), jac=jac)
         if not sol.success:
             raise RuntimeError(f"continuous reference failed at t = {t0}: {sol.message}")
         for j, tj in enumerate(sol.t):
-            if out_t and abs(tj - out_t[-1]) < 1e-12:
+            if not on_grid[j] or (out_t and abs(tj - out_t[-1]) < 1e-12):
                 continue
             xs = sol.y[:, j]
             rhs(tj, xs, az_cmd, eta_cmd)   # sets plant.last_command for the A_z output
@@ -119,8 +122,7 @@ def run_continuous(scenario: Scenario, fc: FlightController, controller: str, ac
             out_az.append(_plant_az(plant, list(xs[:9])))
             out_azc.append(az_cmd)
             out_eta.append(xs[5])
-        x = sol.y[:, -1] if sol.t.size and abs(sol.t[-1] - t1) < 1e-12 else _finish(rhs, t0, t1, x, az_cmd, eta_cmd,
-                                                                                     rtol, atol)
+        x = sol.y[:, -1]
     return {"time_s": np.array(out_t), "az": np.array(out_az), "az_cmd": np.array(out_azc), "eta": np.array(out_eta)}
 
 
@@ -145,11 +147,6 @@ class _CachedJacobian:
                 jac[:, j] = (self.rhs(t, xp, *self.args) - f0) / dx
             self.matrix, self.t_last = jac, t
         return self.matrix
-
-
-def _finish(rhs, t0, t1, x, az_cmd, eta_cmd, rtol, atol):
-    sol = solve_ivp(rhs, (t0, t1), x, method="Radau", rtol=rtol, atol=atol, args=(az_cmd, eta_cmd))
-    return sol.y[:, -1]
 
 
 def _plant_az(plant, plant_state) -> float:

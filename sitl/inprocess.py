@@ -22,9 +22,10 @@ from fsw.control.watchdog import SensorWatchdog
 from fsw.process import DEFAULT_FAILSAFE_PERIODS
 from proto.mavlink_link import wire_floats
 from proto.scenario import Scenario
+from simulator.envelope import divergence_reason
 from simulator.faults import FaultInjector
-from simulator.scenario_plant import build_plant, gust_function  # noqa: F401  (one plant for SITL and in-process)
-from sitl.metrics import divergence_reason, tracking_summary
+from simulator.scenario_plant import build_plant  # one plant for SITL and in-process
+from sitl.metrics import tracking_summary
 
 RECORDED = ("time_s", "az", "az_cmd", "eta", "eta_cmd", "q", "alpha", "V", "u_ao", "u_ec",
             "lambda_norm", "psi1_norm", "psi2_norm", "psi_m_norm", "failsafe")

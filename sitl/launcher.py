@@ -30,8 +30,9 @@ import numpy as np
 
 from proto.scenario import Scenario
 from proto.zenoh_session import free_loopback_port, loopback_endpoint
+from simulator.envelope import divergence_reason
 from sitl.bench_processes import ProcessPair
-from sitl.metrics import divergence_reason, tracking_summary
+from sitl.metrics import tracking_summary
 
 LOGGER_READY_TIMEOUT_S = 30.0
 RUN_TIMEOUT_FACTOR_S = 2.0      # generous: the run may not take longer than 2 wall s per sim s (+60 s)

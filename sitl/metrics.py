@@ -3,15 +3,13 @@
 - az_rms_error: RMS of A_z - A_z_cmd for t >= the scenario's evaluation start;
 - eta_max_error_deg: max |eta - eta_cmd| over the same window;
 - az_peak_error: max |A_z - A_z_cmd| over the whole run;
-- diverged: anything non-finite, |eta - eta_trim| > 10 deg, |alpha| > 20 deg, V outside
+- diverged (rule in simulator/envelope.py): anything non-finite, |eta - eta_trim| > 10 deg, |alpha| > 20 deg, V outside
   [20, 150] ft/s, or the run stopped early.
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-from simulator.envelope import divergence_reason  # noqa: F401  (the rule lives with the plant)
 
 
 def tracking_summary(time_s: np.ndarray, az: np.ndarray, az_cmd: np.ndarray, eta: np.ndarray,

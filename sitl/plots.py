@@ -17,6 +17,14 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, path, title: str) -> None:
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def plot_tracking(traces: dict[str, dict[str, np.ndarray]], path: str | Path, title: str = "") -> None:
     """Fig. 1 style: one column per run label, eta (deg) and A_z (ft/s^2) with their commands."""
     plt = _pyplot()
@@ -42,11 +50,7 @@ def plot_tracking(traces: dict[str, dict[str, np.ndarray]], path: str | Path, ti
         for ax in (ax_eta, ax_az):
             ax.grid(True, alpha=0.3)
             ax.legend(loc="best", fontsize=8)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(plt, fig, path, title)
 
 
 def plot_adaptation(traces: dict[str, dict[str, np.ndarray]], path: str | Path, title: str = "") -> None:
@@ -71,8 +75,4 @@ def plot_adaptation(traces: dict[str, dict[str, np.ndarray]], path: str | Path, 
         ax.set_ylabel("Frobenius norm")
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize=8)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(plt, fig, path, title)

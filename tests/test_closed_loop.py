@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 from proto.scenario import CommandEvent, ScenarioError, load_scenario, parse_scenario
+from simulator.envelope import divergence_reason
 from sitl.continuous import run_continuous
 from sitl.inprocess import run_inprocess
-from sitl.metrics import divergence_reason, tracking_summary
+from sitl.metrics import tracking_summary
 
 
 def _short(scenario, duration_s=20.0, step_at_s=2.0, scale=0.25):

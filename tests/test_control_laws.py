@@ -10,7 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from fsw.control.discrete import rd2_linear_part, zoh
+from fsw.control.discrete import zoh
 from fsw.control.flight_controller import Commands, ControllerConfig, FlightController, Measurement
 from fsw.control.laws import (
     AdaptationConfig,
@@ -19,6 +19,7 @@ from fsw.control.laws import (
     clip_to_ball,
     project_rate,
     rd2_gamma_rows,
+    rd2_linear_part,
     rd2_rates,
 )
 from fsw.control.schedule import GainSchedule

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fsw.control.discrete import rd1_linear_part, rd2_linear_part, zoh
+from fsw.control.discrete import zoh
 from fsw.control.laws import (
     AdaptationConfig,
     Rd1Gains,
@@ -43,8 +43,10 @@ from fsw.control.laws import (
     chi_selection,
     clip_in_place,
     clip_to_ball,
+    rd1_linear_part,
     rd1_rates,
     rd2_gamma_rows,
+    rd2_linear_part,
     rd2_rates,
 )
 from fsw.control.schedule import GainSchedule

@@ -262,6 +262,11 @@ def rd2_gamma_rows(cfg: AdaptationConfig, n: int, m: int) -> np.ndarray:
     return gamma
 
 
+def rd1_linear_part(g: Rd1Gains) -> tuple[np.ndarray, np.ndarray]:
+    """F, G of x_m' = (A - B K - L C) x_m + [L, Bz] [y; z_cmd] (the rd1 CRM with u_bl = -K x_m)."""
+    return g.A - g.B @ g.K - g.L @ g.C, np.hstack([g.L, g.Bz])
+
+
 @dataclass
 class Rd1State:
     crm_state: np.ndarray      # x_m (n1)
