@@ -7,6 +7,8 @@ is one more entry; `main` needs no change.
 - `design`: build the gain table (control-design.md "Gain scheduling"), `--out FILE` and/or `--json`.
 - `margins`: baseline singular-value margins at one dihedral (seed Fig. 3), `--json`, `--plot FILE.png`.
 - `uncertainty`: least-squares Theta, Lambda at an off-equilibrium point (seed Sec. V).
+- `calibrate-uncertainty`: scale of the seed's Theta_p* at which the t = 0 snapshot loop has the seed's
+  margins ([-4.0, 4.6] dB, +-23.8 deg), fsw/design/calibration.py; `--json`.
 
 Exit codes: 0 success, 1 a design or validation check failed (message on stderr), 2 usage error.
 """
@@ -89,6 +91,9 @@ def _add_design_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eta-min", type=float, help="first dihedral of the grid, deg (default 8)")
     parser.add_argument("--eta-max", type=float, help="last dihedral of the grid, deg (default 14)")
     parser.add_argument("--eta-step", type=float, help="grid step, deg (default 0.5)")
+    parser.add_argument("--bs1-variant", choices=("relative-degree-one", "filtered-relative-degree-two"),
+                        help="fictitious input of Lemma 3: the seed's relative-degree-one B_s1 (default) or the "
+                             "filtered relative-degree-two one (docs/design.md)")
     _add_design_options(parser)
 
 
@@ -100,6 +105,8 @@ def _run_design(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     log = sys.stderr if args.json else sys.stdout
     params = _design_params(args, eta_min_deg=args.eta_min, eta_max_deg=args.eta_max, eta_step_deg=args.eta_step)
+    if args.bs1_variant is not None:
+        params = replace(params, bs1_variant=args.bs1_variant)
     started = time.perf_counter()
     table = build_gain_table(params, _airframe(args))
     elapsed = time.perf_counter() - started
@@ -211,12 +218,103 @@ def _run_uncertainty(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# ---------------------------------------------------------------- calibrate-uncertainty
+
+def _add_calibrate_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--gain-margin-db", type=float, nargs=2, metavar=("LOW", "HIGH"), default=[-4.0, 4.6],
+                        help="targeted t = 0 snapshot gain margin, dB (default the seed's -4.0 4.6)")
+    parser.add_argument("--phase-margin-deg", type=float, default=23.8,
+                        help="targeted t = 0 snapshot phase margin, deg (default the seed's 23.8)")
+    parser.add_argument("--tau", type=float, default=1.5, help="true actuator time constant, s (default 1.5)")
+    parser.add_argument("--actuator-model", choices=("seed", "unity-dc"), default="seed",
+                        help="actuator truth: the seed's eq. (9) (default) or tau u_p' = -u_p + u")
+    parser.add_argument("--eta", type=float, default=10.0, help="trim dihedral, deg; the nearest table point "
+                                                                "is used (default 10)")
+    parser.add_argument("--table", help="take the design point from this gain table (default: design at --eta)")
+    parser.add_argument("--scale-max", type=float, default=1.0,
+                        help="first scan over [0, SCALE_MAX] (doubled while no match, up to 64x; default 1)")
+    parser.add_argument("--json", action="store_true", help="print the result (with the scan) as JSON")
+    _add_design_options(parser)
+
+
+def _calibrate_usage_error(args: argparse.Namespace) -> str | None:
+    import math
+
+    low, high = args.gain_margin_db
+    if not (math.isfinite(low) and math.isfinite(high) and low < 0 < high):
+        return f"--gain-margin-db needs LOW < 0 < HIGH, got {low:g} {high:g}"
+    if not (math.isfinite(args.phase_margin_deg) and 0 < args.phase_margin_deg < 180):
+        return f"--phase-margin-deg must be in (0, 180), got {args.phase_margin_deg:g}"
+    if not (math.isfinite(args.tau) and args.tau > 0):
+        return f"--tau must be > 0, got {args.tau:g}"
+    if not math.isfinite(args.eta):
+        return f"--eta must be finite, got {args.eta:g}"
+    if not (math.isfinite(args.scale_max) and 0 < args.scale_max <= 64):
+        return f"--scale-max must be in (0, 64], got {args.scale_max:g}"
+    return None
+
+
+def _margins_line(s) -> str:
+    import math
+
+    lo, hi = (f"{v:.2f}" if math.isfinite(v) else f"{v}" for v in s.gain_margin_db)
+    stable = "stable" if s.closed_loop_stable else f"UNSTABLE (max Re {s.closed_loop_max_real:.3g})"
+    return (f"scale {s.scale:.4f}: GM [{lo}, {hi}] dB, PM +-{s.phase_margin_deg:.2f} deg, alpha {s.alpha:.3f}, "
+            f"beta {s.beta:.3f}, closed loop {stable}")
+
+
+def _run_calibrate(args: argparse.Namespace) -> int:
+    from fsw.design.calibration import MarginTargets, calibrate_uncertainty_scale
+    from fsw.design.gain_table import build_gain_table, load_gain_table
+
+    problem = _calibrate_usage_error(args)
+    if problem:
+        print(f"vfa-fsw calibrate-uncertainty: {problem}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.table:
+        points = load_gain_table(args.table).points
+    else:
+        params = _design_params(args, eta_min_deg=args.eta, eta_max_deg=args.eta, eta_step_deg=1.0)
+        points = build_gain_table(params, _airframe(args)).points
+    targets = MarginTargets(args.gain_margin_db[0], args.gain_margin_db[1], args.phase_margin_deg)
+    result = calibrate_uncertainty_scale(points, args.eta, tau_true_s=args.tau, actuator_model=args.actuator_model,
+                                         targets=targets, scale_max=args.scale_max)
+    if args.json:
+        json.dump(result.to_json(), sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+        return EXIT_OK
+    print(f"eta = {result.eta_deg:g} deg, tau = {result.tau_true_s:g} s, actuator model {result.actuator_model}; "
+          f"Theta = scale x seed Theta_p*, Lambda* = seed; targets GM [{targets.gain_margin_low_db:g}, "
+          f"{targets.gain_margin_high_db:g}] dB, PM +-{targets.phase_margin_deg:g} deg")
+    print(f"  at scale 0:          {_margins_line(result.at_zero)}")
+    if result.phase_match is not None:
+        label = "stability boundary" if result.phase_match_at_stability_boundary else "phase match"
+        print(f"  {label + ':':<20} {_margins_line(result.phase_match)}")
+    else:
+        print("  phase match:         none")
+    if result.least_mismatch is not None:
+        print(f"  least mismatch:      {_margins_line(result.least_mismatch)} "
+              f"(RMS relative error {result.least_mismatch.mismatch:.3f})")
+    else:
+        print("  least mismatch:      none")
+    unstable = result.first_unstable_scale
+    print(f"  scan: {len(result.scan)} scales on [0, {result.scale_searched_max:g}], margins "
+          f"{'monotone' if result.monotonic else 'NOT monotone'} in the scale, first unstable scale "
+          f"{'none' if unstable is None else f'{unstable:.4g}'}")
+    for note in result.notes:
+        print(f"  note: {note}")
+    print(f"  matched: {'yes' if result.matched else 'NO'}")
+    return EXIT_OK
+
+
 SUBCOMMANDS: list[Subcommand] = [
     Subcommand("design", "build the gain table (every point SPR-certified)", _add_design_arguments, _run_design),
     Subcommand("margins", "baseline singular-value margins at the plant input", _add_margins_arguments,
                _run_margins),
     Subcommand("uncertainty", "fit Theta, Lambda at an off-equilibrium point", _add_uncertainty_arguments,
                _run_uncertainty),
+    Subcommand("calibrate-uncertainty", "scale of the seed's Theta_p* matching the seed's t = 0 snapshot margins",
+               _add_calibrate_arguments, _run_calibrate),
     Subcommand("run", process.RUN_HELP, process.add_run_arguments, process.run_command),  # fsw/process.py
 ]
 

@@ -44,13 +44,15 @@ def test_every_point_is_certified() -> None:
     table = _small_table()
     assert [p.eta_deg for p in table.points] == [9.0, 10.0]
     for point in table.points:
-        assert point.epsilon == pytest.approx(1.5 * max(q.epsilon_min for q in table.points))
+        # min_transient: the smallest candidate that certifies with the required SPR decay margin
+        assert point.epsilon >= max(q.epsilon_min for q in table.points)
+        assert point.spr_margin >= SMALL_GRID.min_spr_margin
         assert np.max(point.crm_poles.real) < 0
         assert point.spr_margin > 0
         assert np.max(point.zeros.real) < -SMALL_GRID.zero_margin
         assert point.baseline_margins["closed_loop_stable"]
         assert point.rd1.spr_margin > 0
-        assert point.epsilon_min == point.epsilon_min_seed_uncertainty > point.epsilon_min_nominal
+        assert point.epsilon_min == point.epsilon_min_seed_uncertainty >= point.epsilon_min_nominal
         assert all(case["spr"] for case in point.lemma1_seed_uncertainty.values())
         assert len(point.lemma1_seed_uncertainty) == 3
         np.testing.assert_allclose(point.s2, point.s[:2])
@@ -139,7 +141,9 @@ def test_build_stops_when_epsilon_is_too_small() -> None:
 
 
 def test_nominal_basis_reports_lemma_one_failures_at_the_seed_uncertainty() -> None:
-    table = build_gain_table(DesignParams(eta_min_deg=9.0, eta_max_deg=9.0, epsilon_basis="nominal"))
+    # the filtered variant: its nominal minimal epsilon is well below the one Lemma 1 needs
+    table = build_gain_table(DesignParams(eta_min_deg=9.0, eta_max_deg=9.0, epsilon_basis="nominal",
+                                          epsilon_policy="uniform", bs1_variant="filtered-relative-degree-two"))
     point = table.points[0]
     assert point.epsilon == pytest.approx(1.5 * point.epsilon_min_nominal)
     assert point.epsilon < point.epsilon_min_seed_uncertainty

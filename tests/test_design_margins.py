@@ -52,7 +52,9 @@ def test_scalar_loop_against_brute_force() -> None:
 
 
 def _point(seed: int = 0) -> SimpleNamespace:
-    params = DesignParams(rd2_q_diag=(1.0,) * 10, epsilon_basis="nominal")
+    # filtered B_s1: on synthetic plant 1 (C A B2 nearly singular) both variants need epsilon ~ 3e5 and
+    # ||L|| ~ 1e9; the filter-state check below is at its conditioning limit with the other variant's L
+    params = DesignParams(rd2_q_diag=(1.0,) * 10, epsilon_basis="nominal", bs1_variant="filtered-relative-degree-two")
     model = synthetic_model(seed)
     structure = prepare_rd2(model, params)
     design = finalize_rd2(structure, 2.0 * structure.epsilon_min)
@@ -132,7 +134,7 @@ def test_uncertain_plant_blocks() -> None:
     point = _point()
     theta_t = np.arange(12.0).reshape(2, 6) * 1e-2
     lam = np.array([[0.8, 0.1], [0.2, 0.9]])
-    plant = uncertain_plant(point, theta_t, lam, np.array([2.0, 4.0]))
+    plant = uncertain_plant(point, theta_t, lam, np.array([2.0, 4.0]), actuator_model="unity-dc")
     a_p, b_p = point.a[:6, :6], point.a[:6, 6:8]
     np.testing.assert_allclose(plant.a[:6, :6], a_p + b_p @ theta_t)
     np.testing.assert_allclose(plant.a[:6, 6:8], b_p @ lam)

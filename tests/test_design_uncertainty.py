@@ -54,7 +54,7 @@ def test_seed_form_is_the_truth_plant_in_other_coordinates() -> None:
     lam = np.array([[0.79, 0.52], [0.53, 0.91]])
     tau = np.array([1.5, 4.0])
     point = type("P", (), {"a": model.a, "b2": model.b2, "bz": model.bz, "c": model.c})()
-    truth = uncertain_plant(point, theta_t, lam, tau)
+    truth = uncertain_plant(point, theta_t, lam, tau, actuator_model="unity-dc")
     case, lambda_e = seed_form_uncertainty(6, 2, 2, theta_t, lam, tau)
     t = np.eye(10)
     t[6:8, 6:8] = lam

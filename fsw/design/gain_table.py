@@ -35,7 +35,7 @@ import math
 import platform
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -49,10 +49,12 @@ from fsw.design.design_model import (
 )
 from fsw.design.errors import DesignCheckError
 from fsw.design.margins import baseline_margins
-from fsw.design.parameters import DesignParams
+from fsw.design.parameters import BS1_VARIANTS, DesignParams
 from fsw.design.rd1 import Rd1Design, finalize_rd1, prepare_rd1
 from fsw.design.rd2 import Rd2Design, finalize_rd2, prepare_rd2
 from fsw.design.spr import verify_kyp_matrix
+from fsw.design.statespace import input_relative_degrees
+from fsw.design.transient import choose_min_transient_epsilon
 from fsw.design.uncertainty import seed_lemma_one_cases
 
 FORMAT_VERSION = "vfa-gain-table/1"
@@ -87,7 +89,7 @@ _RD2_FIELDS: tuple[tuple[str, str, str, tuple[int, ...] | None], ...] = (
     ("L", "l_gain", "matrix", (N_RD2, P_OUTPUTS)),
     ("K", "k", "matrix", (M_INPUTS, N_RD2)),
     ("P_kyp", "p_kyp", "matrix", (N_RD2, N_RD2)),
-    ("zeros", "zeros", "complex", (N_RD2 - 2 * P_OUTPUTS,)),
+    ("zeros", "zeros", "complex", None),   # n - sum r_i: 4 (filtered variant) or 5 (relative-degree-one)
     ("zeros_Bbar", "zeros_bbar", "complex", (N_RD2 - P_OUTPUTS,)),
     ("crm_poles", "crm_poles", "complex", (N_RD2,)),
     ("epsilon", "epsilon", "scalar", None),
@@ -335,6 +337,28 @@ def _point_from_json(data: Any, where: str) -> GainPoint:
     return GainPoint(**values, rd1=Rd1Gains(**rd1_values), **objects)
 
 
+def _check_bs1_variant(point: GainPoint, variant: str, where: str) -> None:
+    """The stored B_s1 and Bbar are those of `variant` (control-design.md "Squaring-up"):
+    relative degrees of [B2, Bs1] ((2, 2, 1) or (2, 2, 2)), Bbar = [B2^1, Bs1] or
+    (a1^1 A + a1^0 I)[B2, Bs1], and n - sum r_i squared-up zeros (raises `GainTableError`)."""
+    m = point.b2.shape[1]
+    n, p = point.bbar.shape
+    b_sq = np.hstack([point.b2, point.bs1])
+    rd = input_relative_degrees(point.a, b_sq, point.c)
+    filtered_columns = p if variant == "filtered-relative-degree-two" else m
+    expected_rd = (2,) * filtered_columns + (1,) * (p - filtered_columns)
+    if rd.degrees != expected_rd:
+        raise GainTableError(f"{where}.Bs1: [B2, Bs1] has input relative degrees {rd.degrees}, the {variant} "
+                             f"variant needs {expected_rd}")
+    filtered = (point.a1_1 * point.a + point.a1_0 * np.eye(n)) @ b_sq[:, :filtered_columns]
+    expected_bbar = np.hstack([filtered, b_sq[:, filtered_columns:]])
+    if np.linalg.norm(point.bbar - expected_bbar) > 1e-9 * np.linalg.norm(expected_bbar):
+        raise GainTableError(f"{where}.Bbar: not the Bbar2^1 of the {variant} variant built from B2, Bs1, A, a1")
+    if point.zeros.size != n - sum(expected_rd):
+        raise GainTableError(f"{where}.zeros: expected {n - sum(expected_rd)} squared-up zeros (n - sum r_i), "
+                             f"got {point.zeros.size}")
+
+
 def validate_document(document: Any, source: str = "gain table", verify_certificates: bool = True) -> GainTable:
     """Validate a parsed gain-table document and return the `GainTable` (raises `GainTableError`)."""
     if not isinstance(document, dict):
@@ -366,6 +390,16 @@ def validate_document(document: Any, source: str = "gain table", verify_certific
     grid = _require(params, "eta_grid_deg", f"{source}.params")
     if not isinstance(grid, list) or [float(g) for g in grid] != etas:
         raise GainTableError(f"{source}.params.eta_grid_deg: {grid} does not match the points' eta_deg {etas}")
+    variant = _require(params, "bs1_variant", f"{source}.params")
+    if variant not in BS1_VARIANTS:
+        raise GainTableError(f"{source}.params.bs1_variant: expected one of {BS1_VARIANTS}, got {variant!r}")
+    design_variant = provenance["design_params"].get("bs1_variant", variant) \
+        if isinstance(provenance["design_params"], dict) else variant
+    if design_variant != variant:
+        raise GainTableError(f"{source}.provenance.design_params.bs1_variant {design_variant!r} differs from "
+                             f"params.bs1_variant {variant!r}")
+    for i, p in enumerate(points):
+        _check_bs1_variant(p, variant, f"{source}.points[{i}]")
     for key in ("a1_1", "a1_0"):
         value = _require(params, key, f"{source}.params")
         for i, p in enumerate(points):
@@ -471,12 +505,29 @@ def build_gain_table(params: DesignParams | None = None, airframe: Any | None = 
         if progress:
             progress(f"eta = {eta:5.2f} deg: rd2 epsilon_min = {rd2.epsilon_min:.4g}, "
                      f"rd1 epsilon_min = {rd1.epsilon_min:.4g}")
-    eps_rd2 = choose_epsilons([p[2].epsilon_min for p in prepared], params)
-    eps_rd1 = choose_epsilons([p[3].epsilon_min for p in prepared], params)
+    selection = None
+    if params.epsilon_policy == "min_transient":
+        def finalize(structure, epsilon: float, index: int) -> Rd2Design:
+            eta = prepared[index][0]
+            try:
+                return finalize_rd2(structure, epsilon, name=f"eta = {eta:g} deg rd2")
+            except DesignCheckError as exc:
+                raise DesignCheckError(f"gain table point eta = {eta:g} deg: {exc}") from exc
+
+        selection = choose_min_transient_epsilon([p[2] for p in prepared], params, finalize)
+        eps_rd2 = [selection.epsilon] * len(prepared)
+        rd2_designs = list(selection.designs)
+        # the rd1 comparison design has no such measure here: it keeps the "uniform" rule
+        eps_rd1 = choose_epsilons([p[3].epsilon_min for p in prepared], replace(params, epsilon_policy="uniform"))
+    else:
+        eps_rd2 = choose_epsilons([p[2].epsilon_min for p in prepared], params)
+        eps_rd1 = choose_epsilons([p[3].epsilon_min for p in prepared], params)
+        rd2_designs = [None] * len(prepared)
     points = []
-    for (eta, trim_point, rd2_structure, rd1_structure), e2, e1 in zip(prepared, eps_rd2, eps_rd1, strict=True):
+    for (eta, trim_point, rd2_structure, rd1_structure), e2, e1, rd2_design in zip(
+            prepared, eps_rd2, eps_rd1, rd2_designs, strict=True):
         try:
-            rd2 = finalize_rd2(rd2_structure, e2, name=f"eta = {eta:g} deg rd2")
+            rd2 = rd2_design or finalize_rd2(rd2_structure, e2, name=f"eta = {eta:g} deg rd2")
             rd1 = finalize_rd1(rd1_structure, e1, name=f"eta = {eta:g} deg rd1")
             points.append(_gain_point(eta, trim_point.state, trim_point.input, rd2, rd1))
         except DesignCheckError as exc:
@@ -488,7 +539,13 @@ def build_gain_table(params: DesignParams | None = None, airframe: Any | None = 
         "epsilon": eps_rd2[0] if uniform else None, "epsilon_rd1": eps_rd1[0] if uniform else None,
         "epsilon_policy": params.epsilon_policy, "epsilon_margin": params.epsilon_margin,
         "epsilon_basis": params.epsilon_basis,
-        "s_choice": params.s_choice, "bs1_variant": params.to_dict()["bs1_variant"],
+        "s_choice": params.s_choice, "bs1_variant": params.bs1_variant,
+        "lemma1_theta_scale": params.lemma1_theta_scale, "lemma1_tau_cases_s": list(params.lemma1_tau_cases_s),
+        "epsilon_selection": None if selection is None else {
+            **selection.summary(),
+            "per_point": [{"eta_deg": eta, **measure.summary()}
+                          for (eta, *_), measure in zip(prepared, selection.per_point, strict=True)],
+        },
         "zero_margin": params.zero_margin, "lambda_max": params.lambda_max, "psi_max": params.psi_max,
         "design_state_names": list(DESIGN_STATE_NAMES), "measured_output_names": list(MEASURED_OUTPUT_NAMES),
         "tracked_output_names": list(TRACKED_OUTPUT_NAMES),

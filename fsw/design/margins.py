@@ -16,7 +16,8 @@ alpha = 0.956, beta = 0.836 give [-15.7, 27.1] dB and +-57.1 deg (the seed's num
 Loops:
 - baseline (seed Sec. V): the nominal design model {A, B2, C} under the observer-based
   controller with the CRM as observer, x_m' = A x_m + B2 u_bl + L (y - C x_m), u = u_bl = -K x_m;
-- snapshot (seed Sec. V): the uncertain plant (true Theta_p*, Lambda*, actuator tau) under the
+- snapshot (seed Sec. V): the uncertain plant (true Theta_p*, Lambda*, actuator tau; actuators in
+  the seed's eq. (9) form by default, or the unity-DC form, see `uncertain_plant`) under the
   relative-degree-two adaptive controller (17)-(22) with Psi_Lambda and Psi_m frozen. Frozen,
   the filters (22) cancel: (a1^1 s + a1^0)(Psi_m^T ebar_ys) = a1^1 Psi_m^T R^-1 S e_y and
   u = (a1^1 s + a1^0)(Psi_Lambda^T chibar) = Lambda^T u_bl - Psi1^T (a1^1 x_m' + a1^0 x_m) - Psi2^T x_m,
@@ -196,14 +197,33 @@ def _plant_blocks(point: Rd2LoopData) -> tuple[int, int, int]:
     return n_p, m, r
 
 
+#: Actuator truth forms of `uncertain_plant` / `snapshot_margins` (vfa-model.md "Actuators and uncertainty").
+ACTUATOR_MODELS = ("seed", "unity-dc")
+
+
+def check_actuator_model(actuator_model: str) -> str:
+    """`actuator_model` if it is one of ACTUATOR_MODELS, else a DesignCheckError naming it."""
+    if actuator_model not in ACTUATOR_MODELS:
+        raise DesignCheckError(
+            f"actuator_model must be one of {', '.join(repr(a) for a in ACTUATOR_MODELS)}; got {actuator_model!r}"
+        )
+    return actuator_model
+
+
 def uncertain_plant(point: Rd2LoopData, theta_p_star_t: np.ndarray, lambda_star: np.ndarray,
-                    tau_true_s: np.ndarray) -> StateSpace:
+                    tau_true_s: np.ndarray, *, actuator_model: str = "seed") -> StateSpace:
     """Truth-model linear plant in the design-model coordinates x = [x_p, u_p, w] (vfa-model.md).
 
-    x_p' = (A_p + B_p Theta^T) x_p + B_p Lambda u_p, u_p' = diag(1/tau)(u - u_p),
-    w' = (C_pz + D_z Theta^T) x_p + D_z Lambda u_p, y = C x; Theta^T is m x n_p with rows in the
-    order of u_p ([d_ao, d_ec]); A_p, B_p, C_pz, D_z are the blocks of the design-model A.
+    x_p' = (A_p + B_p Theta^T) x_p + B_p Lambda u_p, w' = (C_pz + D_z Theta^T) x_p + D_z Lambda u_p,
+    y = C x; Theta^T is m x n_p with rows in the order of u_p ([d_ao, d_ec]); A_p, B_p, C_pz, D_z
+    are the blocks of the design-model A. The actuators (`actuator_model`):
+
+    - "seed" (default): the seed's eq. (9), u_p' + c (1 + theta_a) u_p = c u with
+      c (1 + theta_a) = diag(1/tau) and c = 1/point.tau_nominal_s: the uncertainty moves the pole,
+      the input coefficient stays c (state block -diag(1/tau), input block c I, DC gain c tau);
+    - "unity-dc": tau u_p' = -u_p + u (state block -diag(1/tau), input block diag(1/tau)).
     """
+    check_actuator_model(actuator_model)
     n_p, m, r = _plant_blocks(point)
     theta_t = np.asarray(theta_p_star_t, dtype=float)
     lam = np.asarray(lambda_star, dtype=float)
@@ -224,7 +244,13 @@ def uncertain_plant(point: Rd2LoopData, theta_p_star_t: np.ndarray, lambda_star:
     a_t[n_p + m:, :n_p] = c_pz + d_z @ theta_t
     a_t[n_p + m:, n_p:n_p + m] = d_z @ lam
     b_t = np.zeros((n, m))
-    b_t[n_p:n_p + m] = np.diag(1.0 / tau)
+    if actuator_model == "seed":
+        tau_nominal = float(point.tau_nominal_s)
+        if not (math.isfinite(tau_nominal) and tau_nominal > 0):
+            raise DesignCheckError(f"uncertain plant: tau_nominal_s must be > 0, got {tau_nominal}")
+        b_t[n_p:n_p + m] = np.eye(m) / tau_nominal
+    else:
+        b_t[n_p:n_p + m] = np.diag(1.0 / tau)
     return StateSpace(a=a_t, b=b_t, c=point.c.copy(), d=np.zeros((point.c.shape[0], m)))
 
 
@@ -270,14 +296,18 @@ def baseline_margins(point: Rd2LoopData, frequencies: np.ndarray = DEFAULT_MARGI
 
 def snapshot_margins(point: Rd2LoopData, theta_p_star_t: np.ndarray, lambda_star: np.ndarray,
                      tau_true_s: np.ndarray, psi_lambda: np.ndarray, psi_m: np.ndarray,
-                     frequencies: np.ndarray = DEFAULT_MARGIN_FREQUENCIES) -> LoopMargins:
+                     frequencies: np.ndarray = DEFAULT_MARGIN_FREQUENCIES, *,
+                     actuator_model: str = "seed") -> LoopMargins:
     """Snapshot loop (seed Sec. V): uncertain plant, adaptive parameters frozen at some time t.
 
     theta_p_star_t: Theta_p*^T (m x n_p, rows [d_ao, d_ec]); lambda_star: Lambda* (m x m);
     tau_true_s: true actuator time constants (m,); psi_lambda: (m + 2n) x m rows
-    [Lambda(m); Psi1(n); Psi2(n)]; psi_m: p x m. The result says whether the frozen loop is stable.
+    [Lambda(m); Psi1(n); Psi2(n)]; psi_m: p x m. actuator_model: "seed" (default, the seed's
+    eq. (9): u_p' + c (1 + theta_a) u_p = c u, c (1 + theta_a) = 1/tau, c = 1/tau_nominal) or
+    "unity-dc" (tau u_p' = -u_p + u); see `uncertain_plant`. The result says whether the frozen
+    loop is stable.
     """
-    plant = uncertain_plant(point, theta_p_star_t, lambda_star, tau_true_s)
+    plant = uncertain_plant(point, theta_p_star_t, lambda_star, tau_true_s, actuator_model=actuator_model)
     return loop_margins(plant, frozen_rd2_controller(point, psi_lambda, psi_m), frequencies)
 
 

@@ -13,12 +13,19 @@ from typing import Any, Literal
 from fsw.design.errors import DesignCheckError
 from fsw.design.lqr import DEFAULT_R_DIAG, DEFAULT_RD1_Q_DIAG, DEFAULT_RD2_Q_DIAG
 
-EpsilonPolicy = Literal["uniform", "per_point", "fixed"]
+EpsilonPolicy = Literal["min_transient", "uniform", "per_point", "fixed"]
 EpsilonBasis = Literal["nominal", "seed_uncertainty"]
+Bs1Variant = Literal["relative-degree-one", "filtered-relative-degree-two"]
 
-#: The fictitious input of Lemma 3 built here: relative degree two, all three columns filtered
-#: (control-design.md "Squaring-up", the variant the spec's procedure produces).
-BS1_VARIANT = "filtered-relative-degree-two"
+#: The fictitious inputs B_s1 of Lemma 3 this package builds (control-design.md "Squaring-up"):
+#: "relative-degree-one" = the seed's Lemma 3: [B2, B_s1] has input relative degrees (2, 2, 1),
+#: C B_s1 != 0, and only the real inputs are filtered, Bbar2^1 = [a1^1 A B2 + a1^0 B2, B_s1] (14);
+#: "filtered-relative-degree-two" = C B_s1 = 0 (spec step 3) and all three columns filtered,
+#: Bbar2^1 = (a1^1 A + a1^0 I)[B2, B_s1].
+BS1_VARIANTS: tuple[str, ...] = ("relative-degree-one", "filtered-relative-degree-two")
+#: The variant of tables written before `bs1_variant` was a parameter (they were all filtered).
+LEGACY_BS1_VARIANT = "filtered-relative-degree-two"
+EPSILON_POLICIES: tuple[str, ...] = ("min_transient", "uniform", "per_point", "fixed")
 
 
 @dataclass(frozen=True)
@@ -32,15 +39,20 @@ class DesignParams:
     tau_nominal_s: float = 1.0
     # y = [q, w_eta, w_Az / V0] ["L, S, R^-1": scale y before the design]
     scale_az_by_speed: bool = True
+    # fictitious input B_s1 of Lemma 3 (BS1_VARIANTS above) ["Squaring-up"]
+    bs1_variant: Bs1Variant = "relative-degree-one"
     # squaring-up ["Squaring-up" step 4]: zeros in Re s < -zero_margin, C22 by LQR(q22 I, r22 I)
     zero_margin: float = 0.1
     squaring_q22: float = 1.0
     squaring_r22: float = 1.0
     # S of (23): "polar" = orthogonal polar factor of (C Bbar)^T, "transpose" = (C Bbar)^T
     s_choice: Literal["polar", "transpose"] = "polar"
-    # epsilon of (24), (27): "uniform" = margin x the largest per-point minimal epsilon;
-    # "per_point" = margin x each point's minimal epsilon; "fixed" = epsilon_fixed everywhere.
-    epsilon_policy: EpsilonPolicy = "uniform"
+    # epsilon of (24), (27): "min_transient" = among the candidates transient_epsilon_factors x the
+    # largest per-point minimal epsilon, the one with the smallest transient measure that certifies
+    # (fsw.design.transient; one epsilon for the table); "uniform" = epsilon_margin x the largest
+    # per-point minimal epsilon; "per_point" = epsilon_margin x each point's minimal epsilon;
+    # "fixed" = epsilon_fixed everywhere.
+    epsilon_policy: EpsilonPolicy = "min_transient"
     epsilon_margin: float = 1.5
     epsilon_fixed: float | None = None
     # what "minimal epsilon" certifies: "nominal" = {A - LC, Bbar, SC} SPR (Lemma 1 without
@@ -50,6 +62,20 @@ class DesignParams:
     epsilon_basis: EpsilonBasis = "seed_uncertainty"
     lemma1_tau_cases_s: tuple[float, ...] = (1.0, 1.5, 4.0)
     lemma1_theta_scale: float = 1.0
+    # transient measure of the "min_transient" policy (fsw.design.transient): t = 0 snapshot loop
+    # (baseline observer-based controller, CRM as observer) on the uncertain plant with the seed's
+    # Theta_p* x transient_theta_scale, Lambda*, seed actuator form with each true tau, unit A_z step.
+    # The scale is not lemma1_theta_scale: at the seed's full Theta_p* the t = 0 loop is unstable on
+    # this airframe for every epsilon and both B_s1 variants, so it has no transient (docs/design.md).
+    transient_theta_scale: float = 0.3
+    transient_tau_cases_s: tuple[float, ...] = (1.5, 4.0)
+    transient_epsilon_factors: tuple[float, ...] = (1.0, 1.25, 1.5, 2.0, 3.0, 4.0)
+    # a candidate certifies only with an SPR decay margin sigma >= min_spr_margin (rad/s) at every point:
+    # the minimal epsilon itself certifies with sigma near 0 (0.007 at 8 deg), and on the nonlinear
+    # plant that loop bursts after the second A_z step (docs/design.md, "Epsilon")
+    min_spr_margin: float = 0.1
+    transient_horizon_s: float = 60.0
+    transient_sample_s: float = 0.01
     # baseline LQR ["Baseline (18)"]
     rd2_q_diag: tuple[float, ...] = DEFAULT_RD2_Q_DIAG
     rd2_r_diag: tuple[float, ...] = DEFAULT_R_DIAG
@@ -72,15 +98,29 @@ class DesignParams:
             if isinstance(value, float) and not math.isfinite(value):
                 raise DesignCheckError(f"design parameter {f.name} must be finite, got {value!r}")
         for name in ("a1_1", "a1_0", "tau_nominal_s", "epsilon_margin", "squaring_r22", "lambda_max",
-                     "psi_max", "eta_step_deg", "speed_ft_s"):
+                     "psi_max", "eta_step_deg", "speed_ft_s", "transient_theta_scale", "transient_horizon_s",
+                     "transient_sample_s"):
             if not getattr(self, name) > 0:
                 raise DesignCheckError(f"design parameter {name} must be > 0, got {getattr(self, name)!r}")
+        if not self.min_spr_margin >= 0:
+            raise DesignCheckError(f"design parameter min_spr_margin must be >= 0, got {self.min_spr_margin!r}")
         if self.zero_margin < 0 or self.squaring_q22 < 0:
             raise DesignCheckError(
                 f"zero_margin and squaring_q22 must be >= 0, got {self.zero_margin!r}, {self.squaring_q22!r}"
             )
-        if self.epsilon_policy not in ("uniform", "per_point", "fixed"):
-            raise DesignCheckError(f"epsilon_policy must be uniform, per_point or fixed, got {self.epsilon_policy!r}")
+        if self.bs1_variant not in BS1_VARIANTS:
+            raise DesignCheckError(f"bs1_variant must be one of {BS1_VARIANTS}, got {self.bs1_variant!r}")
+        if self.epsilon_policy not in EPSILON_POLICIES:
+            raise DesignCheckError(f"epsilon_policy must be one of {EPSILON_POLICIES}, got {self.epsilon_policy!r}")
+        if not self.transient_tau_cases_s or not all(t > 0 for t in self.transient_tau_cases_s):
+            raise DesignCheckError(f"transient_tau_cases_s must be positive time constants, got "
+                                   f"{self.transient_tau_cases_s}")
+        factors = self.transient_epsilon_factors
+        if not factors or not all(f >= 1 for f in factors) or list(factors) != sorted(set(factors)):
+            raise DesignCheckError(f"transient_epsilon_factors must be increasing factors >= 1, got {factors}")
+        if self.transient_sample_s >= self.transient_horizon_s:
+            raise DesignCheckError(f"transient_sample_s {self.transient_sample_s} must be < transient_horizon_s "
+                                   f"{self.transient_horizon_s}")
         if self.epsilon_policy == "fixed" and not (self.epsilon_fixed is not None and self.epsilon_fixed > 0):
             raise DesignCheckError(f"epsilon_policy 'fixed' needs epsilon_fixed > 0, got {self.epsilon_fixed!r}")
         if self.epsilon_basis not in ("nominal", "seed_uncertainty"):
@@ -102,16 +142,16 @@ class DesignParams:
         for key, value in data.items():
             if isinstance(value, tuple):
                 data[key] = list(value)
-        data["bs1_variant"] = BS1_VARIANT
         return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DesignParams:
+        """Parameters from `to_dict` output; a dictionary without bs1_variant is a table written before
+        the variant was a parameter, i.e. LEGACY_BS1_VARIANT (validated by __post_init__)."""
         known = {f.name for f in fields(cls)}
-        unknown = set(data) - known - {"bs1_variant"}
+        unknown = set(data) - known
         if unknown:
             raise DesignCheckError(f"unknown design parameters: {sorted(unknown)}")
-        if data.get("bs1_variant", BS1_VARIANT) != BS1_VARIANT:
-            raise DesignCheckError(f"bs1_variant {data['bs1_variant']!r} is not built here (only {BS1_VARIANT!r})")
         values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items() if k in known}
+        values.setdefault("bs1_variant", LEGACY_BS1_VARIANT)
         return cls(**values)

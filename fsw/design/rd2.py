@@ -2,10 +2,16 @@
 
 Two phases, because the epsilon policy may need every point's minimal epsilon first:
 
-1. `prepare_rd2`: Assumptions 1-4 (`design_model.check_assumptions`), squaring-up B_s1
-   (filtered variant: C B_s1 = 0), Bbar2^1 = (a1^1 A + a1^0 I)[B2, B_s1], the input normal
-   form and its structure checks, S of (23), the baseline K of (18) and the minimal epsilon
-   (nominal, and for the given uncertainty cases of Lemma 1).
+1. `prepare_rd2`: Assumptions 1-4 (`design_model.check_assumptions`), the fictitious input B_s1
+   of Lemma 3 by `params.bs1_variant` (control-design.md "Squaring-up"):
+   - "relative-degree-one" (default, the seed's Lemma 3): `squaring_up.square_up_lemma3`,
+     [B2, B_s1] of input relative degrees (2, 2, 1), C B_s1 != 0, Bbar2^1 = [B2^1, B_s1] with
+     B2^1 = a1^1 A B2 + a1^0 B2 (14);
+   - "filtered-relative-degree-two": `squaring_up.square_up` through its relative-degree-two step,
+     C B_s1 = 0, Bbar2^1 = (a1^1 A + a1^0 I)[B2, B_s1];
+   then the zeros of {A, Bbar2^1, C} (= squared-up zeros plus one at -a1^0/a1^1 per filtered
+   column), the input normal form and its structure checks (11)-(16), S of (23), the baseline K
+   of (18) and the minimal epsilon (nominal, and for the given uncertainty cases of Lemma 1).
 2. `finalize_rd2`: R_in^-1 and L of (24)-(26) at the chosen epsilon and the verified SPR
    certificate of Lemma 1 for the nominal system; any failure raises `DesignCheckError` and
    stops the build. Each uncertainty case {A* - L*C, Bbar^1*, SC} is certified too: reported
@@ -20,7 +26,12 @@ import numpy as np
 
 from fsw.design.design_model import AssumptionReport, DesignModel, check_assumptions
 from fsw.design.errors import DesignCheckError
-from fsw.design.input_normal_form import InputNormalForm, check_uncertainty_structure, input_normal_form
+from fsw.design.input_normal_form import (
+    InputNormalForm,
+    check_uncertainty_structure,
+    filtered_input,
+    input_normal_form,
+)
 from fsw.design.lqr import LqrResult, lqr
 from fsw.design.parameters import DesignParams
 from fsw.design.spr import (
@@ -34,7 +45,7 @@ from fsw.design.spr import (
     output_matrix_s,
     uncertain_error_system,
 )
-from fsw.design.squaring_up import SquaringUpResult, square_up
+from fsw.design.squaring_up import SquaringUpResult, square_up, square_up_lemma3
 from fsw.design.statespace import transmission_zeros
 
 
@@ -44,9 +55,9 @@ class Rd2Structure:
 
     model: DesignModel
     assumptions: AssumptionReport
-    squaring: SquaringUpResult
+    squaring: SquaringUpResult   # describes {A, [B2, B_s1], C} (zeros, relative degrees) for both variants
     b_sq: np.ndarray        # [B2, B_s1]
-    bbar: np.ndarray        # Bbar2^1 = (a1^1 A + a1^0 I) [B2, B_s1]
+    bbar: np.ndarray        # Bbar2^1: [B2^1, B_s1] (relative-degree-one) or (a1^1 A + a1^0 I)[B2, B_s1]
     zeros_bbar: np.ndarray  # zeros of {A, Bbar2^1, C}
     normal_form: InputNormalForm
     s: np.ndarray           # (23)
@@ -76,9 +87,12 @@ class Rd2Design:
 
 
 def _check_filter_zeros(zeros_bbar: np.ndarray, squared_zeros: np.ndarray, a1_1: float, a1_0: float,
-                        p: int) -> None:
-    """Zeros of {A, Bbar2^1, C} = squared-up zeros plus p zeros at -a1^0/a1^1 (control-design.md)."""
-    expected = np.concatenate([squared_zeros, np.full(p, -a1_0 / a1_1, dtype=complex)])
+                        filtered_columns: int) -> None:
+    """Zeros of {A, Bbar2^1, C} = zeros of {A, [B2, B_s1], C} plus one zero at -a1^0/a1^1 per
+    filtered column (control-design.md "Squaring-up": m columns for the seed's Lemma 3 variant,
+    whose B_s1 is not filtered; all p for the filtered variant). C (sI - A)^-1 (a1^1 A + a1^0 I) b =
+    (a1^1 s + a1^0) C (sI - A)^-1 b for every column with C b = 0."""
+    expected = np.concatenate([squared_zeros, np.full(filtered_columns, -a1_0 / a1_1, dtype=complex)])
     if zeros_bbar.size != expected.size:
         raise DesignCheckError(
             f"zeros of {{A, Bbar2^1, C}}: found {zeros_bbar.size}, expected {expected.size} "
@@ -88,19 +102,23 @@ def _check_filter_zeros(zeros_bbar: np.ndarray, squared_zeros: np.ndarray, a1_1:
     for z in expected:
         distances = np.abs(np.array(remaining) - z)
         k = int(np.argmin(distances))
-        # repeated zeros at -a1^0/a1^1 are sensitive (p-fold root): tolerance grows like eps^(1/p)
+        # repeated zeros at -a1^0/a1^1 are sensitive (multiple root): tolerance grows like eps^(1/k)
         if distances[k] > 1e-4 * (1.0 + abs(z)):
             raise DesignCheckError(
                 f"zeros of {{A, Bbar2^1, C}} {np.array2string(zeros_bbar, precision=5)} are not the squared-up "
-                f"zeros plus {p} at {-a1_0 / a1_1:.4g}: no match for {z:.5g}"
+                f"zeros plus {filtered_columns} at {-a1_0 / a1_1:.4g}: no match for {z:.5g}"
             )
         remaining.pop(k)
 
 
-def prepare_rd2(model: DesignModel, params: DesignParams, lemma_one_cases: tuple[UncertaintyCase, ...] = (),
-                name: str = "rd2") -> Rd2Structure:
-    """Phase 1 of the relative-degree-two design (see module docstring)."""
-    assumptions = check_assumptions(model)
+def fictitious_input(model: DesignModel, params: DesignParams,
+                     name: str = "rd2") -> tuple[SquaringUpResult, np.ndarray, np.ndarray, int]:
+    """B_s1 of Lemma 3 by `params.bs1_variant`: (squaring result of {A, [B2, B_s1], C}, [B2, B_s1],
+    Bbar2^1, number of filtered columns). Relative degrees are checked for each variant."""
+    if params.bs1_variant == "relative-degree-one":
+        lemma3 = square_up_lemma3(model.a, model.b2, model.c, params.a1_1, params.a1_0, params.zero_margin,
+                                  params.squaring_q22, params.squaring_r22)
+        return lemma3.squared, np.hstack([model.b2, lemma3.b_s1]), lemma3.bbar, model.m
     squaring = square_up(model.a, model.b2, model.c, params.zero_margin, params.squaring_q22, params.squaring_r22)
     if squaring.relative_degrees != (2,) * model.p:
         raise DesignCheckError(
@@ -108,11 +126,23 @@ def prepare_rd2(model: DesignModel, params: DesignParams, lemma_one_cases: tuple
             f"{squaring.relative_degrees}"
         )
     b_sq = np.hstack([model.b2, squaring.b_s])
-    bbar = (params.a1_1 * model.a + params.a1_0 * np.eye(model.n)) @ b_sq
+    return squaring, b_sq, filtered_input(model.a, b_sq, model.p, params.a1_1, params.a1_0), model.p
+
+
+def prepare_rd2(model: DesignModel, params: DesignParams, lemma_one_cases: tuple[UncertaintyCase, ...] = (),
+                name: str = "rd2") -> Rd2Structure:
+    """Phase 1 of the relative-degree-two design (see module docstring)."""
+    assumptions = check_assumptions(model)
+    squaring, b_sq, bbar, filtered_columns = fictitious_input(model, params, name)
     zeros_bbar = transmission_zeros(model.a, bbar, model.c)
-    _check_filter_zeros(zeros_bbar, squaring.zeros, params.a1_1, params.a1_0, model.p)
+    _check_filter_zeros(zeros_bbar, squaring.zeros, params.a1_1, params.a1_0, filtered_columns)
     form = input_normal_form(model.a, b_sq, model.c, params.a1_1, params.a1_0, params.psi_max)
     form_zeros = np.sort_complex(np.linalg.eigvals(form.zero_dynamics))
+    if form_zeros.size != squaring.zeros.size:
+        raise DesignCheckError(
+            f"{name}: Z of the input normal form has {form_zeros.size} eigenvalues, {{A, [B2, B_s1], C}} has "
+            f"{squaring.zeros.size} zeros (n - sum r_i)  (11)"
+        )
     mismatch = max(float(np.min(np.abs(form_zeros - z))) / (1 + abs(z)) for z in squaring.zeros)
     if mismatch > 1e-6:
         raise DesignCheckError(

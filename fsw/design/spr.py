@@ -169,9 +169,17 @@ def uncertain_error_system(a: np.ndarray, b1: np.ndarray, b2: np.ndarray, bbar: 
     """{A* - L* C, Bbar^1*, S C} of Lemma 1 for one uncertainty (seed (13), (15), (28)-(29)).
 
     A* = A + B1 Psi1*^T + B2 Psi2*^T; Bbar^1* = [a1^1 A* B2 + a1^0 B2, fictitious columns of Bbar];
-    L* = L + a1^1 B2 [Psi2*^T B2, 0] R^-1 S (29).
+    L* = L + a1^1 B2 [Psi2*^T B2, 0] R^-1 S (29). Both B_s1 variants: for the seed's Lemma 3 variant
+    the fictitious column is B_s1 itself, which the uncertainty does not touch (13), (14); for the
+    filtered variant it is (a1^1 A + a1^0 I) B_s1, kept at its nominal value (the fictitious input
+    is a design device, control-design.md "Squaring-up"). The real columns of `bbar` must be
+    B2^1 = a1^1 A B2 + a1^0 B2 (14), else `DesignCheckError`.
     """
     m, p = b2.shape[1], c.shape[0]
+    b2_1 = a1_1 * a @ b2 + a1_0 * b2
+    if np.linalg.norm(bbar[:, :m] - b2_1) > 1e-10 * max(np.linalg.norm(b2_1), 1e-300):
+        raise DesignCheckError("Lemma 1 uncertain system: the first m columns of Bbar are not B2^1 = "
+                               "a1^1 A B2 + a1^0 B2 (14)")
     a_star = a + b1 @ case.psi1_t + b2 @ case.psi2_t
     bbar_star = np.hstack([a1_1 * a_star @ b2 + a1_0 * b2, bbar[:, m:]])
     psi_in_m_t = np.hstack([case.psi2_t @ b2, np.zeros((m, p - m))])

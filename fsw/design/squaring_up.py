@@ -19,6 +19,10 @@ and find extra output rows C_a; then B_s = C_a^T.
    q22 I, r22 I); C_a = [C21, C22] T.
 4. Uncontrollable modes of (A22~, B_ps2) are zeros of the non-square system; they must satisfy
    Re < -zero_margin, else `DesignCheckError`.
+
+`square_up` on {A, B2, C} gives the filtered variant's B_s1 (C B_s1 = 0, via step 2).
+`square_up_lemma3` gives the seed's Lemma 3 B_s1 (relative degree one, C B_s1 != 0): step 3 applied
+to the relative-degree-one {A, B2^1, C}, B2^1 = a1^1 A B2 + a1^0 B2 (seed (14)); see its docstring.
 """
 
 from __future__ import annotations
@@ -143,3 +147,100 @@ def square_up(a: np.ndarray, b: np.ndarray, c: np.ndarray, zero_margin: float = 
         )
     return SquaringUpResult(b_s=b_s, zeros=zeros, zeros_construction=np.sort_complex(zeros_construction),
                             relative_degrees=rd.degrees, recursion_depth=depth, pre_existing_zeros=pre)
+
+
+@dataclass(frozen=True)
+class Lemma3FictitiousInput:
+    """B_s1 of the seed's Lemma 3 (relative degree one) and the systems built from it.
+
+    `squared` describes {A, [B2, B_s1], C} (its zeros from the Rosenbrock pencil, relative degrees
+    (2, ..., 2, 1, ..., 1)); `filtered_system` is the squaring-up of {A, B2^1, C} that produced B_s1,
+    whose zeros are those of {A, Bbar2^1, C}.
+    """
+
+    b_s1: np.ndarray                     # (n, p - m)
+    b2_1: np.ndarray                     # B2^1 = a1^1 A B2 + a1^0 B2 (14)
+    bbar: np.ndarray                     # Bbar2^1 = [B2^1, B_s1] (14)
+    squared: SquaringUpResult            # {A, [B2, B_s1], C}
+    filtered_system: SquaringUpResult    # {A, [B2^1, B_s1], C} from the relative-degree-one step
+
+
+def _remove_filter_zeros(zeros: np.ndarray, filter_zero: float, count: int, what: str) -> np.ndarray:
+    """`zeros` without `count` zeros at `filter_zero` (each must be there, to 1e-4 relative)."""
+    remaining = list(np.asarray(zeros, dtype=complex))
+    for _ in range(count):
+        distances = np.abs(np.array(remaining) - filter_zero) if remaining else np.array([np.inf])
+        k = int(np.argmin(distances))
+        if not distances[k] <= 1e-4 * (1.0 + abs(filter_zero)):
+            raise DesignCheckError(
+                f"squaring-up (Lemma 3): {what} {np.array2string(np.asarray(zeros), precision=5)} lack the {count} "
+                f"zeros of the filter a1^1 s + a1^0 at {filter_zero:.4g}"
+            )
+        remaining.pop(k)
+    return np.sort_complex(np.array(remaining, dtype=complex))
+
+
+def square_up_lemma3(a: np.ndarray, b2: np.ndarray, c: np.ndarray, a1_1: float, a1_0: float,
+                     zero_margin: float = 0.1, q22: float = 1.0, r22: float = 1.0) -> Lemma3FictitiousInput:
+    """Lemma 3 with a fictitious input of relative degree one (seed Sec. IV-A, (14)).
+
+    Construction: the real inputs are filtered, B2^1 = a1^1 A B2 + a1^0 B2 (14), which has relative
+    degree one (C B2^1 = a1^1 C A B2, full rank by Assumption 3). The non-square relative-degree-one
+    system {A, B2^1, C} is squared up by the relative-degree-one step (control-design.md
+    "Squaring-up" step 4, `square_up`), and its B_s is B_s1 directly: Bbar2^1 = [B2^1, B_s1].
+    {A, B2^1, C} has m pre-existing zeros at -a1^0/a1^1 (the filter: [a1^1 B2 v; v] spans the kernel
+    of the Rosenbrock matrix there, since C B2 = 0), which step 5 keeps; every other zero is placed.
+    Since C(sI - A)^-1 B2^1 = (a1^1 s + a1^0) C(sI - A)^-1 B2, the zeros of {A, [B2, B_s1], C} are those
+    of {A, Bbar2^1, C} without the m filter zeros.
+
+    Checked (each failure raises `DesignCheckError`): the zeros of {A, Bbar2^1, C} from the Rosenbrock
+    pencil equal the construction's (in `square_up`); {A, Bbar2^1, C} has relative degree one in every
+    column; {A, [B2, B_s1], C} has input relative degrees (2 x m, 1 x (p - m)) with
+    [C A B2, C B_s1] of rank p (Lemma 3), so C B_s1 != 0; its Rosenbrock zeros are the construction's
+    without the filter zeros, all in Re s < -zero_margin.
+    """
+    a, b2, c = (np.asarray(x, dtype=float) for x in (a, b2, c))
+    n, m = b2.shape
+    p = c.shape[0]
+    b2_1 = a1_1 * a @ b2 + a1_0 * b2                                    # (14)
+    filtered = square_up(a, b2_1, c, zero_margin, q22, r22)
+    if filtered.relative_degrees != (1,) * p:
+        raise DesignCheckError(
+            f"squaring-up (Lemma 3): {{A, [B2^1, B_s1], C}} must have relative degree one in every column, got "
+            f"{filtered.relative_degrees}"
+        )
+    b_s1 = filtered.b_s
+    b_square = np.hstack([b2, b_s1])
+    rd = input_relative_degrees(a, b_square, c)
+    expected_rd = (2,) * m + (1,) * (p - m)
+    if rd.degrees != expected_rd or rd.rank != p:
+        raise DesignCheckError(
+            f"squaring-up (Lemma 3): {{A, [B2, B_s1], C}} must have input relative degrees {expected_rd} with "
+            f"[C A B2, C B_s1] of rank {p}; got {rd.degrees}, rank {rd.rank}"
+        )
+    filter_zero = -a1_0 / a1_1
+    zeros = transmission_zeros(a, b_square, c)
+    zeros_construction = _remove_filter_zeros(filtered.zeros_construction, filter_zero, m,
+                                              "the construction's zeros of {A, Bbar2^1, C}")
+    expected_from_bbar = _remove_filter_zeros(filtered.zeros, filter_zero, m,
+                                              "the Rosenbrock zeros of {A, Bbar2^1, C}")
+    if zeros.size != n - 2 * m - (p - m) or zeros.size != expected_from_bbar.size:
+        raise DesignCheckError(
+            f"squaring-up (Lemma 3): {{A, [B2, B_s1], C}} has {zeros.size} zeros, expected n - sum r_i = "
+            f"{n - 2 * m - (p - m)} = the {expected_from_bbar.size} of {{A, Bbar2^1, C}} minus the filter's"
+        )
+    mismatch = max((float(np.min(np.abs(zeros_construction - z))) / (1.0 + abs(z)) for z in zeros), default=0.0)
+    if mismatch > 1e-5:
+        raise DesignCheckError(
+            f"squaring-up (Lemma 3): Rosenbrock zeros of {{A, [B2, B_s1], C}} {np.array2string(zeros, precision=5)} "
+            f"differ from the construction {np.array2string(zeros_construction, precision=5)} (mismatch {mismatch:.2g})"
+        )
+    if zeros.size and not np.max(zeros.real) < -zero_margin:
+        raise DesignCheckError(
+            f"squaring-up (Lemma 3): slowest zero of {{A, [B2, B_s1], C}} {zeros[-1]:.6g} has Re >= -{zero_margin:g}"
+        )
+    squared = SquaringUpResult(b_s=b_s1, zeros=zeros, zeros_construction=zeros_construction,
+                               relative_degrees=rd.degrees, recursion_depth=filtered.recursion_depth,
+                               pre_existing_zeros=filtered.pre_existing_zeros)
+    return Lemma3FictitiousInput(b_s1=b_s1, b2_1=b2_1, bbar=np.hstack([b2_1, b_s1]), squared=squared,
+                                 filtered_system=filtered)

@@ -38,6 +38,9 @@ def seed_form_uncertainty(n_p: int, m: int, r: int, theta_p_star_t: np.ndarray, 
     with Lambda_e = Lambda diag(1/(c tau)). In the coordinates w_u = Lambda_e v of the seed
     (x = [x_p, w_u, w]): x' = (A + B1 Psi1*^T + B2 Psi2*^T) x + B2 Lambda_e u with
     Psi1*^T = [Theta^T, 0, 0] and Psi2*^T = [0, -Lambda_e Theta_a Lambda_e^-1, 0].
+    With the seed's actuator truth instead (u_p' = -(1/tau) u_p + c u, seed (9)), Lambda_e = Lambda and
+    Psi2*^T is the same (diagonal tau: diag(1/(c tau)) commutes with Theta_a): the cases of Lemma 1, which
+    use only Psi1*, Psi2*, are the seed's actuator form either way (pole at -1/tau, c (1 + theta_a) = 1/tau).
     """
     theta_t = np.asarray(theta_p_star_t, dtype=float)
     lam = np.asarray(lambda_star, dtype=float)
