@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 CONTROLLERS = ("baseline", "rd1", "rd2")
+ACTUATOR_MODELS = ("seed", "unity-dc")   # vfa-model.md "Actuators and uncertainty"; simulator/plant.py
 FAULT_KINDS = ("link_drop", "sensor_freeze", "actuator_degradation")
 
 
@@ -71,6 +72,7 @@ class Scenario:
     source: str = ""
     description: str = ""
     sensor_latency_s: float = 0.0
+    actuator_model: str = "seed"       # ACTUATOR_MODELS: "seed" = seed eq. (9), "unity-dc" = tau u_p' = u - u_p
     extra: dict = field(default_factory=dict)
 
     def command_value_at(self, channel: str, time_s: float, default):
@@ -91,8 +93,8 @@ IDENTITY = ((1.0, 0.0), (0.0, 1.0))
 _KNOWN = {
     "scenario": {"name", "description", "duration_s", "evaluation_start_s", "controller"},
     "trim": {"eta_deg", "speed_ft_s", "altitude_ft", "alpha_deg"},
-    "actuator": {"time_constant_s", "position_limit_deg", "rate_limit_deg_s"},
-    "uncertainty": {"preset", "theta_p_t", "lambda_star", "scale"},
+    "actuator": {"time_constant_s", "position_limit_deg", "rate_limit_deg_s", "model"},
+    "uncertainty": {"preset", "theta_p", "lambda", "theta_p_t", "lambda_star", "scale"},
     "sensors": {"noise_std", "bias", "seed", "latency_s"},
     "simulation": {"control_rate_hz", "internal_step_s"},
     "gust": {"start_s", "duration_s", "amplitude_ft_s"},
@@ -184,6 +186,9 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
     pos_lim = None if pos_lim is None else math.radians(_num(act, "position_limit_deg", "actuator", positive=True))
     rate_lim = act.get("rate_limit_deg_s")
     rate_lim = None if rate_lim is None else math.radians(_num(act, "rate_limit_deg_s", "actuator", positive=True))
+    actuator_model = act.get("model", "seed")
+    if actuator_model not in ACTUATOR_MODELS:
+        raise ScenarioError(f"actuator.model must be one of {ACTUATOR_MODELS}, got {actuator_model!r}")
 
     un = table.get("uncertainty", {})
     preset = un.get("preset", "none")
@@ -191,10 +196,18 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
         raise ScenarioError(f"uncertainty.preset must be 'seed' or 'none', got {preset!r}")
     theta = SEED_THETA_P_T if preset == "seed" else NO_THETA
     lam = SEED_LAMBDA if preset == "seed" else IDENTITY
-    if "theta_p_t" in un:
-        theta = _matrix(un["theta_p_t"], 2, 6, "uncertainty.theta_p_t")
-    if "lambda_star" in un:
-        lam = _matrix(un["lambda_star"], 2, 2, "uncertainty.lambda_star")
+    # Explicit matrices override the preset. theta_p: Theta_p*^T, 2x6, rows [d_ao, d_ec], columns
+    # [V, alpha, theta, q, eta, eta_dot] (seed eq. 8, model units); lambda: Lambda*, 2x2. The older
+    # names theta_p_t and lambda_star are accepted; giving both spellings is an error.
+    for new, old in (("theta_p", "theta_p_t"), ("lambda", "lambda_star")):
+        if new in un and old in un:
+            raise ScenarioError(f"uncertainty.{new} and uncertainty.{old} are the same matrix: give one")
+    theta_key = "theta_p" if "theta_p" in un else "theta_p_t"
+    if theta_key in un:
+        theta = _matrix(un[theta_key], 2, 6, f"uncertainty.{theta_key}")
+    lambda_key = "lambda" if "lambda" in un else "lambda_star"
+    if lambda_key in un:
+        lam = _matrix(un[lambda_key], 2, 2, f"uncertainty.{lambda_key}")
     scale = _num(un, "scale", "uncertainty", 1.0)
 
     se = table.get("sensors", {})
@@ -280,7 +293,7 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
         uncertainty_theta_p_t=theta, uncertainty_lambda=lam, uncertainty_scale=scale,
         noise_std=noise, bias=bias, noise_seed=seed, control_rate_hz=rate, internal_step_s=internal,
         commands=tuple(commands), faults=tuple(faults), gust=gust, source=source,
-        description=str(sc.get("description", "")), sensor_latency_s=latency,
+        description=str(sc.get("description", "")), sensor_latency_s=latency, actuator_model=actuator_model,
     )
 
 

@@ -124,12 +124,14 @@ class CommandLimits:
     """Limits that a ground command is validated against (inclusive bounds).
 
     The A_z command is a deviation from trim in ft/s^2; the dihedral command is absolute and
-    given here in degrees (commands carry radians). The defaults are the commanded envelope of
-    the seed study; a flight software may narrow them, e.g. to its gain table's range.
+    given here in degrees (commands carry radians). The defaults are what is verified flyable: every
+    accepted command, stepped from trim (and A_z from one limit to the other), is flown by all three
+    controllers at tau 1.5 and 4 s on the default scenario without leaving the envelope
+    (tests/test_flyable_commands.py). A_z steps of +-3 or more leave it with some controller.
     """
 
-    az_min_ft_s2: float = -5.0
-    az_max_ft_s2: float = 5.0
+    az_min_ft_s2: float = -2.5
+    az_max_ft_s2: float = 2.5
     eta_min_deg: float = 8.0
     eta_max_deg: float = 14.0
 

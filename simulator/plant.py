@@ -6,7 +6,11 @@ u_p = [d_ao, d_ec] (deviations from trim). The command is held constant over a c
 :meth:`Plant.advance` (zero-order hold, as a real actuator command is) and integrated with a
 fixed-step classical RK4 at ``internal_step_s``.
 
-- first-order actuators: tau_i du_p,i/dt = -u_p,i + u_i with optional rate and position limits;
+- first-order actuators in one of two forms (vfa-model.md, "Actuators and uncertainty"), with
+  optional rate and position limits:
+  "seed":     du_p/dt = -(1/tau) u_p + c u   (seed eq. 9, c (1 + theta_a) = 1/tau, c = 1/tau_nominal:
+              the uncertainty moves the pole, the input coefficient stays nominal, DC gain tau c);
+  "unity-dc": tau du_p/dt = -u_p + u         (the input gain becomes 1/tau, DC gain 1);
 - matched uncertainty (seed eq. 8): delta_eff = delta_trim + Lambda* u_p + Theta_p*^T (x_p - x_p,trim),
   x_p = [V, alpha, theta, q, eta, eta_dot], rows in the order [d_ao, d_ec];
 - d_ac, d_eo and T are passed through at their commanded values;
@@ -38,12 +42,17 @@ class PlantConfigError(ValueError):
     """Invalid plant configuration; the message names the field."""
 
 
+ACTUATOR_MODELS = ("seed", "unity-dc")
+
+
 @dataclass(frozen=True)
 class ActuatorConfig:
     time_constant_s: tuple[float, float] = (1.0, 1.0)     # [d_ao, d_ec]
     position_limit_rad: float | None = None               # |delta| limit on trim + u_p
     rate_limit_rad_s: float | None = None                 # |du_p/dt| limit
     effectiveness: tuple[float, float] = (1.0, 1.0)       # actuator degradation multiplier
+    model: str = "seed"                                   # ACTUATOR_MODELS (module docstring)
+    nominal_time_constant_s: float = 1.0                  # c = 1 / tau_nominal of the seed form
 
 
 @dataclass(frozen=True)
@@ -78,6 +87,11 @@ class PlantConfig:
         for i, tau in enumerate(self.actuator.time_constant_s):
             if not (math.isfinite(tau) and tau > 0.0):
                 raise PlantConfigError(f"actuator.time_constant_s[{i}] must be > 0, got {tau!r}")
+        if self.actuator.model not in ACTUATOR_MODELS:
+            raise PlantConfigError(f"actuator.model must be one of {ACTUATOR_MODELS}, got {self.actuator.model!r}")
+        tau_nom = self.actuator.nominal_time_constant_s
+        if not (math.isfinite(tau_nom) and tau_nom > 0.0):
+            raise PlantConfigError(f"actuator.nominal_time_constant_s must be > 0, got {tau_nom!r}")
         for name in ("position_limit_rad", "rate_limit_rad_s"):
             v = getattr(self.actuator, name)
             if v is not None and not (math.isfinite(v) and v > 0.0):
@@ -127,6 +141,10 @@ class Plant:
         self._lambda = tuple(tuple(float(v) for v in row) for row in unc.lambda_star)
         act = self.config.actuator
         self._inv_tau = (1.0 / act.time_constant_s[0], 1.0 / act.time_constant_s[1])
+        # Input coefficient of the actuator: c = 1/tau_nominal (seed form), 1/tau (unity-DC form).
+        self._seed_actuator = act.model == "seed"
+        c = 1.0 / act.nominal_time_constant_s
+        self._input_gain = (c, c) if self._seed_actuator else self._inv_tau
         self._rng = random.Random(self.config.sensors.seed)
         self.reset()
 
@@ -186,19 +204,37 @@ class Plant:
         self._actuator_targets = (targets[0], targets[1])
 
     def _rates(self, state, t: float):
-        """X_dot (vfa-model.md) and the actuator rates tau du_p/dt = -u_p + u (rate-limited)."""
+        """X_dot (vfa-model.md) and the actuator rates du_p/dt = -(1/tau) u_p + b u, b = c (seed eq. 9)
+        or 1/tau (unity DC), rate-limited; in the seed form (DC gain tau c) the position limit also
+        holds the state (the command target alone does not bound it)."""
         U = self.effective_input(state)
-        wind = self.wind(t) if self.wind is not None else NO_WIND
-        xd = derivatives(self.constants, state[:7], U, wind)
+        xd = self._aircraft_derivatives(state, U, t)
         target_ao, target_ec = self._actuator_targets
         inv_ao, inv_ec = self._inv_tau
-        rate_ao = inv_ao * (target_ao - state[7])
-        rate_ec = inv_ec * (target_ec - state[8])
+        if self._seed_actuator:
+            b_ao, b_ec = self._input_gain
+            rate_ao = b_ao * target_ao - inv_ao * state[7]
+            rate_ec = b_ec * target_ec - inv_ec * state[8]
+            lim = self.config.actuator.position_limit_rad
+            if lim is not None:   # surface at its stop: no further travel outward
+                t_ao, t_ec = self._trim_input[1], self._trim_input[2]
+                if (t_ao + state[7] >= lim and rate_ao > 0.0) or (t_ao + state[7] <= -lim and rate_ao < 0.0):
+                    rate_ao = 0.0
+                if (t_ec + state[8] >= lim and rate_ec > 0.0) or (t_ec + state[8] <= -lim and rate_ec < 0.0):
+                    rate_ec = 0.0
+        else:
+            rate_ao = inv_ao * (target_ao - state[7])
+            rate_ec = inv_ec * (target_ec - state[8])
         rate_lim = self.config.actuator.rate_limit_rad_s
         if rate_lim is not None:
             rate_ao = min(max(rate_ao, -rate_lim), rate_lim)
             rate_ec = min(max(rate_ec, -rate_lim), rate_lim)
         return (*xd, rate_ao, rate_ec)
+
+    def _aircraft_derivatives(self, state, U, t: float):
+        """X_dot of the nonlinear model (vfa-model.md, "Equations of motion")."""
+        wind = self.wind(t) if self.wind is not None else NO_WIND
+        return derivatives(self.constants, state[:7], U, wind)
 
     def advance(self, command, duration_s: float) -> None:
         """Hold ``command`` (5 absolute inputs) for ``duration_s`` and integrate (RK4)."""
@@ -255,3 +291,34 @@ class Plant:
             delay.extend([sample] * cfg.latency_samples)
         delay.append(sample)
         return delay.popleft()
+
+
+class LinearPlant(Plant):
+    """The same plant (actuators, matched uncertainty, sensors) about the same trim, with the aircraft
+    replaced by its complex-step linearization (simulator.trim.linearize): X_dot = A (X - X0) +
+    B (U_eff - U0), A_z = C_az (X - X0) + D_az (U_eff - U0). An analysis plant: it separates what
+    the controller's discretization does from what the nonlinearity does (gusts are not modelled)."""
+
+    def __init__(self, trim: TrimPoint, config: PlantConfig | None = None, wind: WindFunction | None = None):
+        from simulator.trim import linearize
+
+        if wind is not None:
+            raise PlantConfigError("the linear plant does not model gusts; remove [gust] or use the nonlinear plant")
+        lin = linearize(trim)
+        self._lin_a = [list(map(float, row)) for row in lin.A]
+        self._lin_b = [list(map(float, row)) for row in lin.B]
+        self._lin_c = [float(v) for v in lin.C_az[0]]
+        self._lin_d = [float(v) for v in lin.D_az[0]]
+        super().__init__(trim, config, None)
+
+    def _aircraft_derivatives(self, state, U, t: float):
+        dx = [state[i] - self._trim_state[i] for i in range(7)]
+        du = [U[j] - self._trim_input[j] for j in range(5)]
+        return tuple(sum(a * x for a, x in zip(row_a, dx, strict=True))
+                     + sum(b * v for b, v in zip(row_b, du, strict=True))
+                     for row_a, row_b in zip(self._lin_a, self._lin_b, strict=True))
+
+    def vertical_acceleration(self) -> float:
+        U = self.effective_input(self.state)
+        return (sum(c * (self.state[i] - self._trim_state[i]) for i, c in enumerate(self._lin_c))
+                + sum(d * (U[j] - self._trim_input[j]) for j, d in enumerate(self._lin_d)))

@@ -12,7 +12,15 @@ from __future__ import annotations
 import math
 
 from proto.scenario import Scenario
-from simulator.plant import ActuatorConfig, Plant, PlantConfig, SensorConfig, UncertaintyConfig, WindFunction
+from simulator.plant import (
+    ActuatorConfig,
+    LinearPlant,
+    Plant,
+    PlantConfig,
+    SensorConfig,
+    UncertaintyConfig,
+    WindFunction,
+)
 from simulator.trim import trim
 
 
@@ -35,17 +43,18 @@ def gust_function(scenario: Scenario) -> WindFunction | None:
     return wind
 
 
-def build_plant(scenario: Scenario, actuator_tau_s: float | None = None) -> Plant:
-    """The scenario's plant at its trim; ``actuator_tau_s`` overrides both true time constants."""
+def build_plant(scenario: Scenario, actuator_tau_s: float | None = None, linear: bool = False) -> Plant:
+    """The scenario's plant at its trim; ``actuator_tau_s`` overrides both true time constants;
+    ``linear`` flies the linearized aircraft (:class:`simulator.plant.LinearPlant`, analysis only)."""
     trim_point = trim(scenario.eta0_deg, scenario.speed_ft_s, scenario.altitude_ft, scenario.alpha_deg)
     taus = scenario.actuator_tau_s if actuator_tau_s is None else (actuator_tau_s, actuator_tau_s)
     config = PlantConfig(
         internal_step_s=scenario.internal_step_s,
         actuator=ActuatorConfig(time_constant_s=taus, position_limit_rad=scenario.position_limit_rad,
-                                rate_limit_rad_s=scenario.rate_limit_rad_s),
+                                rate_limit_rad_s=scenario.rate_limit_rad_s, model=scenario.actuator_model),
         uncertainty=UncertaintyConfig(scenario.uncertainty_theta_p_t, scenario.uncertainty_lambda,
                                       scenario.uncertainty_scale),
         sensors=SensorConfig(scenario.noise_std, scenario.bias, scenario.noise_seed,
                              int(round(scenario.sensor_latency_s * scenario.control_rate_hz))),
     )
-    return Plant(trim_point, config, gust_function(scenario))
+    return (LinearPlant if linear else Plant)(trim_point, config, gust_function(scenario))

@@ -20,8 +20,13 @@ def run_benchmark(scenario: Scenario, points, controller: str = "rd2", step_samp
     s = result.summary
     plant = build_plant(scenario)
     fc = FlightController(points, ControllerConfig(rate_hz=scenario.control_rate_hz, mode=controller))
+    # The cost of the adaptive law's sub-steps (control-design.md, "Discretizing the adaptive law"):
+    # the same law with one sub-step per period, stepped on the same measurements, in the same loop.
+    fc_single = FlightController(points, ControllerConfig(rate_hz=scenario.control_rate_hz, mode=controller,
+                                                          law_substeps=1))
     h = 1.0 / scenario.control_rate_hz
     step_times = np.empty(step_samples)
+    single_times = np.empty(step_samples)
     plant_times = np.empty(step_samples)
     cmd = Commands(-1.0, plant.trim.eta_rad, True)
     for k in range(step_samples):
@@ -31,8 +36,11 @@ def run_benchmark(scenario: Scenario, points, controller: str = "rd2", step_samp
         t1 = time.perf_counter()
         plant.advance(out.surfaces, h)
         t2 = time.perf_counter()
+        fc_single.step(Measurement(q, eta, az), cmd, with_internals=(k % 10 == 0))
+        t3 = time.perf_counter()
         step_times[k] = t1 - t0
         plant_times[k] = t2 - t1
+        single_times[k] = t3 - t2
     return {
         "scenario": scenario.name, "controller": controller,
         "sim_time_s": s["sim_time_s"], "wall_time_s": s["wall_time_s"],
@@ -40,6 +48,10 @@ def run_benchmark(scenario: Scenario, points, controller: str = "rd2", step_samp
         "diverged": s["diverged"],
         "controller_step_us": {"median": float(np.median(step_times) * 1e6),
                                "p99": float(np.percentile(step_times, 99) * 1e6)},
+        "law_substeps": list(fc.substeps),
+        "controller_step_one_substep_us": {"median": float(np.median(single_times) * 1e6),
+                                           "p99": float(np.percentile(single_times, 99) * 1e6)},
+        "substep_cost_ratio": float(np.median(step_times) / np.median(single_times)),
         "plant_period_us": {"median": float(np.median(plant_times) * 1e6),
                             "p99": float(np.percentile(plant_times, 99) * 1e6)},
         "step_samples": step_samples,

@@ -34,9 +34,10 @@ from simulator.scenario_plant import build_plant
 
 def run_continuous(scenario: Scenario, fc: FlightController, controller: str, actuator_tau_s: float | None = None,
                    t_end_s: float | None = None, rtol: float = 1e-8, atol: float = 1e-10,
-                   sample_step_s: float = 0.01) -> dict[str, np.ndarray]:
-    """Integrate the continuous closed loop; returns samples every ``sample_step_s``: time_s, az, az_cmd, eta."""
-    plant = build_plant(scenario, actuator_tau_s)
+                   sample_step_s: float = 0.01, linear_plant: bool = False) -> dict[str, np.ndarray]:
+    """Integrate the continuous closed loop; returns samples every ``sample_step_s``: time_s, az, az_cmd, eta
+    (``linear_plant``: the linearized aircraft, :class:`simulator.plant.LinearPlant`)."""
+    plant = build_plant(scenario, actuator_tau_s, linear=linear_plant)
     sched = fc.schedule
     n, m, p, n1 = fc.n, fc.m, fc.p, fc.n1
     adapt_cfg: AdaptationConfig = fc.config.adaptation

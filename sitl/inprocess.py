@@ -25,6 +25,7 @@ from proto.scenario import Scenario
 from simulator.envelope import divergence_reason
 from simulator.faults import FaultInjector
 from simulator.scenario_plant import build_plant  # one plant for SITL and in-process
+from sitl.assumptions import check_assumptions
 from sitl.metrics import tracking_summary
 
 RECORDED = ("time_s", "az", "az_cmd", "eta", "eta_cmd", "q", "alpha", "V", "u_ao", "u_ec",
@@ -44,12 +45,14 @@ class RunResult:
 
 def run_inprocess(scenario: Scenario, points, controller: str | None = None, actuator_tau_s: float | None = None,
                   progress: bool = False, controller_config: ControllerConfig | None = None,
-                  initial_estimates: tuple[np.ndarray, np.ndarray] | None = None) -> RunResult:
+                  initial_estimates: tuple[np.ndarray, np.ndarray] | None = None,
+                  linear_plant: bool = False) -> RunResult:
     """Run the scenario end to end; returns the JSON summary, the trace and the final controller.
-    ``initial_estimates`` = (Psi_Lambda, Psi_m) replaces the nominal start of the rd2 law (analysis)."""
+    ``initial_estimates`` = (Psi_Lambda, Psi_m) replaces the nominal start of the rd2 law (analysis);
+    ``linear_plant`` flies the linearized aircraft (analysis, :class:`simulator.plant.LinearPlant`)."""
     wall0 = time.perf_counter()
     mode = controller or scenario.controller
-    plant = build_plant(scenario, actuator_tau_s)
+    plant = build_plant(scenario, actuator_tau_s, linear=linear_plant)
     cfg = controller_config or ControllerConfig()
     cfg = replace(cfg, rate_hz=scenario.control_rate_hz, mode=mode)
     fc = FlightController(points, cfg)
@@ -132,6 +135,11 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
         **metrics,
         "final_lambda_norm": float(trace["lambda_norm"][-1]),
         "control_rate_hz": scenario.control_rate_hz,
+        "actuator_model": scenario.actuator_model,
+        "uncertainty_scale": scenario.uncertainty_scale,
+        "law_substeps": list(fc.substeps),
+        "adaptation_modification": cfg.adaptation.modification,
+        "assumptions": check_assumptions(scenario, float(plant.config.actuator.time_constant_s[0]), cfg.adaptation),
     }
     if reason is not None:
         summary["diverged_at_s"] = sim_time

@@ -28,9 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
+from fsw.control.laws import AdaptationConfig
 from proto.scenario import Scenario
 from proto.zenoh_session import free_loopback_port, loopback_endpoint
 from simulator.envelope import divergence_reason
+from sitl.assumptions import check_assumptions
 from sitl.bench_processes import ProcessPair
 from sitl.metrics import tracking_summary
 
@@ -182,6 +184,10 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
                                                  "dropped", "step_time_us")},
         "sim": {k: sim_summary.get(k) for k in ("end_reason", "samples_sent", "resends", "duplicates",
                                                  "speed_factor")},
+        "actuator_model": scenario.actuator_model, "uncertainty_scale": scenario.uncertainty_scale,
+        # the fsw process runs the default adaptation configuration (fsw/control/laws.py)
+        "assumptions": check_assumptions(scenario, float(actuator_tau_s if actuator_tau_s is not None
+                                                         else scenario.actuator_tau_s[0]), AdaptationConfig()),
     }
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     if plot:

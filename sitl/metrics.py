@@ -3,6 +3,7 @@
 - az_rms_error: RMS of A_z - A_z_cmd for t >= the scenario's evaluation start;
 - eta_max_error_deg: max |eta - eta_cmd| over the same window;
 - az_peak_error: max |A_z - A_z_cmd| over the whole run;
+- eta_peak_error_deg: max |eta - eta_cmd| over the whole run (the transients of the first steps);
 - diverged (rule in simulator/envelope.py): anything non-finite, |eta - eta_trim| > 10 deg, |alpha| > 20 deg, V outside
   [20, 150] ft/s, or the run stopped early.
 """
@@ -23,4 +24,5 @@ def tracking_summary(time_s: np.ndarray, az: np.ndarray, az_cmd: np.ndarray, eta
         rms = float(np.sqrt(np.mean(err[window] ** 2)))
         eta_max = float(np.degrees(np.max(np.abs(eta[window] - eta_cmd[window]))))
     peak = float(np.max(np.abs(err))) if err.size else float("nan")
-    return {"az_rms_error": rms, "eta_max_error_deg": eta_max, "az_peak_error": peak}
+    eta_peak = float(np.degrees(np.max(np.abs(eta - eta_cmd)))) if eta.size else float("nan")
+    return {"az_rms_error": rms, "eta_max_error_deg": eta_max, "az_peak_error": peak, "eta_peak_error_deg": eta_peak}

@@ -34,3 +34,18 @@ def seed_scenario():
     from proto.scenario import load_scenario
 
     return load_scenario(SEED_SCENARIO)
+
+
+@pytest.fixture(scope="session")
+def default_gain_table():
+    """The default design (8-14 deg every 0.5 deg), as `vfa-sitl run` builds it."""
+    from fsw.design.gain_table import build_gain_table
+
+    return build_gain_table()
+
+
+@pytest.fixture(scope="session")
+def default_points(default_gain_table):
+    from fsw.control.gains import points_from_table
+
+    return points_from_table(default_gain_table)

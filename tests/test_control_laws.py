@@ -24,7 +24,7 @@ from fsw.control.laws import (
 )
 from fsw.control.schedule import GainSchedule
 
-CFG = AdaptationConfig()
+CFG = AdaptationConfig(modification="none")   # the seed's (35), without the robustness modification
 
 
 def _random_state(rng, n=10, m=2, p=3, scale=0.05) -> Rd2State:

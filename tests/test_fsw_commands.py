@@ -27,7 +27,7 @@ def _command(channel: str, value: float | None = None, **fields: object) -> vfa_
     ("command", "expected"),
     [
         (_command("az", -1.0), ("az", -1.0, None, None)),
-        (_command("az", 5.0), ("az", 5.0, None, None)),
+        (_command("az", 2.5), ("az", 2.5, None, None)),
         (_command("eta", math.radians(8.0)), ("eta", math.radians(8.0), None, None)),
         (_command("mode", mode="rd2"), ("mode", None, "rd2", None)),
         (_command("adaptation", adaptation="freeze"), ("adaptation", None, None, "freeze")),
@@ -44,7 +44,7 @@ def test_valid_commands_are_accepted(command: vfa_pb2.Command, expected: tuple[o
     [
         (_command("az", float("nan")), "value: A_z command nan"),
         (_command("az", float("inf")), "value: A_z command inf"),
-        (_command("az", 5.5), "value: A_z command 5.5 ft/s^2 outside [-5, 5]"),
+        (_command("az", 3.0), "value: A_z command 3 ft/s^2 outside [-2.5, 2.5]"),
         (_command("az"), "value: channel az needs a value"),
         (_command("eta", math.radians(20.0)), "value: eta command 0.349066 rad (20 deg) outside [8, 14] deg"),
         (_command("eta", 10.0), "value: eta command 10 rad"),  # degrees sent where rad is expected

@@ -71,7 +71,7 @@ def test_step_eta_is_given_in_degrees_and_sent_in_radians(command_server) -> Non
     ("arguments", "reason_start"),
     [
         (["step", "az", "nan"], "value: A_z command nan"),
-        (["step", "az", "7"], "value: A_z command 7 ft/s^2 outside [-5, 5] ft/s^2"),
+        (["step", "az", "7"], "value: A_z command 7 ft/s^2 outside [-2.5, 2.5] ft/s^2"),
         (["step", "eta", "20"], "value: eta command 0.349066 rad (20 deg) outside [8, 14] deg"),
         (["step", "pitch", "1"], "channel: unknown channel 'pitch'"),
         (["mode", "rd9"], "mode: unknown controller mode 'rd9'"),

@@ -150,7 +150,7 @@ def test_key_expressions_are_unique_and_under_vfa() -> None:
 
 def test_command_limits_default_to_the_seed_envelope() -> None:
     limits = CommandLimits()
-    assert (limits.az_min_ft_s2, limits.az_max_ft_s2, limits.eta_min_deg, limits.eta_max_deg) == (-5, 5, 8, 14)
+    assert (limits.az_min_ft_s2, limits.az_max_ft_s2, limits.eta_min_deg, limits.eta_max_deg) == (-2.5, 2.5, 8, 14)
 
 
 @pytest.mark.parametrize(

@@ -23,6 +23,10 @@ expects of it, written down where the spec is silent):
   eta -> surface loop (the slope d u_trim / d eta) that the design never saw; on this model it
   sustains a 1.5-2 deg eta oscillation after every A_z step (measured: eta_max_error 1.6-2.2 deg
   against 0.17-0.25 deg with the trim on the command).
+- command shaping: the tracked eta reference (z_cmd and the w_eta integrator) is the same
+  rate-limited eta command, so an eta step is flown as a ramp (0.2 deg/s by default). A raw 1 deg eta
+  step with 4 s actuators excites the loop to a 3-4 deg eta error (issue 8, "every accepted
+  command is flyable"); the ramp keeps the trim point, the reference and the integrator consistent.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fsw.control.adaptive_period import propagate, rd1_period_update, rd2_period_update, trapezoid_weights
 from fsw.control.discrete import zoh
 from fsw.control.laws import (
     AdaptationConfig,
@@ -41,8 +46,6 @@ from fsw.control.laws import (
     Rd2Stacked,
     Rd2State,
     chi_selection,
-    clip_in_place,
-    clip_to_ball,
     rd1_linear_part,
     rd1_rates,
     rd2_gamma_rows,
@@ -74,8 +77,14 @@ class ControllerConfig:
     adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)
     surface_limit_rad: float | None = math.radians(30.0)    # |d_ao|, |d_ec| absolute
     surface_rate_limit_rad_s: float | None = None            # on the command
-    trim_reference_rate_rad_s: float = math.radians(1.0)     # rate limit of the trim-schedule reference
+    trim_reference_rate_rad_s: float = math.radians(0.2)     # rate limit of the trim-schedule reference
+    shape_eta_command: bool = True                           # track the rate-limited eta command too
     freeze_adaptation_when_saturated: bool = True
+    # The adaptive laws' sub-steps per control period (control-design.md, "Discretizing the adaptive
+    # law"): None = the smallest count with h_sub |lambda_max| <= substep_h_lambda over every table
+    # point, lambda_max the fastest eigenvalue of the law's linear part (CRM, filters).
+    law_substeps: int | None = None
+    substep_h_lambda: float = 1.0
 
     def validate(self) -> ControllerConfig:
         if not (math.isfinite(self.rate_hz) and 10.0 <= self.rate_hz <= 2000.0):
@@ -85,6 +94,12 @@ class ControllerConfig:
         if not (math.isfinite(self.trim_reference_rate_rad_s) and self.trim_reference_rate_rad_s > 0.0):
             raise ValueError("controller.trim_reference_rate_rad_s must be > 0, "
                              f"got {self.trim_reference_rate_rad_s!r}")
+        if self.law_substeps is not None and (isinstance(self.law_substeps, bool) or not isinstance(
+                self.law_substeps, int) or not 1 <= self.law_substeps <= 1000):
+            raise ValueError(f"controller.law_substeps must be an integer in [1, 1000] or absent, "
+                             f"got {self.law_substeps!r}")
+        if not (math.isfinite(self.substep_h_lambda) and 0.0 < self.substep_h_lambda <= 10.0):
+            raise ValueError(f"controller.substep_h_lambda must be in (0, 10], got {self.substep_h_lambda!r}")
         for name in ("surface_limit_rad", "surface_rate_limit_rad_s"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0.0):
@@ -128,19 +143,43 @@ def _build_trim_schedule(points: list[DesignPointGains]) -> GainSchedule:
                         [{"trim_state": p.trim_state, "trim_input": p.trim_input} for p in points])
 
 
-def _build_schedule(points: list[DesignPointGains], step_s: float) -> GainSchedule:
+def fastest_law_eigenvalues(points: list[DesignPointGains]) -> tuple[float, float]:
+    """max |eig| of the linear parts of the rd2 and rd1 laws over the table (rad/s)."""
+    rd2 = max(float(np.max(np.abs(np.linalg.eigvals(rd2_linear_part(p.rd2)[0])))) for p in points)
+    rd1 = max(float(np.max(np.abs(np.linalg.eigvals(rd1_linear_part(p.rd1)[0])))) for p in points)
+    return rd2, rd1
+
+
+def law_substep_counts(points: list[DesignPointGains], config: ControllerConfig) -> tuple[int, int]:
+    """Sub-steps per period of the rd2 and rd1 laws: config.law_substeps, or the smallest count with
+    h_sub |lambda_max| <= config.substep_h_lambda (control-design.md, "Discretizing the adaptive law")."""
+    if config.law_substeps is not None:
+        return config.law_substeps, config.law_substeps
+    lam2, lam1 = fastest_law_eigenvalues(points)
+    h = config.step_s
+    return (max(1, math.ceil(h * lam2 / config.substep_h_lambda - 1e-9)),
+            max(1, math.ceil(h * lam1 / config.substep_h_lambda - 1e-9)))
+
+
+def _build_schedule(points: list[DesignPointGains], step_s: float, substeps: tuple[int, int]) -> GainSchedule:
+    """Per point: the full-step ZOH (baseline: exact, nothing adapts) and the sub-step ZOH of the
+    adaptive laws, whose parameters are integrated together with the CRM and filters."""
     entries = []
     for pt in points:
         g2, g1 = pt.rd2, pt.rd1
-        phi2, gam2 = zoh(*rd2_linear_part(g2), step_s)
+        f2, gi2 = rd2_linear_part(g2)
+        phi2, gam2 = zoh(f2, gi2, step_s)
+        phi2_sub, gam2_sub = zoh(f2, gi2, step_s / substeps[0])
         st2 = Rd2Stacked.from_gains(g2)
-        phi1, gam1 = zoh(*rd1_linear_part(g1), step_s)
+        f1, gi1 = rd1_linear_part(g1)
+        phi1_sub, gam1_sub = zoh(f1, gi1, step_s / substeps[1])
         entries.append({
             "y_scale": pt.y_scale,
             "rd2.out_map": st2.out_map, "rd2.error_map": st2.error_map, "rd2.xi_matrix": st2.xi_matrix,
             "rd2.xi_input": st2.xi_input, "rd2.phi": phi2, "rd2.gamma": gam2,
+            "rd2.phi_sub": phi2_sub, "rd2.gamma_sub": gam2_sub,
             "rd1.A": g1.A, "rd1.B": g1.B, "rd1.Bz": g1.Bz, "rd1.C": g1.C, "rd1.K": g1.K, "rd1.L": g1.L,
-            "rd1.S_m": g1.S_m, "rd1.phi": phi1, "rd1.gamma": gam1,
+            "rd1.S_m": g1.S_m, "rd1.phi_sub": phi1_sub, "rd1.gamma_sub": gam1_sub,
         })
     return GainSchedule(np.array([p.eta_rad for p in points]), entries)
 
@@ -157,13 +196,22 @@ class FlightController:
         if len(a11) != 1 or len(a10) != 1:
             raise ValueError(f"filter coefficients must be the same at every point, got a1_1 {a11}, a1_0 {a10}")
         self.a1_1, self.a1_0 = a11.pop(), a10.pop()
-        self.schedule = _build_schedule(points, self.config.step_s)
+        self.substeps = law_substep_counts(points, self.config)   # (rd2, rd1)
+        self.schedule = _build_schedule(points, self.config.step_s, self.substeps)
         self.trim_schedule = _build_trim_schedule(points)
         first = points[0]
         self.n, self.m = first.rd2.B2.shape
         self.p = first.rd2.C.shape[0]
         self.n1 = first.rd1.A.shape[0]
         self._gamma_rows = rd2_gamma_rows(self.config.adaptation, self.n, self.m)
+        acfg = self.config.adaptation
+        self._rd1_gamma = np.full(self.m + self.n1, acfg.rd1_gamma_psi)
+        self._rd1_gamma[:self.m] = acfg.rd1_gamma_lambda
+        # Sub-step buffers and trapezoidal weights of the adaptive laws over one period.
+        self._rd2_points = np.empty((self.substeps[0] + 1, 2 * self.n + self.m + self.p))
+        self._rd1_points = np.empty((self.substeps[1] + 1, self.n1))
+        self._rd2_weights = trapezoid_weights(self.substeps[0], self.config.step_s)
+        self._rd1_weights = trapezoid_weights(self.substeps[1], self.config.step_s)
         # Gains objects over the schedule's in-place views: built once, current after every at().
         v = self.schedule.views
         self._rd2_gains = Rd2Stacked(v["rd2.out_map"], v["rd2.error_map"], v["rd2.xi_matrix"], v["rd2.xi_input"],
@@ -256,14 +304,17 @@ class FlightController:
             })
 
         # Integral states from measured z (trapezoidal), seed eqs. (9)-(10): w_dot = z - z_cmd.
-        err_eta, err_az = meas.eta - cmd.eta_cmd, meas.az - cmd.az_cmd
+        # The tracked eta reference: the command through the same rate limiter as the trim schedule
+        # (command shaping, module docstring) unless disabled; A_z commands are tracked as given.
+        eta_ref = self.trim_reference_eta if self.config.shape_eta_command else cmd.eta_cmd
+        err_eta, err_az = meas.eta - eta_ref, meas.az - cmd.az_cmd
         last = self._last_tracking_error or (err_eta, err_az)
         self._last_tracking_error = (err_eta, err_az)
         if not self._saturated:   # conditional integration (anti-windup)
             self.w_eta += 0.5 * h * (err_eta + last[0])
             self.w_az += 0.5 * h * (err_az + last[1])
         y = v["y_scale"] * np.array((meas.q - trim_state[4], self.w_eta, self.w_az))
-        z_cmd = np.array((cmd.eta_cmd - trim_state[5], cmd.az_cmd))
+        z_cmd = np.array((eta_ref - trim_state[5], cmd.az_cmd))
         adapt = cmd.adaptation_enabled and self.mode != "baseline"
         if self.config.freeze_adaptation_when_saturated and self._saturated:
             adapt = False
@@ -272,32 +323,44 @@ class FlightController:
 
         if self.mode == "rd1":
             st1 = self.rd1_state
-            r1 = rd1_rates(self._rd1_gains, st1, y, z_cmd, adapt, cfg)
-            u = r1.u
-            # Exact ZOH of the linear part (fsw.control.discrete), inputs [y, z_cmd] held.
-            st1.crm_state = v["rd1.phi"] @ st1.crm_state + v["rd1.gamma"] @ np.concatenate((y, z_cmd))
-            if adapt:
-                lp = st1.lambda_psi + h * r1.lambda_psi_rate
-                lp[:m] = clip_to_ball(lp[:m], cfg.lambda_max)[0]
-                lp[m:] = clip_to_ball(lp[m:], cfg.psi_max)[0]
-                st1.lambda_psi = lp
+            yz = np.concatenate((y, z_cmd))
+            r1 = rd1_rates(self._rd1_gains, st1, y, z_cmd, False, cfg)   # u does not use the rate
+            u = r1.u                                      # held over the period
+            e_y, u_bl = r1.e_y, r1.u_bl
+            if adapt:   # the law over the period (fsw.control.adaptive_period)
+                points = self._rd1_points
+                propagate(v["rd1.phi_sub"], v["rd1.gamma_sub"] @ yz, st1.crm_state, points)
+                st1.lambda_psi = rd1_period_update(points, y, v["rd1.C"], v["rd1.K"], v["rd1.S_m"],
+                                                   self._rd1_weights, self._rd1_gamma, m, st1.lambda_psi, cfg)
+                st1.crm_state = points[-1].copy()
+            else:       # nothing adapts: the sub-step ZOH composed over the period is exact
+                propagate(v["rd1.phi_sub"], v["rd1.gamma_sub"] @ yz, st1.crm_state, self._rd1_points)
+                st1.crm_state = self._rd1_points[-1].copy()
             if with_internals:
-                internals = {"e_y": r1.e_y, "u_bl": r1.u_bl, "y": y, "x_crm": st1.crm_state.copy(),
+                internals = {"e_y": e_y, "u_bl": u_bl, "y": y, "x_crm": st1.crm_state.copy(),
                              **self.adaptation_norms()}
         else:
             st = self.rd2_state
             r2 = rd2_rates(self._rd2_gains, st, y, z_cmd, adapt, cfg, self._gamma_rows)
-            u = r2.u
-            # Exact ZOH of the linear part (fsw.control.discrete), inputs [y, z_cmd, psi_term] held.
-            st.xi = v["rd2.phi"] @ st.xi + v["rd2.gamma"] @ np.concatenate((y, z_cmd, r2.psi_term))
-            if adapt:   # explicit step of the projected rate (35), kept on the projection set
-                pl = st.psi_lambda + h * r2.psi_lambda_rate
-                psi_m = st.psi_m + h * r2.psi_m_rate
-                st.block_norms2 = [clip_in_place(pl[:m], cfg.lambda_max), clip_in_place(pl[m:m + n], cfg.psi_max),
-                                   clip_in_place(pl[m + n:], cfg.psi_max), clip_in_place(psi_m, cfg.psi_max)]
-                st.psi_lambda, st.psi_m = pl, psi_m
+            u = r2.u                                      # held over the period
+            e_y, u_bl = r2.e_y, r2.u_bl
+            if self.mode == "baseline":
+                # Nothing adapts and Psi_m = 0 (psi_term = 0): one exact ZOH step over the period.
+                st.xi = v["rd2.phi"] @ st.xi + v["rd2.gamma"] @ np.concatenate((y, z_cmd, r2.psi_term))
+            else:
+                # The law over the period (fsw.control.adaptive_period): xi at the sub-steps with
+                # [y, z_cmd, psi_term] held, (35) integrated over them, then kept on the projection set.
+                points = self._rd2_points
+                drive = v["rd2.gamma_sub"] @ np.concatenate((y, z_cmd, r2.psi_term))
+                propagate(v["rd2.phi_sub"], drive, st.xi, points)
+                if adapt:
+                    out_map, error_map = v["rd2.out_map"], v["rd2.error_map"]
+                    st.psi_lambda, st.psi_m, st.block_norms2 = rd2_period_update(
+                        points, y, out_map[:self.p], error_map[self.p:], self._rd2_weights, self._gamma_rows,
+                        n, m, st.psi_lambda, st.psi_m, cfg)
+                st.xi = points[-1].copy()
             if with_internals:
-                internals = {"e_y": r2.e_y, "u_bl": r2.u_bl, "y": y, "x_crm": st.crm_state.copy(),
+                internals = {"e_y": e_y, "u_bl": u_bl, "y": y, "x_crm": st.crm_state.copy(),
                              **self.adaptation_norms()}
 
         # Surface limits on the absolute command [d_ao, d_ec]: position, then rate.

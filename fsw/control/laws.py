@@ -17,6 +17,7 @@ the filter and CRM equations: nothing is differentiated numerically.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -111,23 +112,68 @@ class Rd1Gains:
     S_m: np.ndarray    # (m, p)  first m rows of S
 
 
+MODIFICATIONS = ("none", "sigma", "e-modification", "dead-zone")
+
+
 @dataclass(frozen=True)
 class AdaptationConfig:
-    """Adaptation gains and projection bounds (control-design.md; seed Assumptions 5-6)."""
+    """Adaptation gains, projection bounds (control-design.md; seed Assumptions 5-6) and the robustness
+    modification of the adaptive laws. The modification goes BEYOND THE SEED (its (35) has projection
+    only); it is what fielded adaptive flight control adds (Lavretsky and Wise 2013, ch. 11):
+
+    - "none": the seed's (35) with projection only;
+    - "sigma": sigma-modification, Psi_dot += -Gamma sigma (Psi - Psi_0);
+    - "e-modification" (default): Psi_dot += -Gamma sigma ||e_y|| (Psi - Psi_0) (Narendra and
+      Annaswamy 1987): the leakage scales with the tracking error, so it acts in a burst and fades
+      when the loop tracks;
+    - "dead-zone": no adaptation while ||e_y|| < dead_zone (y in the scaled design units).
+
+    The leakage gain is ``sigma`` on the Psi_1, Psi_2 and Psi_m rows and ``sigma_lambda`` on the Lambda
+    rows: the Lambda estimate must be free to travel far from I when effectiveness is lost (its ideal
+    value is Lambda_eff*^-1), so it leaks ten times more weakly. Psi_0 is the nominal start (Lambda = I,
+    Psi_1 = Psi_2 = Psi_m = 0): the leakage pulls towards the baseline controller, never away from it.
+    The defaults were chosen by the sensitivity study (docs/controllers.md, "Robustness modification"):
+    with them the outcome over the uncertainty scale is monotone and repeatable in the sub-step count.
+
+    Bounds: ``psi_max`` is the seed's Psi_max (Assumption 5) for Psi_1, Psi_2 and Psi_m; ``lambda_max``
+    bounds ||Lambda estimate||_F. The Lambda estimate targets Lambda_eff*^-1, not Lambda* (sitl/ideal.py),
+    so Assumption 6's Lambda_max = 2 (a bound on ||Lambda*||) does not bound it: the ball is sized for an
+    effectiveness down to 0.1 per channel (||10 I||_F = 14.1 < 15). The launcher checks per scenario that
+    the ideal estimate lies inside it and that Assumption 6 holds (sitl/assumptions.py).
+    """
 
     gamma_lambda: float = 2000.0       # Gamma on the Lambda rows of Psi_Lambda
     gamma_psi: float = 0.2             # Gamma on the Psi_1 and Psi_2 rows
     gamma_m: float = 400.0             # Gamma_m of Psi_m
-    lambda_max: float = 20.0           # ||Lambda estimate||_F bound (see module docstring)
+    lambda_max: float = 15.0           # ||Lambda estimate||_F bound (see the class docstring)
     psi_max: float = 30.0              # ||Psi_1||, ||Psi_2|| bound (Assumption 5); also used for Psi_m
     rd1_gamma_lambda: float = 2000.0   # relative-degree-one law: Gamma on Lambda
     rd1_gamma_psi: float = 0.2         # relative-degree-one law: Gamma on Psi
+    modification: str = "e-modification"   # MODIFICATIONS (class docstring)
+    sigma: float = 0.1                 # leakage gain of "sigma" and "e-modification" (Psi rows)
+    dead_zone: float = 1e-3            # ||e_y|| threshold of "dead-zone"
+    sigma_lambda: float = 0.01         # leakage gain on the Lambda rows (0: projection only there)
 
     def validate(self) -> AdaptationConfig:
+        if self.modification not in MODIFICATIONS:
+            raise ValueError(f"adaptation.modification must be one of {MODIFICATIONS}, got {self.modification!r}")
         for name, value in self.__dict__.items():
-            if not (np.isfinite(value) and value > 0.0):
+            if name == "modification" or (name == "sigma_lambda" and value == 0.0):
+                continue
+            if isinstance(value, bool) or not (np.isfinite(value) and value > 0.0):
                 raise ValueError(f"adaptation.{name} must be a finite number > 0, got {value!r}")
         return self
+
+    def leakage(self, e_y: np.ndarray) -> float:
+        """sigma_eff of the leakage term -Gamma sigma_eff (Psi - Psi_0) (0 for "none", "dead-zone")."""
+        if self.modification == "sigma":
+            return self.sigma
+        if self.modification == "e-modification":
+            return self.sigma * math.sqrt(float(np.dot(e_y, e_y)))
+        return 0.0
+
+    def in_dead_zone(self, e_y: np.ndarray) -> bool:
+        return self.modification == "dead-zone" and float(np.dot(e_y, e_y)) < self.dead_zone * self.dead_zone
 
 
 def project_rate(param: np.ndarray, rate: np.ndarray, bound: float) -> np.ndarray:
@@ -226,9 +272,17 @@ def rd2_rates(g: Rd2Stacked, st: Rd2State, y: np.ndarray, z_cmd: np.ndarray, ada
     s2_e_y = es[p:]                                     # (e_y^T S2^T)^T
     chibar = g.chi_select @ xi                          # chibar = [ubar_bl; -x_m; -xbar_m]
     psi_lambda, psi_m = st.psi_lambda, st.psi_m
+    if adapt and cfg.in_dead_zone(e_y):
+        adapt = False
     if adapt:
         psi_lambda_rate = np.multiply.outer(-gamma_rows * chibar, s2_e_y)          # (35), chibar for chi
         psi_m_rate = np.multiply.outer(cfg.gamma_m * ebar, s2_e_y)                # (35)
+        sigma_eff = cfg.leakage(e_y)
+        if sigma_eff > 0.0:   # robustness modification (AdaptationConfig): leakage towards Psi_0
+            leak = gamma_rows[:, None] * psi_lambda
+            leak[:m] = (cfg.sigma_lambda / cfg.sigma) * gamma_rows[:m, None] * (psi_lambda[:m] - np.eye(m))
+            psi_lambda_rate -= sigma_eff * leak
+            psi_m_rate -= (sigma_eff * cfg.gamma_m) * psi_m
         norms2 = st.block_norms2
         lam2, psi2 = (cfg.lambda_max * (1 - 1e-6)) ** 2, (cfg.psi_max * (1 - 1e-6)) ** 2
         if norms2 is None or norms2[0] >= lam2:
@@ -298,10 +352,17 @@ def rd1_rates(g: Rd1Gains, st: Rd1State, y: np.ndarray, z_cmd: np.ndarray, adapt
     e_y = y - g.C @ x_m
     regressor = np.concatenate([u_bl, -x_m])
     u = st.lambda_psi.T @ regressor            # = Lambda^T u_bl - Psi^T x_m
+    if adapt and cfg.in_dead_zone(e_y):
+        adapt = False
     if adapt:
         gamma = np.full(regressor.shape[0], cfg.rd1_gamma_psi)
         gamma[:m] = cfg.rd1_gamma_lambda
         rate = -(gamma * regressor)[:, None] * (g.S_m @ e_y)[None, :]
+        sigma_eff = cfg.leakage(e_y)
+        if sigma_eff > 0.0:   # robustness modification (AdaptationConfig): leakage towards [I; 0]
+            leak = gamma[:, None] * st.lambda_psi
+            leak[:m] = (cfg.sigma_lambda / cfg.sigma) * gamma[:m, None] * (st.lambda_psi[:m] - np.eye(m))
+            rate -= sigma_eff * leak
         rate[:m] = project_rate(st.lambda_psi[:m], rate[:m], cfg.lambda_max)
         rate[m:] = project_rate(st.lambda_psi[m:], rate[m:], cfg.psi_max)
     else:
