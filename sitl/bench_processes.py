@@ -30,9 +30,8 @@ from typing import Any
 from proto.zenoh_session import free_loopback_port, loopback_endpoint
 
 REPO = Path(__file__).resolve().parents[1]
-# The benchmark flies the full 450 s: at the seed's own uncertainty every controller leaves the
-# envelope near 60 s and the simulator ends the run there, so the default is the flyable scale-0.15 study.
-SEED_SCENARIO = REPO / "scenarios" / "seed-fig1-scale0.15.toml"
+# The benchmark flies the full 450 s of the seed study at the calibrated uncertainty (it stays in the envelope).
+SEED_SCENARIO = REPO / "scenarios" / "seed-fig1.toml"
 TARGET_SPEED_FACTOR = 20.0
 
 

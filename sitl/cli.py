@@ -17,16 +17,7 @@ from fsw.control.gains import points_from_table
 from fsw.design.errors import DesignCheckError
 from fsw.design.gain_table import GainTableError, build_gain_table, load_gain_table, write_gain_table
 from proto.scenario import ScenarioError, load_scenario
-
-
-def _json_safe(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_json_safe(v) for v in value]
-    return value
+from sitl.metrics import json_safe
 
 
 def resolve_gain_table(gains: str | None, out_dir: Path | None, quiet: bool):
@@ -65,7 +56,7 @@ def cmd_run(args) -> int:
         summary["speed_factor"] = summary["sim_time_s"] / max(summary["wall_time_s"], 1e-9)
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
-            (out_dir / "summary.json").write_text(json.dumps(_json_safe(summary), indent=2))
+            (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
             if args.plot:
                 from sitl.plots import plot_adaptation, plot_tracking
 
@@ -73,19 +64,29 @@ def cmd_run(args) -> int:
                 plot_tracking({label: result.trace}, out_dir / "tracking.png", scenario.name)
                 plot_adaptation({label: result.trace}, out_dir / "adaptation.png", scenario.name)
                 summary["plots"] = [str(out_dir / "tracking.png"), str(out_dir / "adaptation.png")]
-    print(json.dumps(_json_safe(summary)) if args.json else _human(summary))
+    assumptions = summary.get("assumptions", {})
+    if assumptions and not assumptions.get("holds", True):
+        failed = [name for name, ok in assumptions["checks"].items() if not ok]
+        print(f"vfa-sitl run: warning: the scenario's truth is outside the adaptive law's assumptions "
+              f"(seed Assumptions 5-6): {', '.join(failed)} (summary 'assumptions')", file=sys.stderr)
+    print(json.dumps(json_safe(summary)) if args.json else _human(summary))
     return 0
 
 
 def _human(summary: dict) -> str:
     keys = ("mode", "controller", "actuator_tau_s", "sim_time_s", "wall_time_s", "speed_factor", "diverged",
-            "divergence_reason", "az_rms_error", "eta_max_error_deg", "az_peak_error", "log", "plots")
+            "divergence_reason", "az_rms_error", "eta_max_error_deg", "az_peak_error", "eta_peak_error_deg",
+            "actuator_model", "uncertainty_scale", "law_substeps", "log", "plots")
     lines = []
     for k in keys:
         if k in summary:
             v = summary[k]
             lines.append(f"{k:>20s}: {v:.4g}" if isinstance(v, float) else f"{k:>20s}: {v}")
     return "\n".join(lines)
+
+
+#: Scenarios the study also flies with the three controllers (issue 8).
+STUDY_EXTRA_SCENARIOS = ("scenarios/effectiveness-loss.toml", "scenarios/multi-trim.toml")
 
 
 def cmd_study(args) -> int:
@@ -97,12 +98,89 @@ def cmd_study(args) -> int:
             raise ScenarioError(f"--uncertainty-scale must be finite, got {args.uncertainty_scale}")
         scenario = replace(scenario, uncertainty_scale=args.uncertainty_scale)
     out_dir = Path(args.out)
+    extra = tuple(load_scenario(path) for path in (args.also if args.also is not None else STUDY_EXTRA_SCENARIOS))
     gains_path, table = resolve_gain_table(args.gains, out_dir, False)
-    result = run_study(scenario, table, points_from_table(table), out_dir)
+    result = run_study(scenario, table, points_from_table(table), out_dir, extra_scenarios=extra)
     print((out_dir / "study.md").read_text())
-    print(f"study written to {out_dir} (study.json, study.md, fig1-*.png, fig2-*.png); gains {gains_path}",
-          file=sys.stderr)
+    print(f"study written to {out_dir} (study.json, study.md, fig1-*.png, fig2-*.png, fig3-*.png, one PNG per "
+          f"extra scenario); gains {gains_path}", file=sys.stderr)
     return 0 if result else 1
+
+
+def _float_list(text: str, flag: str, positive: bool = True) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError as exc:
+        raise ScenarioError(f"{flag} must be comma-separated numbers, got {text!r}") from exc
+    if not values or not all(math.isfinite(v) and (v > 0 or (not positive and v >= 0)) for v in values):
+        raise ScenarioError(f"{flag} must be comma-separated {'positive' if positive else 'non-negative'} "
+                            f"numbers, got {text!r}")
+    return values
+
+
+def cmd_map(args) -> int:
+    """Robustness map: scale x tau x controller (sitl/robustness.py)."""
+    from sitl.robustness import CONTROLLERS, map_runs, run_grid, write_map
+
+    scenario = load_scenario(args.scenario)
+    scales = _float_list(args.scales, "--scales", positive=False)
+    taus = _float_list(args.taus, "--taus")
+    controllers = [c for c in args.controllers.split(",") if c]
+    bad = [c for c in controllers if c not in CONTROLLERS]
+    if bad or not controllers:
+        raise ScenarioError(f"--controllers must be a comma-separated subset of {CONTROLLERS}, "
+                            f"got {args.controllers!r}")
+    if args.duration is not None:
+        if not (math.isfinite(args.duration) and args.duration > scenario.evaluation_start_s):
+            raise ScenarioError(f"--duration must exceed the evaluation start {scenario.evaluation_start_s} s, "
+                                f"got {args.duration}")
+        scenario = replace(scenario, duration_s=args.duration)
+    _, table = resolve_gain_table(args.gains, None, True)
+    t0 = time.perf_counter()
+    rows = run_grid(scenario, points_from_table(table), map_runs(scales, taus, controllers), args.workers,
+                    progress=not args.json)
+    result = write_map(rows, Path(args.out), scenario, table.content_sha256, wall_time_s=time.perf_counter() - t0)
+    if args.json:
+        print(json.dumps(json_safe(result), indent=2))
+    else:
+        print((Path(args.out) / "robustness-map.md").read_text())
+        print(f"map written to {args.out} (robustness-map.json, .md, .png)", file=sys.stderr)
+    return 0
+
+
+def cmd_sensitivity(args) -> int:
+    """rd2 over the scale for several sub-step counts and modifications (sitl/robustness.py)."""
+    from fsw.control.laws import MODIFICATIONS
+    from sitl.robustness import run_grid, sensitivity_markdown, sensitivity_runs
+
+    scenario = load_scenario(args.scenario)
+    scales = _float_list(args.scales, "--scales", positive=False)
+    taus = _float_list(args.taus, "--taus")
+    substeps: list[int | None] = []
+    for text in args.substeps.split(","):
+        if text == "auto":
+            substeps.append(None)
+        elif text.isdigit() and 1 <= int(text) <= 1000:
+            substeps.append(int(text))
+        else:
+            raise ScenarioError(f"--substeps must be 'auto' or integers in [1, 1000], got {text!r}")
+    modifications = args.modifications.split(",")
+    bad = [m for m in modifications if m not in MODIFICATIONS]
+    if bad:
+        raise ScenarioError(f"--modifications must be a subset of {MODIFICATIONS}, got {bad}")
+    _, table = resolve_gain_table(args.gains, None, True)
+    rows = run_grid(scenario, points_from_table(table), sensitivity_runs(scales, substeps, modifications, taus),
+                    args.workers, progress=not args.json)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    title = f"Sensitivity of rd2: {scenario.name}, actuator model {scenario.actuator_model}"
+    (out / "sensitivity.json").write_text(json.dumps(json_safe({"scenario": scenario.name, "runs": rows}), indent=2))
+    (out / "sensitivity.md").write_text(sensitivity_markdown(rows, title))
+    if args.json:
+        print(json.dumps(json_safe(rows), indent=2))
+    else:
+        print((out / "sensitivity.md").read_text())
+    return 0
 
 
 def cmd_bench(args) -> int:
@@ -110,7 +188,7 @@ def cmd_bench(args) -> int:
         from sitl.bench_processes import main as bench_processes_main
 
         argv = ["--scenario", args.scenario if args.scenario_given else
-                str(Path(__file__).resolve().parents[1] / "scenarios" / "seed-fig1-scale0.15.toml")]
+                str(Path(__file__).resolve().parents[1] / "scenarios" / "seed-fig1.toml")]
         if args.gains:
             argv += ["--gains", args.gains]
         return bench_processes_main(argv)
@@ -141,6 +219,7 @@ def cmd_reference(args) -> int:
     """The fixed-step loop against its continuous-time reference on a whole scenario."""
     import numpy as np
 
+    from fsw.control.flight_controller import ControllerConfig
     from sitl.continuous import run_continuous
     from sitl.inprocess import run_inprocess
 
@@ -150,14 +229,27 @@ def cmd_reference(args) -> int:
             raise ScenarioError(f"--rate must be in [10, 2000] Hz, got {args.rate}")
         scenario = replace(scenario, control_rate_hz=args.rate, internal_step_s=min(scenario.internal_step_s,
                                                                                     1.0 / args.rate))
+    if args.uncertainty_scale is not None:
+        if not math.isfinite(args.uncertainty_scale):
+            raise ScenarioError(f"--uncertainty-scale must be finite, got {args.uncertainty_scale}")
+        scenario = replace(scenario, uncertainty_scale=args.uncertainty_scale)
+    if args.duration is not None:
+        if not (math.isfinite(args.duration) and 0.0 < args.duration <= scenario.duration_s):
+            raise ScenarioError(f"--duration must be in (0, {scenario.duration_s}] s, got {args.duration}")
+        scenario = replace(scenario, duration_s=args.duration,
+                           evaluation_start_s=min(scenario.evaluation_start_s, 0.5 * args.duration))
     _, table = resolve_gain_table(args.gains, None, True)
+    # The continuous reference has no surface limits: --no-surface-limit removes the controller's too.
+    config = ControllerConfig(surface_limit_rad=None) if args.no_surface_limit else None
     discrete = run_inprocess(scenario, points_from_table(table), controller=args.controller,
-                             actuator_tau_s=args.actuator_tau)
+                             actuator_tau_s=args.actuator_tau, controller_config=config,
+                             linear_plant=args.linear_plant)
     if discrete.summary["diverged"]:
         raise ScenarioError("the fixed-step run diverged: compare only runs that stay in the envelope")
     t0 = time.perf_counter()
     ref = run_continuous(scenario, discrete.controller, args.controller or scenario.controller, args.actuator_tau,
-                         rtol=args.rtol, atol=args.rtol * 1e-2, sample_step_s=1.0 / scenario.control_rate_hz)
+                         rtol=args.rtol, atol=args.rtol * 1e-2, sample_step_s=1.0 / scenario.control_rate_hz,
+                         linear_plant=args.linear_plant)
     n = min(ref["az"].size, discrete.trace["az"].size)
     diff = ref["az"][:n] - discrete.trace["az"][:n]
     az_events = [e.value for e in scenario.commands if e.channel == "az"]
@@ -168,7 +260,9 @@ def cmd_reference(args) -> int:
                       "actuator_tau_s": discrete.summary["actuator_tau_s"], "control_rate_hz": scenario.control_rate_hz,
                       "samples": int(n), "az_rms_difference": rms, "az_max_difference": float(np.max(np.abs(diff))),
                       "largest_az_step": step, "rms_difference_percent_of_step": 100.0 * rms / step,
-                      "reference_rtol": args.rtol, "reference_wall_time_s": time.perf_counter() - t0}))
+                      "reference_rtol": args.rtol, "reference_wall_time_s": time.perf_counter() - t0,
+                      "linear_plant": args.linear_plant, "uncertainty_scale": scenario.uncertainty_scale,
+                      "law_substeps": discrete.summary["law_substeps"]}))
     return 0
 
 
@@ -187,8 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as JSON (no progress bar)")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("up", help="the SITL processes in real time, for the ground CLI")
-    p.add_argument("scenario", nargs="?", default="scenarios/seed-fig1-scale0.15.toml",
-                   help="scenario (default: the flyable scale-0.15 seed study)")
+    p.add_argument("scenario", nargs="?", default="scenarios/seed-fig1.toml",
+                   help="scenario (default: the seed study at the calibrated uncertainty)")
     p.add_argument("--controller", choices=("baseline", "rd1", "rd2"), default=None)
     p.add_argument("--gains", default=None)
     p.add_argument("--duration", type=float, default=None, help="stop after S wall-clock seconds")
@@ -201,6 +295,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="docs/study")
     p.add_argument("--uncertainty-scale", type=float, default=None,
                    help="override the scenario's Theta_p* scale (the seed's values are 1.0)")
+    p.add_argument("--also", action="append", default=None, metavar="SCENARIO",
+                   help="further scenarios to fly with the three controllers (default: effectiveness-loss, multi-trim)")
     p.set_defaults(func=cmd_study)
     p = sub.add_parser("reference", help="fixed-step loop vs its continuous-time (Radau) reference")
     p.add_argument("scenario")
@@ -208,16 +304,43 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--actuator-tau", type=float, default=None)
     p.add_argument("--rate", type=float, default=None, help="control rate override (Hz)")
     p.add_argument("--rtol", type=float, default=1e-6, help="reference relative tolerance (atol = rtol / 100)")
+    p.add_argument("--linear-plant", action="store_true", help="fly the linearized aircraft (both loops)")
+    p.add_argument("--uncertainty-scale", type=float, default=None, help="override the Theta_p* scale")
+    p.add_argument("--duration", type=float, default=None, help="compare over the first S seconds")
+    p.add_argument("--no-surface-limit", action="store_true",
+                   help="no surface position limit in the fixed-step controller (the reference has none)")
     p.add_argument("--gains", default=None)
     p.set_defaults(func=cmd_reference)
+    p = sub.add_parser("map", help="robustness map: uncertainty scale x actuator tau x controller")
+    p.add_argument("--scenario", default="scenarios/seed-fig1.toml")
+    p.add_argument("--scales", default="0.1,0.2,0.3,0.5,0.75,1.0", help="comma-separated Theta_p* scales")
+    p.add_argument("--taus", default="1.5,4", help="comma-separated true actuator time constants (s)")
+    p.add_argument("--controllers", default="baseline,rd1,rd2")
+    p.add_argument("--duration", type=float, default=None, help="override the scenario's duration (s)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: the cores)")
+    p.add_argument("--gains", default=None)
+    p.add_argument("--out", default="docs/study")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_map)
+    p = sub.add_parser("sensitivity", help="rd2 over the scale for several law sub-step counts and modifications")
+    p.add_argument("--scenario", default="scenarios/seed-fig1.toml")
+    p.add_argument("--scales", default="0.1,0.2,0.3,0.5,0.75,1.0")
+    p.add_argument("--taus", default="1.5,4")
+    p.add_argument("--substeps", default="5,auto,40", help="comma-separated counts or 'auto'")
+    p.add_argument("--modifications", default="none,e-modification")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--gains", default=None)
+    p.add_argument("--out", default="docs/study")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_sensitivity)
     p = sub.add_parser("bench", help="speed factor and controller step time (in-process, or --processes)")
     p.add_argument("--scenario", default=None)
     p.add_argument("--processes", action="store_true",
                    help="the lockstep SITL processes (speed factor, step time, real-time wake-up jitter)")
     p.add_argument("--gains", default=None)
     p.add_argument("--controller", choices=("baseline", "rd1", "rd2"), default="rd2")
-    p.add_argument("--uncertainty-scale", type=float, default=0.15,
-                   help="Theta_p* scale (default 0.15: at the seed's 1.0 every controller diverges near 65 s)")
+    p.add_argument("--uncertainty-scale", type=float, default=None,
+                   help="override the scenario's Theta_p* scale")
     p.set_defaults(func=cmd_bench)
     return parser
 

@@ -26,3 +26,14 @@ def tracking_summary(time_s: np.ndarray, az: np.ndarray, az_cmd: np.ndarray, eta
     peak = float(np.max(np.abs(err))) if err.size else float("nan")
     eta_peak = float(np.degrees(np.max(np.abs(eta - eta_cmd)))) if eta.size else float("nan")
     return {"az_rms_error": rms, "eta_max_error_deg": eta_max, "az_peak_error": peak, "eta_peak_error_deg": eta_peak}
+
+
+def json_safe(value):
+    """A summary with NaN and infinities replaced by None (strict JSON), recursively."""
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    return value

@@ -1,6 +1,8 @@
 """The seed's simulation study (Sec. V, Figs. 1-3): three controllers x two true actuator time
-constants on the nonlinear VFA, a table, Fig. 1/2-style plots and the snapshot margins (Fig. 3)
-at t = 0 and at the end of each rd2 run. One command regenerates everything:
+constants on the nonlinear VFA at the calibrated uncertainty, a table, Fig. 1/2-style plots, the
+snapshot margins (Fig. 3) at t = 0 and at the end of each rd2 run, and the issue's targets evaluated;
+then the three controllers on the effectiveness-loss and multi-trim scenarios. One command
+regenerates everything:
 
     vfa-sitl study --out docs/study
 """
@@ -14,66 +16,87 @@ from pathlib import Path
 import numpy as np
 
 from fsw.design.gain_table import GainTable
-from fsw.design.margins import snapshot_margins
+from fsw.design.margins import LoopMargins, plot_margins, snapshot_margins
 from proto.scenario import Scenario
 from sitl.inprocess import run_inprocess
+from sitl.metrics import json_safe
 from sitl.plots import plot_adaptation, plot_tracking
 
 CONTROLLERS = ("baseline", "rd1", "rd2")
 TAUS_S = (1.5, 4.0)
+#: The issue's targets for rd2 (issue 8, "The study at the calibrated scale").
+RD2_AZ_RMS_TARGET = 0.3
+RD2_ETA_MAX_TARGET_DEG = 1.0
 
 
-def _margins_json(m) -> dict:
+def _margins_json(m: LoopMargins) -> dict:
     return {"stable": bool(m.closed_loop_stable), "max_real": float(m.closed_loop_max_real),
             "alpha": float(m.alpha), "beta": float(m.beta),
             "gain_margin_db": [float(x) for x in m.formulas.gain_margin_db],
             "phase_margin_deg": float(m.formulas.phase_margin_deg)}
 
 
-def snapshot(table: GainTable, scenario: Scenario, tau_s: float, psi_lambda: np.ndarray, psi_m: np.ndarray) -> dict:
+def snapshot(table: GainTable, scenario: Scenario, tau_s: float, psi_lambda: np.ndarray,
+             psi_m: np.ndarray) -> tuple[dict, LoopMargins]:
     """Seed Fig. 3: the uncertain LTI plant at the scenario's trim with frozen adaptive parameters."""
     point = min(table.points, key=lambda p: abs(p.eta_deg - scenario.eta0_deg))
     theta = scenario.uncertainty_scale * np.asarray(scenario.uncertainty_theta_p_t)
     m = snapshot_margins(point, theta, np.asarray(scenario.uncertainty_lambda), np.array([tau_s, tau_s]),
-                         psi_lambda, psi_m)
-    return {"eta_deg": point.eta_deg, **_margins_json(m)}
+                         psi_lambda, psi_m, actuator_model=scenario.actuator_model)
+    return {"eta_deg": point.eta_deg, **_margins_json(m)}, m
 
 
-def run_study(scenario: Scenario, table: GainTable, points, out_dir: Path, progress: bool = True) -> dict:
+def _progress(label: str, summary: dict) -> None:
+    state = (f"DIVERGED at {summary['diverged_at_s']:.1f} s" if summary["diverged"] else
+             f"az_rms={summary['az_rms_error']:.3f} eta_max={summary['eta_max_error_deg']:.3f} deg "
+             f"az_peak={summary['az_peak_error']:.3f}")
+    print(f"study: {label}: {state} ({summary['wall_time_s']:.1f} s)", file=sys.stderr, flush=True)
+
+
+def run_controllers(scenario: Scenario, points, tau_s: float | None, progress: bool) -> tuple[list[dict], dict]:
+    rows, traces = [], {}
+    for ctrl in CONTROLLERS:
+        res = run_inprocess(scenario, points, controller=ctrl, actuator_tau_s=tau_s)
+        rows.append(res.summary)
+        traces[ctrl] = res
+        if progress:
+            _progress(f"{scenario.name} {ctrl:8s} tau {res.summary['actuator_tau_s']:g} s", res.summary)
+    return rows, traces
+
+
+def run_study(scenario: Scenario, table: GainTable, points, out_dir: Path, progress: bool = True,
+              extra_scenarios: tuple[Scenario, ...] = ()) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = []
-    traces: dict[float, dict[str, dict]] = {tau: {} for tau in TAUS_S}
-    snapshots = {}
+    snapshots: dict[str, dict] = {}
     for tau in TAUS_S:
-        for ctrl in CONTROLLERS:
-            if progress:
-                print(f"study: {ctrl:8s} tau = {tau} s ...", file=sys.stderr, flush=True)
-            res = run_inprocess(scenario, points, controller=ctrl, actuator_tau_s=tau)
-            rows.append(res.summary)
-            traces[tau][ctrl] = res.trace
-            if progress:
-                s = res.summary
-                print(f"       diverged={s['diverged']} az_rms={s['az_rms_error']:.3f} "
-                      f"eta_max={s['eta_max_error_deg']:.3f} deg az_peak={s['az_peak_error']:.3f} "
-                      f"({s['wall_time_s']:.1f} s)", file=sys.stderr, flush=True)
-            if ctrl == "rd2":
-                st = res.controller.rd2_state
-                n, m, p = res.controller.n, res.controller.m, res.controller.p
-                psi0 = np.zeros((m + 2 * n, m))
-                psi0[:m] = np.eye(m)
-                snapshots[str(tau)] = {
-                    "t0": snapshot(table, scenario, tau, psi0, np.zeros((p, m))),
-                    "end": {"time_s": res.summary["sim_time_s"],
-                            **snapshot(table, scenario, tau, st.psi_lambda, st.psi_m)},
-                }
-        plot_tracking(traces[tau], out_dir / f"fig1-tau{tau:g}.png",
+        tau_rows, results = run_controllers(scenario, points, tau, progress)
+        rows += tau_rows
+        plot_tracking({c: r.trace for c, r in results.items()}, out_dir / f"fig1-tau{tau:g}.png",
                       f"{scenario.name}: eta and A_z, true actuator tau = {tau:g} s")
-        plot_adaptation({"rd2": traces[tau]["rd2"], "rd1": traces[tau]["rd1"]}, out_dir / f"fig2-tau{tau:g}.png",
+        plot_adaptation({"rd2": results["rd2"].trace, "rd1": results["rd1"].trace}, out_dir / f"fig2-tau{tau:g}.png",
                         f"adaptive parameter norms, tau = {tau:g} s")
+        fc = results["rd2"].controller
+        psi0 = np.zeros((fc.m + 2 * fc.n, fc.m))
+        psi0[:fc.m] = np.eye(fc.m)
+        t0, m0 = snapshot(table, scenario, tau, psi0, np.zeros((fc.p, fc.m)))
+        end, m_end = snapshot(table, scenario, tau, fc.rd2_state.psi_lambda, fc.rd2_state.psi_m)
+        snapshots[f"{tau:g}"] = {"t0": t0, "end": {"time_s": results["rd2"].summary["sim_time_s"], **end}}
+        plot_margins({"t = 0 (nominal estimates)": m0,
+                      f"t = {results['rd2'].summary['sim_time_s']:.0f} s (rd2 estimates)": m_end},
+                     str(out_dir / f"fig3-tau{tau:g}.png"),
+                     f"snapshot loop margins, {scenario.name}, tau = {tau:g} s (seed Fig. 3)")
+    others = []
+    for extra in extra_scenarios:
+        extra_rows, results = run_controllers(extra, points, None, progress)
+        plot_tracking({c: r.trace for c, r in results.items()}, out_dir / f"{extra.name}.png",
+                      f"{extra.name}: eta and A_z, true actuator tau = {extra.actuator_tau_s[0]:g} s")
+        others.append({"scenario": extra.name, "description": extra.description, "runs": extra_rows})
     result = {"scenario": scenario.name, "uncertainty_scale": scenario.uncertainty_scale,
-              "gain_table_sha256": table.content_sha256, "runs": rows, "snapshot_margins": snapshots,
-              "findings": findings(rows)}
-    (out_dir / "study.json").write_text(json.dumps(result, indent=2, allow_nan=True))
+              "actuator_model": scenario.actuator_model, "gain_table_sha256": table.content_sha256,
+              "runs": rows, "snapshot_margins": snapshots, "targets": targets(rows, snapshots),
+              "other_scenarios": others}
+    (out_dir / "study.json").write_text(json.dumps(json_safe(result), indent=2))
     (out_dir / "study.md").write_text(markdown_table(result))
     return result
 
@@ -82,36 +105,57 @@ def _row(rows, ctrl, tau):
     return next(r for r in rows if r["controller"] == ctrl and r["actuator_tau_s"] == tau)
 
 
-def findings(rows: list[dict]) -> dict:
-    """The issue's targets and the seed's three findings, evaluated on this run."""
-    out = {}
+def _tracks(row: dict) -> bool:
+    return (not row["diverged"]) and row["az_rms_error"] <= RD2_AZ_RMS_TARGET \
+        and row["eta_max_error_deg"] <= RD2_ETA_MAX_TARGET_DEG
+
+
+def targets(rows: list[dict], snapshots: dict) -> dict:
+    """The issue's targets, each True or False on this run."""
+    out: dict[str, bool] = {}
     for tau in TAUS_S:
-        rd2, base, rd1 = _row(rows, "rd2", tau), _row(rows, "baseline", tau), _row(rows, "rd1", tau)
-        rd2_ok = (not rd2["diverged"]) and rd2["az_rms_error"] <= 0.3 and rd2["eta_max_error_deg"] <= 1.0
-        base_worse = base["diverged"] or (base["az_rms_error"] >= 3 * rd2["az_rms_error"])
-        out[f"tau{tau:g}"] = {"rd2_meets_targets": bool(rd2_ok), "baseline_fails_or_3x": bool(base_worse),
-                              "rd1_tracks": bool(not rd1["diverged"] and rd1["az_rms_error"] <= 0.3)}
+        rd2, base = _row(rows, "rd2", tau), _row(rows, "baseline", tau)
+        out[f"rd2_tracks_tau{tau:g}"] = _tracks(rd2)
+        out[f"baseline_fails_or_3x_rd2_tau{tau:g}"] = bool(
+            base["diverged"] or (not rd2["diverged"] and base["az_rms_error"] >= 3 * rd2["az_rms_error"]))
+    out["rd1_tracks_tau1.5"] = _tracks(_row(rows, "rd1", 1.5))
     rd2_4, rd1_4 = _row(rows, "rd2", 4.0), _row(rows, "rd1", 4.0)
-    out["tau4_rd2_peak_below_rd1"] = bool(rd2_4["az_peak_error"] < rd1_4["az_peak_error"] or
-                                          (rd1_4["diverged"] and not rd2_4["diverged"]))
+    out["rd2_peak_below_rd1_tau4"] = bool((rd1_4["diverged"] and not rd2_4["diverged"]) or
+                                          (not rd2_4["diverged"] and rd2_4["az_peak_error"] < rd1_4["az_peak_error"]))
+    for tau, snap in snapshots.items():
+        t0, end = snap["t0"], snap["end"]
+        out[f"adaptation_improves_margins_tau{tau}"] = bool(
+            end["stable"] and (not t0["stable"] or end["phase_margin_deg"] > t0["phase_margin_deg"]))
     return out
 
 
+def _run_line(r: dict) -> str:
+    if r["diverged"]:
+        return (f"| {r['controller']} | {r['actuator_tau_s']:g} | yes, at {r['diverged_at_s']:.1f} s | - | - | - | - |")
+    return (f"| {r['controller']} | {r['actuator_tau_s']:g} | no | {r['az_rms_error']:.3f} | "
+            f"{r['eta_max_error_deg']:.3f} | {r['az_peak_error']:.3f} | {r['eta_peak_error_deg']:.3f} |")
+
+
+HEADER = ["| controller | tau (s) | diverged | az_rms_error (ft/s^2) | eta_max_error (deg) | az_peak_error (ft/s^2) "
+          "| eta_peak_error (deg) |", "|---|---|---|---|---|---|---|"]
+
+
 def markdown_table(result: dict) -> str:
-    lines = [f"# Seed study: {result['scenario']} (uncertainty scale {result['uncertainty_scale']})", "",
-             f"Gain table sha256 `{result['gain_table_sha256']}`", "",
-             "| controller | tau (s) | diverged | az_rms_error (ft/s^2) | eta_max_error (deg) | az_peak_error (ft/s^2) "
-             "| sim time (s) |", "|---|---|---|---|---|---|---|"]
-    for r in result["runs"]:
-        lines.append(f"| {r['controller']} | {r['actuator_tau_s']:g} | {r['diverged']} | {r['az_rms_error']:.3f} | "
-                     f"{r['eta_max_error_deg']:.3f} | {r['az_peak_error']:.3f} | {r['sim_time_s']:.1f} |")
-    lines += ["", "Snapshot margins of the rd2 loop (seed Fig. 3):", "",
+    lines = [f"# Seed study: {result['scenario']} (uncertainty scale {result['uncertainty_scale']}, actuator model "
+             f"{result['actuator_model']})", "", f"Gain table sha256 `{result['gain_table_sha256']}`", "", *HEADER]
+    lines += [_run_line(r) for r in result["runs"]]
+    lines += ["", "Snapshot margins of the rd2 loop (seed Fig. 3; the seed: t = 0 [-4.0, 4.6] dB, +-23.8 deg; "
+              "after adaptation [-7.9, 12.6] dB, +-41.6 deg):", "",
               "| tau (s) | when | stable | max Re | gain margin (dB) | phase margin (deg) |",
               "|---|---|---|---|---|---|"]
     for tau, snaps in result["snapshot_margins"].items():
         for when, s in snaps.items():
             gm = s["gain_margin_db"]
-            lines.append(f"| {tau} | {when} | {s['stable']} | {s['max_real']:+.3f} | [{gm[0]:.1f}, {gm[1]:.1f}] | "
+            gm_text = "-" if None in gm else f"[{gm[0]:.1f}, {gm[1]:.1f}]"
+            lines.append(f"| {tau} | {when} | {s['stable']} | {s['max_real']:+.3f} | {gm_text} | "
                          f"{s['phase_margin_deg']:.1f} |")
-    lines += ["", "Findings: `" + json.dumps(result["findings"]) + "`", ""]
-    return "\n".join(lines)
+    lines += ["", "Targets (issue 8):", ""] + [f"- {k}: **{v}**" for k, v in result["targets"].items()]
+    for other in result["other_scenarios"]:
+        lines += ["", f"## {other['scenario']}", "", other["description"], "", *HEADER]
+        lines += [_run_line(r) for r in other["runs"]]
+    return "\n".join(lines) + "\n"

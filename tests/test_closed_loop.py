@@ -165,7 +165,7 @@ def test_whole_flyable_seed_scenario_matches_continuous_reference(small_points, 
     (rd2 at tau = 4 s, a lightly damped loop, is at 2.007 % at 100 Hz and 1.13 % at 200 Hz: docs/controllers.md.)"""
     from tests.conftest import REPO
 
-    sc = load_scenario(REPO / "scenarios" / "seed-fig1-scale0.15.toml")
+    sc = load_scenario(REPO / "scenarios" / "seed-fig1.toml")
     discrete = run_inprocess(sc, small_points, controller=controller, actuator_tau_s=tau)
     assert not discrete.summary["diverged"]
     ref = run_continuous(sc, discrete.controller, controller, tau, rtol=1e-6, atol=1e-8)

@@ -4,8 +4,8 @@
 The CRM has an observer pole near -1000 rad/s: forward Euler at 100 Hz is unstable, so the linear
 dynamics of the controller state xi are discretized exactly, xi[k+1] = Phi xi[k] + Gamma v[k],
 Phi = e^(F h), Gamma = int_0^h e^(F s) ds G (one matrix exponential of [[F, G], [0, 0]] h), with
-the inputs v held over the step. The adaptive parameters are integrated with the projected rate
-of seed eq. (35) over the step (explicit), then kept on the projection set.
+the inputs v held over the step. The adaptive laws are integrated over the period together with the
+linear state at sub-steps of this ZOH (:mod:`fsw.control.adaptive_period`).
 
 The linear parts F, G themselves are defined with the laws (:func:`fsw.control.laws.rd2_linear_part`,
 :func:`fsw.control.laws.rd1_linear_part`), where the continuous-time right-hand sides use them too.

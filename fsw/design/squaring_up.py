@@ -108,6 +108,18 @@ def _dual_extra_rows(a: np.ndarray, b: np.ndarray, c: np.ndarray, zero_margin: f
     return c_a, zeros, pre, depth
 
 
+def check_zeros_match(zeros: np.ndarray, zeros_construction: np.ndarray, zero_margin: float, label: str) -> None:
+    """The Rosenbrock-pencil zeros equal the construction's (relative 1e-5) and lie in Re s < -zero_margin."""
+    mismatch = max((float(np.min(np.abs(zeros_construction - z))) / (1.0 + abs(z)) for z in zeros), default=0.0)
+    if mismatch > 1e-5:
+        raise DesignCheckError(
+            f"{label}: Rosenbrock zeros {np.array2string(zeros, precision=5)} differ from the construction "
+            f"{np.array2string(zeros_construction, precision=5)} (relative mismatch {mismatch:.2g})"
+        )
+    if zeros.size and not np.max(zeros.real) < -zero_margin:
+        raise DesignCheckError(f"{label}: slowest zero {zeros[np.argmax(zeros.real)]:.6g} has Re >= -{zero_margin:g}")
+
+
 def square_up(a: np.ndarray, b: np.ndarray, c: np.ndarray, zero_margin: float = 0.1, q22: float = 1.0,
               r22: float = 1.0) -> SquaringUpResult:
     """Lemma 3: B_s (n x (p - m)) with all zeros of {A, [B, B_s], C} in Re s < -zero_margin.
@@ -129,16 +141,7 @@ def square_up(a: np.ndarray, b: np.ndarray, c: np.ndarray, zero_margin: float = 
             f"squaring-up: Rosenbrock pencil finds {zeros.size} zeros, construction {zeros_construction.size}: "
             f"{np.array2string(zeros, precision=4)} vs {np.array2string(zeros_construction, precision=4)}"
         )
-    mismatch = max(np.min(np.abs(zeros_construction - z)) / (1.0 + abs(z)) for z in zeros) if zeros.size else 0.0
-    if mismatch > 1e-5:
-        raise DesignCheckError(
-            f"squaring-up: Rosenbrock zeros {np.array2string(zeros, precision=5)} differ from the construction "
-            f"{np.array2string(zeros_construction, precision=5)} (relative mismatch {mismatch:.2g})"
-        )
-    if zeros.size and not np.max(zeros.real) < -zero_margin:
-        raise DesignCheckError(
-            f"squaring-up: slowest zero of the squared system {zeros[-1]:.6g} has Re >= -{zero_margin:g}"
-        )
+    check_zeros_match(zeros, zeros_construction, zero_margin, "squaring-up: the squared system")
     rd = input_relative_degrees(a, b_square, c)
     if rd.rank != p:
         raise DesignCheckError(
@@ -229,16 +232,7 @@ def square_up_lemma3(a: np.ndarray, b2: np.ndarray, c: np.ndarray, a1_1: float, 
             f"squaring-up (Lemma 3): {{A, [B2, B_s1], C}} has {zeros.size} zeros, expected n - sum r_i = "
             f"{n - 2 * m - (p - m)} = the {expected_from_bbar.size} of {{A, Bbar2^1, C}} minus the filter's"
         )
-    mismatch = max((float(np.min(np.abs(zeros_construction - z))) / (1.0 + abs(z)) for z in zeros), default=0.0)
-    if mismatch > 1e-5:
-        raise DesignCheckError(
-            f"squaring-up (Lemma 3): Rosenbrock zeros of {{A, [B2, B_s1], C}} {np.array2string(zeros, precision=5)} "
-            f"differ from the construction {np.array2string(zeros_construction, precision=5)} (mismatch {mismatch:.2g})"
-        )
-    if zeros.size and not np.max(zeros.real) < -zero_margin:
-        raise DesignCheckError(
-            f"squaring-up (Lemma 3): slowest zero of {{A, [B2, B_s1], C}} {zeros[-1]:.6g} has Re >= -{zero_margin:g}"
-        )
+    check_zeros_match(zeros, zeros_construction, zero_margin, "squaring-up (Lemma 3): {A, [B2, B_s1], C}")
     squared = SquaringUpResult(b_s=b_s1, zeros=zeros, zeros_construction=zeros_construction,
                                relative_degrees=rd.degrees, recursion_depth=filtered.recursion_depth,
                                pre_existing_zeros=filtered.pre_existing_zeros)

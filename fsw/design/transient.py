@@ -32,12 +32,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import scipy.linalg as sla
 
 from fsw.design.design_model import XP_ETA_INDEX
 from fsw.design.errors import DesignCheckError
+from fsw.design.margins import uncertain_plant
 from fsw.design.parameters import DesignParams
 from fsw.design.spr import observer_gains
 
@@ -51,31 +53,13 @@ def seed_actuator_uncertain_plant(a: np.ndarray, b2: np.ndarray, n_p: int, theta
                                   lambda_star: np.ndarray, tau_true_s: np.ndarray,
                                   tau_nominal_s: float) -> tuple[np.ndarray, np.ndarray]:
     """(A_t, B_t) of the uncertain plant in x = [x_p, u_p, w] with the seed's actuator form (9):
-    u_p' = -(1/tau) u_p + c u, c = 1/tau_nominal (the pole moves, c (1 + theta_a) = 1/tau).
-
-    A_p, B_p, C_pz, D_z are the blocks of the design-model A (control-design.md "Design model").
-    """
+    u_p' = -(1/tau) u_p + c u, c = 1/tau_nominal (the pole moves, c (1 + theta_a) = 1/tau), from the
+    design-model blocks of ``a`` (:func:`fsw.design.margins.uncertain_plant`, the one implementation)."""
     n, m = b2.shape
-    theta_t = np.asarray(theta_p_t, dtype=float)
-    lam = np.asarray(lambda_star, dtype=float)
-    tau = np.asarray(tau_true_s, dtype=float).ravel()
-    if theta_t.shape != (m, n_p) or lam.shape != (m, m) or tau.shape != (m,) or not np.all(tau > 0):
-        raise DesignCheckError(
-            f"uncertain plant: Theta_p*^T must be {m}x{n_p}, Lambda* {m}x{m}, tau {m} positive values; got "
-            f"{theta_t.shape}, {lam.shape}, {tau}"
-        )
-    u_rows = slice(n_p, n_p + m)
-    a_p, b_p = a[:n_p, :n_p], a[:n_p, u_rows]
-    c_pz, d_z = a[n_p + m:, :n_p], a[n_p + m:, u_rows]
-    a_t = np.zeros((n, n))
-    a_t[:n_p, :n_p] = a_p + b_p @ theta_t
-    a_t[:n_p, u_rows] = b_p @ lam
-    a_t[u_rows, u_rows] = -np.diag(1.0 / tau)
-    a_t[n_p + m:, :n_p] = c_pz + d_z @ theta_t
-    a_t[n_p + m:, u_rows] = d_z @ lam
-    b_t = np.zeros((n, m))
-    b_t[u_rows] = np.eye(m) / tau_nominal_s
-    return a_t, b_t
+    blocks = SimpleNamespace(a=a, b2=b2, bz=np.zeros((n, n - n_p - m)), c=np.zeros((1, n)),
+                             tau_nominal_s=tau_nominal_s)
+    plant = uncertain_plant(blocks, theta_p_t, lambda_star, tau_true_s, actuator_model="seed")
+    return plant.a, plant.b
 
 
 @dataclass(frozen=True)
