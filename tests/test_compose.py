@@ -1,7 +1,7 @@
 """docker-compose.yml: valid against the Compose specification, and every command it runs exists.
 
 No Docker engine runs here, so the file is checked statically: the JSON schema of the Compose
-specification (``<repo>/../shared/data/compose-spec.json``), the console scripts of
+specification (``tests/data/compose-spec.json``, Apache-2.0), the console scripts of
 pyproject.toml, and each CLI's own argument parser (``build_parser()``) for the subcommands.
 """
 
@@ -20,7 +20,9 @@ import pytest
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
-COMPOSE_SPEC = REPO.parent / "shared" / "data" / "compose-spec.json"
+# The Compose Specification JSON schema (Apache-2.0, tests/data/compose-spec.LICENSE), copied into the
+# repository so the test runs on any clone.
+COMPOSE_SPEC = REPO / "tests" / "data" / "compose-spec.json"
 ZENOH_IMAGE = "eclipse/zenoh"
 ZENOHD_FLAGS = {"-l", "--listen", "-e", "--connect", "--no-multicast-scouting", "--rest-http-port", "-c",
                 "--config", "--cfg", "--id", "--adminspace-permissions"}
@@ -68,7 +70,7 @@ def _check_argv(argv: list[str]) -> None:
 
 def test_compose_file_is_valid_against_the_compose_spec() -> None:
     if not COMPOSE_SPEC.is_file():
-        pytest.fail(f"compose specification not found at {COMPOSE_SPEC} (shared/ must sit beside the repository)")
+        pytest.fail(f"compose specification not found at {COMPOSE_SPEC}")
     schema = json.loads(COMPOSE_SPEC.read_text())
     jsonschema.validate(_compose(), schema, cls=jsonschema.Draft7Validator)
 
