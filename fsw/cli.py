@@ -23,6 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from fsw import process
+from fsw.design.parameters import EPSILON_POLICIES
 
 EXIT_OK = 0
 EXIT_CHECK_FAILED = 1
@@ -46,8 +47,9 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--a1-1", type=float, dest="a1_1", help="filter coefficient a1^1 (default 0.2)")
     group.add_argument("--a1-0", type=float, dest="a1_0", help="filter coefficient a1^0 (default 1)")
     group.add_argument("--epsilon", type=float, help="fixed epsilon for every point (policy 'fixed')")
-    group.add_argument("--epsilon-policy", choices=("uniform", "per_point", "fixed"),
-                       help="uniform: margin x max minimal epsilon (default); per_point: margin x each point's")
+    group.add_argument("--epsilon-policy", choices=EPSILON_POLICIES,
+                       help="min_transient: the smallest-transient candidate that certifies with the SPR margin "
+                            "(default); uniform: margin x max minimal epsilon; per_point: margin x each point's")
     group.add_argument("--epsilon-margin", type=float, help="factor on the minimal epsilon (default 1.5)")
     group.add_argument("--epsilon-basis", choices=("nominal", "seed_uncertainty"),
                        help="minimal epsilon certifies the nominal SPR only, or also Lemma 1 at the seed's "

@@ -141,10 +141,9 @@ class Plant:
         self._lambda = tuple(tuple(float(v) for v in row) for row in unc.lambda_star)
         act = self.config.actuator
         self._inv_tau = (1.0 / act.time_constant_s[0], 1.0 / act.time_constant_s[1])
-        # Input coefficient of the actuator: c = 1/tau_nominal (seed form), 1/tau (unity-DC form).
+        # Seed form: the input coefficient stays c = 1/tau_nominal (the unity-DC form uses 1/tau).
         self._seed_actuator = act.model == "seed"
-        c = 1.0 / act.nominal_time_constant_s
-        self._input_gain = (c, c) if self._seed_actuator else self._inv_tau
+        self._seed_input_gain = 1.0 / act.nominal_time_constant_s
         self._rng = random.Random(self.config.sensors.seed)
         self.reset()
 
@@ -212,9 +211,9 @@ class Plant:
         target_ao, target_ec = self._actuator_targets
         inv_ao, inv_ec = self._inv_tau
         if self._seed_actuator:
-            b_ao, b_ec = self._input_gain
-            rate_ao = b_ao * target_ao - inv_ao * state[7]
-            rate_ec = b_ec * target_ec - inv_ec * state[8]
+            c = self._seed_input_gain
+            rate_ao = c * target_ao - inv_ao * state[7]
+            rate_ec = c * target_ec - inv_ec * state[8]
             lim = self.config.actuator.position_limit_rad
             if lim is not None:   # surface at its stop: no further travel outward
                 t_ao, t_ec = self._trim_input[1], self._trim_input[2]

@@ -28,6 +28,19 @@ def tracking_summary(time_s: np.ndarray, az: np.ndarray, az_cmd: np.ndarray, eta
     return {"az_rms_error": rms, "eta_max_error_deg": eta_max, "az_peak_error": peak, "eta_peak_error_deg": eta_peak}
 
 
+#: The tracking targets of the seed study (issue 8): a run "tracks" if it stays in the envelope with
+#: az_rms_error <= 0.3 ft/s^2 and eta_max_error <= 1 deg.
+AZ_RMS_TARGET_FT_S2 = 0.3
+ETA_MAX_TARGET_DEG = 1.0
+
+
+def tracks(summary: dict) -> bool:
+    """True if a run summary (or a map row) meets the tracking targets above."""
+    az, eta = summary.get("az_rms_error"), summary.get("eta_max_error_deg")
+    return (not summary["diverged"] and az is not None and eta is not None and bool(np.isfinite(az))
+            and az <= AZ_RMS_TARGET_FT_S2 and eta <= ETA_MAX_TARGET_DEG)
+
+
 def json_safe(value):
     """A summary with NaN and infinities replaced by None (strict JSON), recursively."""
     if isinstance(value, float) and not np.isfinite(value):

@@ -26,6 +26,7 @@ from pathlib import Path
 from fsw.control.flight_controller import ControllerConfig
 from fsw.control.laws import AdaptationConfig
 from proto.scenario import Scenario
+from sitl.metrics import tracks
 
 METRICS = ("az_rms_error", "eta_max_error_deg", "az_peak_error", "eta_peak_error_deg")
 MAP_SCALES = (0.1, 0.2, 0.3, 0.5, 0.75, 1.0)
@@ -189,7 +190,8 @@ def sensitivity_markdown(rows: list[dict], title: str) -> str:
     keys = sorted({(r["modification"], r["effective_substeps"], r["actuator_tau_s"]) for r in rows},
                   key=lambda k: (k[0], k[2], k[1]))
     lines = [f"# {title}", "", "Cells: az_rms_error (ft/s^2), or DIV at the time the run left the envelope. "
-             "Monotone: no scale at which the run flies lies above one at which it diverged.", "",
+             "Monotone: no scale at which the run tracks (in the envelope, az_rms_error <= 0.3, "
+             "eta_max_error <= 1 deg) lies above one at which it does not.", "",
              "| modification | tau (s) | sub-steps | " + " | ".join(f"scale {s:g}" for s in scales) + " | monotone |",
              "|---|---|---|" + "---|" * (len(scales) + 1)]
     for mod, n, t in keys:
@@ -202,12 +204,15 @@ def sensitivity_markdown(rows: list[dict], title: str) -> str:
 
 
 def is_monotone(rows_by_scale: list[dict]) -> bool:
-    """The outcome is monotone in scale: the scales at which the run flies come first, the diverged
-    ones after (once diverged at a scale, diverged at every larger one)."""
-    seen_divergence = False
+    """The outcome is monotone in scale: the scales at which the run tracks (sitl.metrics.tracks: in the
+    envelope, az_rms_error <= 0.3, eta_max_error <= 1 deg) come first; once it stops tracking at a
+    scale, it tracks at no larger one. Staying in the envelope alone is not the outcome: near the edge
+    a run can survive with a 50 ft/s^2 A_z excursion, and whether it does is chaotic (changes with
+    the last bit of rounding)."""
+    lost = False
     for r in rows_by_scale:
-        if r["diverged"]:
-            seen_divergence = True
-        elif seen_divergence:
+        if not tracks(r):
+            lost = True
+        elif lost:
             return False
     return True

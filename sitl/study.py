@@ -19,14 +19,11 @@ from fsw.design.gain_table import GainTable
 from fsw.design.margins import LoopMargins, plot_margins, snapshot_margins
 from proto.scenario import Scenario
 from sitl.inprocess import run_inprocess
-from sitl.metrics import json_safe
+from sitl.metrics import json_safe, tracks
 from sitl.plots import plot_adaptation, plot_tracking
 
 CONTROLLERS = ("baseline", "rd1", "rd2")
 TAUS_S = (1.5, 4.0)
-#: The issue's targets for rd2 (issue 8, "The study at the calibrated scale").
-RD2_AZ_RMS_TARGET = 0.3
-RD2_ETA_MAX_TARGET_DEG = 1.0
 
 
 def _margins_json(m: LoopMargins) -> dict:
@@ -105,20 +102,15 @@ def _row(rows, ctrl, tau):
     return next(r for r in rows if r["controller"] == ctrl and r["actuator_tau_s"] == tau)
 
 
-def _tracks(row: dict) -> bool:
-    return (not row["diverged"]) and row["az_rms_error"] <= RD2_AZ_RMS_TARGET \
-        and row["eta_max_error_deg"] <= RD2_ETA_MAX_TARGET_DEG
-
-
 def targets(rows: list[dict], snapshots: dict) -> dict:
     """The issue's targets, each True or False on this run."""
     out: dict[str, bool] = {}
     for tau in TAUS_S:
         rd2, base = _row(rows, "rd2", tau), _row(rows, "baseline", tau)
-        out[f"rd2_tracks_tau{tau:g}"] = _tracks(rd2)
+        out[f"rd2_tracks_tau{tau:g}"] = tracks(rd2)
         out[f"baseline_fails_or_3x_rd2_tau{tau:g}"] = bool(
             base["diverged"] or (not rd2["diverged"] and base["az_rms_error"] >= 3 * rd2["az_rms_error"]))
-    out["rd1_tracks_tau1.5"] = _tracks(_row(rows, "rd1", 1.5))
+    out["rd1_tracks_tau1.5"] = tracks(_row(rows, "rd1", 1.5))
     rd2_4, rd1_4 = _row(rows, "rd2", 4.0), _row(rows, "rd1", 4.0)
     out["rd2_peak_below_rd1_tau4"] = bool((rd1_4["diverged"] and not rd2_4["diverged"]) or
                                           (not rd2_4["diverged"] and rd2_4["az_peak_error"] < rd1_4["az_peak_error"]))

@@ -64,3 +64,11 @@ def test_subcommand_table_is_extensible() -> None:
     parser = cli.build_parser([*cli.SUBCOMMANDS, extra])
     args = parser.parse_args(["example", "--x", "7"])
     assert args.handler(args) == 0 and called == ["7"]
+
+
+def test_every_epsilon_policy_is_selectable_from_the_cli() -> None:
+    from fsw.design.parameters import EPSILON_POLICIES
+
+    parser = cli.build_parser()
+    for policy in EPSILON_POLICIES:
+        assert parser.parse_args(["design", "--epsilon-policy", policy]).epsilon_policy == policy

@@ -79,9 +79,7 @@ def test_period_update_is_the_continuous_integral_and_one_explicit_step_is_not(s
     explicit_error = np.linalg.norm(H * r.psi_lambda_rate - ref_step) / np.linalg.norm(ref_step)
     assert sub_error < 0.02, sub_error
     assert explicit_error > 0.5, explicit_error          # the old scheme: wrong by O(1)
-    # the CRM's fastest pole is what sets the count: h_sub |lambda_max| <= 1
-    lam = max(np.max(np.abs(np.linalg.eigvals(rd2_linear_part(pt.rd2)[0]))) for pt in small_points)
-    assert (H / n_sub) * lam <= 1.0 < (H / (n_sub - 1)) * lam if n_sub > 1 else True
+    assert n_sub > 1                                     # the CRM is far faster than 100 Hz
 
 
 def test_substep_count_is_repeatable(seed_scenario, small_points):
@@ -144,6 +142,20 @@ def test_seed_actuator_form_keeps_the_input_coefficient_nominal():
     assert gains["unity-dc"] == pytest.approx(0.25)     # 1 / tau
     with pytest.raises(PlantConfigError, match="actuator.model"):
         Plant(tp, PlantConfig(actuator=ActuatorConfig(model="linear")))
+
+
+def test_seed_actuator_form_holds_its_position_limit():
+    """Seed form: the DC gain is tau c, so clipping the command alone would let the surface pass its
+    stop; the state is held at the limit (simulator/plant.py)."""
+    tp = _trim10()
+    limit = math.radians(5.0)
+    plant = Plant(tp, PlantConfig(actuator=ActuatorConfig(time_constant_s=(4.0, 4.0), model="seed",
+                                                          position_limit_rad=limit)))
+    command = list(tp.input)
+    command[1] = limit - 1e-3                      # inside the limit, but tau c = 4 times it at DC
+    plant.advance(command, 30.0)
+    surface = tp.input[1] + plant.actuator_state[0]
+    assert limit - 1e-3 < surface <= limit + 1e-4, math.degrees(surface)
 
 
 def test_linear_plant_agrees_with_the_nonlinear_plant_near_trim():
@@ -217,9 +229,33 @@ def test_assumption_six_is_checked_per_scenario(seed_scenario):
     assert not check_assumptions(flipped, 1.5, cfg)["checks"]["lambda_eff_positive_definite"]
 
 
-def test_flight_controller_reports_its_substeps(small_points):
+def test_substep_count_is_the_smallest_with_h_sub_lambda_at_most_one(small_points):
+    """control-design.md: h_sub |lambda_max| <= 1, lambda_max the fastest eigenvalue of each law's
+    linear part over the table; an explicit count overrides it; a bad count is refused."""
+    from fsw.control.laws import rd1_linear_part
+
     fc = FlightController(small_points, ControllerConfig())
-    assert fc.substeps[0] >= 1 and fc.substeps[1] >= 1
+    for n_sub, linear_part, gains in ((fc.substeps[0], rd2_linear_part, "rd2"), (fc.substeps[1], rd1_linear_part,
+                                                                                  "rd1")):
+        lam = max(np.max(np.abs(np.linalg.eigvals(linear_part(getattr(pt, gains))[0]))) for pt in small_points)
+        assert (H / n_sub) * lam <= 1.0 < (H / (n_sub - 1)) * lam, (gains, n_sub, lam)
+    assert FlightController(small_points, ControllerConfig(law_substeps=3)).substeps == (3, 3)
     with pytest.raises(ValueError, match="law_substeps"):
         FlightController(small_points, ControllerConfig(law_substeps=0))
-    assert math.isfinite(fc.config.substep_h_lambda)
+
+
+def test_a_non_adapting_period_is_one_exact_step(small_points):
+    """Frozen adaptation: the sub-step ZOH composed over the period equals the full-step ZOH."""
+    from fsw.control.laws import rd1_linear_part
+
+    fc = FlightController(small_points, ControllerConfig())
+    for linear_part, gains, n_sub in ((rd2_linear_part, "rd2", fc.substeps[0]), (rd1_linear_part, "rd1",
+                                                                                  fc.substeps[1])):
+        f, g = linear_part(getattr(small_points[1], gains))
+        phi, gam = zoh(f, g, H)
+        phi_sub, gam_sub = zoh(f, g, H / n_sub)
+        rng = np.random.default_rng(2)
+        x0, v = rng.standard_normal(f.shape[0]), rng.standard_normal(g.shape[1])
+        points = np.empty((n_sub + 1, f.shape[0]))
+        propagate(phi_sub, gam_sub @ v, x0, points)
+        np.testing.assert_allclose(points[-1], phi @ x0 + gam @ v, rtol=1e-9, atol=1e-12)

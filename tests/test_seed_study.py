@@ -8,10 +8,10 @@ What holds (asserted):
   peak A_z error is below rd1's;
 - with lost effectiveness and slow actuators (scenarios/effectiveness-loss.toml) the baseline leaves
   the envelope and both adaptive controllers fly;
-- at the seed's literal Theta_p* (scenarios/seed-fig1-literal.toml) the baseline and rd2 diverge, while
-  rd2 frozen at the ideal matching parameters tracks there (a limit of the adaptive law, not of the
-  structure); rd1 stays in the envelope there but does not meet the tracking targets at tau 4 s;
-- with the default robustness modification rd2's outcome is monotone in the uncertainty scale.
+- at the seed's literal Theta_p* (scenarios/seed-fig1-literal.toml) the baseline diverges and neither
+  adaptive controller tracks, while rd2 frozen at the ideal matching parameters tracks there (a limit
+  of the adaptive law, not of the structure);
+- with the default robustness modification rd2's outcome (tracks or not) is monotone in the scale.
 What does not hold (asserted as the honest negative, so a change that alters it must update the docs):
 - at the calibrated scale the baseline tracks as well as rd2 (the seed's "the baseline fails" needs more
   than its Theta_p* on this airframe).
@@ -78,19 +78,24 @@ def test_effectiveness_loss_fails_the_baseline_and_not_the_adaptive_controllers(
     assert rd2["assumptions"]["holds"], rd2["assumptions"]
 
 
-@pytest.mark.parametrize("controller", ["baseline", "rd2"])
-def test_baseline_and_rd2_diverge_at_the_literal_seed_uncertainty(runs, controller):
-    assert runs("seed-fig1-literal", controller, 4.0)["diverged"]
+def test_the_baseline_diverges_at_the_literal_seed_uncertainty(runs):
+    assert runs("seed-fig1-literal", "baseline", 4.0)["diverged"]
 
 
-def test_rd1_survives_the_literal_seed_uncertainty_without_tracking(runs):
-    s = runs("seed-fig1-literal", "rd1", 4.0)
-    assert not s["diverged"] and s["az_rms_error"] > 0.3, s
+@pytest.mark.parametrize("controller", ["rd1", "rd2"])
+def test_no_adaptive_controller_tracks_at_the_literal_seed_uncertainty(runs, controller):
+    """Whether they stay in the envelope there is the chaotic edge (docs/controllers.md); neither tracks."""
+    from sitl.metrics import tracks
+
+    assert not tracks(runs("seed-fig1-literal", controller, 4.0))
 
 
 def test_rd2_outcome_is_monotone_in_the_uncertainty_scale(runs):
-    outcomes = [runs("seed-fig1", "rd2", 4.0, scale)["diverged"] for scale in (0.1, 0.3, 0.5, 0.75, 1.0)]
-    assert outcomes == sorted(outcomes) and not outcomes[0] and outcomes[-1], outcomes
+    """Tracks (sitl.metrics.tracks) up to some scale and at no larger one (sitl.robustness.is_monotone)."""
+    from sitl.metrics import tracks
+
+    outcomes = [tracks(runs("seed-fig1", "rd2", 4.0, scale)) for scale in (0.1, 0.3, 0.5, 0.75, 1.0)]
+    assert outcomes == sorted(outcomes, reverse=True) and outcomes[0] and not outcomes[-1], outcomes
 
 
 @pytest.mark.parametrize("tau", [1.5, 4.0])

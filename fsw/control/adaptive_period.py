@@ -32,7 +32,7 @@ import math
 
 import numpy as np
 
-from fsw.control.laws import AdaptationConfig, clip_in_place
+from fsw.control.laws import AdaptationConfig, clip_in_place, deviation_from_nominal
 
 
 def trapezoid_weights(n_sub: int, step_s: float) -> np.ndarray:
@@ -86,11 +86,8 @@ def rd2_period_update(xi_points: np.ndarray, y: np.ndarray, c_out: np.ndarray, s
     if leak_integral > 0.0:   # robustness modification: leakage towards Psi_0 = [I; 0; 0], 0
         # Psi' = -Gamma sigma_eff (Psi - Psi_0) integrated exactly over the period (the factor
         # exp(-Gamma int sigma_eff dt)): an explicit step would be unstable for Gamma sigma_eff h > 2.
-        deviation = psi_lambda.copy()
-        deviation[:m] -= np.eye(m)
-        leak_rows = leak_integral * gamma_rows
-        leak_rows[:m] *= cfg.sigma_lambda / cfg.sigma     # the Lambda rows leak with sigma_lambda
-        new_lambda -= (-np.expm1(-leak_rows))[:, None] * deviation
+        decay = -np.expm1(-leak_integral * cfg.leakage_gains(gamma_rows, m))
+        new_lambda -= decay[:, None] * deviation_from_nominal(psi_lambda, m)
         new_m -= -math.expm1(-leak_integral * cfg.gamma_m) * psi_m
     norms2 = [clip_in_place(new_lambda[:m], cfg.lambda_max), clip_in_place(new_lambda[m:m + n], cfg.psi_max),
               clip_in_place(new_lambda[m + n:], cfg.psi_max), clip_in_place(new_m, cfg.psi_max)]
@@ -110,11 +107,8 @@ def rd1_period_update(crm_points: np.ndarray, y: np.ndarray, c_out: np.ndarray, 
     integral[m:] = -(crm_points.T @ s_e_w)                   # -x_m rows
     new = lambda_psi - gamma[:, None] * integral
     if leak_integral > 0.0:   # exact decay factor, as in rd2_period_update
-        deviation = lambda_psi.copy()
-        deviation[:m] -= np.eye(m)
-        leak_rows = leak_integral * gamma
-        leak_rows[:m] *= cfg.sigma_lambda / cfg.sigma
-        new -= (-np.expm1(-leak_rows))[:, None] * deviation
+        decay = -np.expm1(-leak_integral * cfg.leakage_gains(gamma, m))
+        new -= decay[:, None] * deviation_from_nominal(lambda_psi, m)
     clip_in_place(new[:m], cfg.lambda_max)
     clip_in_place(new[m:], cfg.psi_max)
     return new

@@ -162,8 +162,8 @@ def law_substep_counts(points: list[DesignPointGains], config: ControllerConfig)
 
 
 def _build_schedule(points: list[DesignPointGains], step_s: float, substeps: tuple[int, int]) -> GainSchedule:
-    """Per point: the full-step ZOH (baseline: exact, nothing adapts) and the sub-step ZOH of the
-    adaptive laws, whose parameters are integrated together with the CRM and filters."""
+    """Per point: the full-step ZOH (exact while nothing adapts) and the sub-step ZOH of the adaptive
+    laws, whose parameters are integrated together with the CRM and filters."""
     entries = []
     for pt in points:
         g2, g1 = pt.rd2, pt.rd1
@@ -172,6 +172,7 @@ def _build_schedule(points: list[DesignPointGains], step_s: float, substeps: tup
         phi2_sub, gam2_sub = zoh(f2, gi2, step_s / substeps[0])
         st2 = Rd2Stacked.from_gains(g2)
         f1, gi1 = rd1_linear_part(g1)
+        phi1, gam1 = zoh(f1, gi1, step_s)
         phi1_sub, gam1_sub = zoh(f1, gi1, step_s / substeps[1])
         entries.append({
             "y_scale": pt.y_scale,
@@ -179,7 +180,8 @@ def _build_schedule(points: list[DesignPointGains], step_s: float, substeps: tup
             "rd2.xi_input": st2.xi_input, "rd2.phi": phi2, "rd2.gamma": gam2,
             "rd2.phi_sub": phi2_sub, "rd2.gamma_sub": gam2_sub,
             "rd1.A": g1.A, "rd1.B": g1.B, "rd1.Bz": g1.Bz, "rd1.C": g1.C, "rd1.K": g1.K, "rd1.L": g1.L,
-            "rd1.S_m": g1.S_m, "rd1.phi_sub": phi1_sub, "rd1.gamma_sub": gam1_sub,
+            "rd1.S_m": g1.S_m, "rd1.phi": phi1, "rd1.gamma": gam1, "rd1.phi_sub": phi1_sub,
+            "rd1.gamma_sub": gam1_sub,
         })
     return GainSchedule(np.array([p.eta_rad for p in points]), entries)
 
@@ -333,9 +335,8 @@ class FlightController:
                 st1.lambda_psi = rd1_period_update(points, y, v["rd1.C"], v["rd1.K"], v["rd1.S_m"],
                                                    self._rd1_weights, self._rd1_gamma, m, st1.lambda_psi, cfg)
                 st1.crm_state = points[-1].copy()
-            else:       # nothing adapts: the sub-step ZOH composed over the period is exact
-                propagate(v["rd1.phi_sub"], v["rd1.gamma_sub"] @ yz, st1.crm_state, self._rd1_points)
-                st1.crm_state = self._rd1_points[-1].copy()
+            else:       # nothing adapts: one exact ZOH step over the period
+                st1.crm_state = v["rd1.phi"] @ st1.crm_state + v["rd1.gamma"] @ yz
             if with_internals:
                 internals = {"e_y": e_y, "u_bl": u_bl, "y": y, "x_crm": st1.crm_state.copy(),
                              **self.adaptation_norms()}
@@ -344,21 +345,21 @@ class FlightController:
             r2 = rd2_rates(self._rd2_gains, st, y, z_cmd, adapt, cfg, self._gamma_rows)
             u = r2.u                                      # held over the period
             e_y, u_bl = r2.e_y, r2.u_bl
-            if self.mode == "baseline":
-                # Nothing adapts and Psi_m = 0 (psi_term = 0): one exact ZOH step over the period.
-                st.xi = v["rd2.phi"] @ st.xi + v["rd2.gamma"] @ np.concatenate((y, z_cmd, r2.psi_term))
-            else:
+            inputs = np.concatenate((y, z_cmd, r2.psi_term))
+            if adapt:
                 # The law over the period (fsw.control.adaptive_period): xi at the sub-steps with
                 # [y, z_cmd, psi_term] held, (35) integrated over them, then kept on the projection set.
                 points = self._rd2_points
-                drive = v["rd2.gamma_sub"] @ np.concatenate((y, z_cmd, r2.psi_term))
-                propagate(v["rd2.phi_sub"], drive, st.xi, points)
-                if adapt:
-                    out_map, error_map = v["rd2.out_map"], v["rd2.error_map"]
-                    st.psi_lambda, st.psi_m, st.block_norms2 = rd2_period_update(
-                        points, y, out_map[:self.p], error_map[self.p:], self._rd2_weights, self._gamma_rows,
-                        n, m, st.psi_lambda, st.psi_m, cfg)
+                propagate(v["rd2.phi_sub"], v["rd2.gamma_sub"] @ inputs, st.xi, points)
+                out_map, error_map = v["rd2.out_map"], v["rd2.error_map"]
+                st.psi_lambda, st.psi_m, st.block_norms2 = rd2_period_update(
+                    points, y, out_map[:self.p], error_map[self.p:], self._rd2_weights, self._gamma_rows,
+                    n, m, st.psi_lambda, st.psi_m, cfg)
                 st.xi = points[-1].copy()
+            else:
+                # Nothing adapts (baseline, frozen, saturated): with the inputs held, one exact ZOH
+                # step over the period is what the sub-steps compose to.
+                st.xi = v["rd2.phi"] @ st.xi + v["rd2.gamma"] @ inputs
             if with_internals:
                 internals = {"e_y": e_y, "u_bl": u_bl, "y": y, "x_crm": st.crm_state.copy(),
                              **self.adaptation_norms()}

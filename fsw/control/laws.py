@@ -172,8 +172,23 @@ class AdaptationConfig:
             return self.sigma * math.sqrt(float(np.dot(e_y, e_y)))
         return 0.0
 
+    def leakage_gains(self, gamma_rows: np.ndarray, m: int) -> np.ndarray:
+        """Per-row gain of the leakage -Gamma sigma_eff (Psi - Psi_0): Gamma_i, with the first m (Lambda)
+        rows scaled by sigma_lambda / sigma."""
+        gains = np.array(gamma_rows, dtype=float)
+        gains[:m] *= self.sigma_lambda / self.sigma
+        return gains
+
     def in_dead_zone(self, e_y: np.ndarray) -> bool:
         return self.modification == "dead-zone" and float(np.dot(e_y, e_y)) < self.dead_zone * self.dead_zone
+
+
+def deviation_from_nominal(params: np.ndarray, m: int) -> np.ndarray:
+    """Psi - Psi_0 for a stacked estimate whose first m rows are Lambda (nominal I) and the rest Psi
+    (nominal 0): what the robustness leakage pulls back."""
+    deviation = params.copy()
+    deviation[:m] -= np.eye(m)
+    return deviation
 
 
 def project_rate(param: np.ndarray, rate: np.ndarray, bound: float) -> np.ndarray:
@@ -279,9 +294,8 @@ def rd2_rates(g: Rd2Stacked, st: Rd2State, y: np.ndarray, z_cmd: np.ndarray, ada
         psi_m_rate = np.multiply.outer(cfg.gamma_m * ebar, s2_e_y)                # (35)
         sigma_eff = cfg.leakage(e_y)
         if sigma_eff > 0.0:   # robustness modification (AdaptationConfig): leakage towards Psi_0
-            leak = gamma_rows[:, None] * psi_lambda
-            leak[:m] = (cfg.sigma_lambda / cfg.sigma) * gamma_rows[:m, None] * (psi_lambda[:m] - np.eye(m))
-            psi_lambda_rate -= sigma_eff * leak
+            psi_lambda_rate -= sigma_eff * (cfg.leakage_gains(gamma_rows, m)[:, None]
+                                            * deviation_from_nominal(psi_lambda, m))
             psi_m_rate -= (sigma_eff * cfg.gamma_m) * psi_m
         norms2 = st.block_norms2
         lam2, psi2 = (cfg.lambda_max * (1 - 1e-6)) ** 2, (cfg.psi_max * (1 - 1e-6)) ** 2
@@ -360,9 +374,7 @@ def rd1_rates(g: Rd1Gains, st: Rd1State, y: np.ndarray, z_cmd: np.ndarray, adapt
         rate = -(gamma * regressor)[:, None] * (g.S_m @ e_y)[None, :]
         sigma_eff = cfg.leakage(e_y)
         if sigma_eff > 0.0:   # robustness modification (AdaptationConfig): leakage towards [I; 0]
-            leak = gamma[:, None] * st.lambda_psi
-            leak[:m] = (cfg.sigma_lambda / cfg.sigma) * gamma[:m, None] * (st.lambda_psi[:m] - np.eye(m))
-            rate -= sigma_eff * leak
+            rate -= sigma_eff * cfg.leakage_gains(gamma, m)[:, None] * deviation_from_nominal(st.lambda_psi, m)
         rate[:m] = project_rate(st.lambda_psi[:m], rate[:m], cfg.lambda_max)
         rate[m:] = project_rate(st.lambda_psi[m:], rate[m:], cfg.psi_max)
     else:
