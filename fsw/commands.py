@@ -1,6 +1,7 @@
 """Server side of the ground-command contract: validation, acknowledgement, hand-off to the control loop.
 
-Contract (docs/sitl-contracts.md, key expressions and limits in ``proto/topics.py``):
+Contract (docs/sitl-contracts.md; key expressions in ``proto/topics.py``, the channels, their units
+and limits in the registry ``proto/channels.py``):
 
 - A ground command is a Zenoh query on ``vfa/fsw/cmd`` whose payload is a serialized
   ``vfa.Command``; the flight software answers exactly one ``vfa.CommandAck``: accepted, with
@@ -39,23 +40,17 @@ import zenoh
 from google.protobuf import unknown_fields
 from google.protobuf.message import DecodeError
 
-from proto.generated import vfa_pb2
-from proto.topics import (
-    ADAPTATION_ACTIONS,
-    CHANNEL_ADAPTATION,
-    CHANNEL_AZ,
-    CHANNEL_ETA,
-    CHANNEL_MODE,
-    COMMAND_ACK_KEY,
-    COMMAND_CHANNELS,
-    COMMAND_KEY,
-    CONTROLLER_MODE_BY_NAME,
-    CONTROLLER_MODE_NAMES,
+from proto.channels import (
+    CHANNEL_BY_NAME,
+    CHANNEL_NAMES,
+    COMMAND_FIELDS,
     DEFAULT_COMMAND_LIMITS,
-    STATUS_KEY,
-    TOPIC_BY_KEY,
+    FIELD_VALUE,
+    CommandChannel,
     CommandLimits,
 )
+from proto.generated import vfa_pb2
+from proto.topics import COMMAND_ACK_KEY, COMMAND_KEY, STATUS_KEY, TOPIC_BY_KEY
 from proto.zenoh_session import TopicPublisher, encoding_for
 
 DEFAULT_MAX_PENDING = 64
@@ -66,37 +61,30 @@ FSW_PROCESS_NAME = "vfa-fsw"
 class AcceptedCommand:
     """A validated ground command.
 
-    ``value`` is the A_z command in ft/s^2 (channel ``az``) or the dihedral command in rad
-    (channel ``eta``), None for the other channels; ``mode`` is set for channel ``mode``
-    (``baseline``/``rd1``/``rd2``), ``adaptation`` for channel ``adaptation``
-    (``freeze``/``resume``). ``command_id`` and ``effective_sim_time_us`` are assigned by the
-    ``CommandServer`` that accepted it (0 and the requested time straight out of
+    ``value`` is what the channel carries (``proto.channels``): a number in the channel's wire unit
+    (A_z in ft/s^2, eta in rad, ...) or a choice (``baseline``/``rd1``/``rd2`` for ``mode``,
+    ``freeze``/``resume`` for ``adaptation``). ``command_id`` and ``effective_sim_time_us`` are
+    assigned by the ``CommandServer`` that accepted it (0 and the requested time straight out of
     ``validate_command``).
     """
 
     channel: str
-    value: float | None
-    mode: str | None
-    adaptation: str | None
+    value: float | str
     requested_sim_time_us: int
     origin: str
     command_id: int = 0
     effective_sim_time_us: int = 0
 
     @property
-    def controller_mode(self) -> int:
-        """The ``vfa.ControllerMode`` value of a mode command (CONTROLLER_MODE_UNSPECIFIED otherwise)."""
-        return CONTROLLER_MODE_BY_NAME.get(self.mode or "", vfa_pb2.CONTROLLER_MODE_UNSPECIFIED)
+    def spec(self) -> CommandChannel:
+        return CHANNEL_BY_NAME[self.channel]
 
     def describe(self) -> str:
         """Human-readable summary, e.g. ``A_z command -1 ft/s^2``."""
-        if self.channel == CHANNEL_AZ:
-            return f"A_z command {self.value:g} ft/s^2"
-        if self.channel == CHANNEL_ETA and self.value is not None:
-            return f"eta command {math.degrees(self.value):g} deg"
-        if self.channel == CHANNEL_MODE:
-            return f"controller mode {self.mode}"
-        return f"adaptation {self.adaptation}"
+        spec = self.spec
+        if spec.numeric:
+            return f"{spec.quantity} {spec.from_wire(float(self.value)):g} {spec.unit}"
+        return f"{spec.quantity} {self.value}"
 
 
 def rejection(reason: str, command: vfa_pb2.Command | None = None) -> vfa_pb2.CommandAck:
@@ -139,7 +127,7 @@ def validate_command(
 
     Returns an ``AcceptedCommand`` (``command_id`` 0, effective time = the requested one), or a
     rejecting ``vfa.CommandAck`` whose reason starts with the offending field, e.g.
-    ``value: A_z command 7 ft/s^2 outside [-5, 5] ft/s^2``. Checks: the payload parses, the
+    ``value: A_z command 7 ft/s^2 outside [-2.5, 2.5] ft/s^2``. Checks: the payload parses, the
     channel is known, the channel's own field is present and valid (finite and within limits,
     or a known name), and the fields of the other channels are empty.
     """
@@ -152,61 +140,48 @@ def validate_command(
     def reject(reason: str) -> vfa_pb2.CommandAck:
         return rejection(reason, command)
 
-    channel = command.channel
-    if channel not in COMMAND_CHANNELS:
-        return reject(f"channel: unknown channel {channel!r} (expected one of {', '.join(COMMAND_CHANNELS)})")
-    has_value = command.HasField("value")
-    value = command.value if has_value else None
+    name = command.channel
+    spec = CHANNEL_BY_NAME.get(name)
+    if spec is None:
+        return reject(f"channel: unknown channel {name!r} (expected one of {', '.join(CHANNEL_NAMES)})")
+    carried: float | str | None = None
+    for field in COMMAND_FIELDS:   # the channel's own field valid, the others empty
+        if field == spec.field:
+            outcome = _check_own_field(command, spec, limits)
+            if isinstance(outcome, str):
+                return reject(outcome)
+            carried = outcome[0]
+        elif field == FIELD_VALUE and command.HasField("value"):
+            return reject(f"value: not used by channel {name}, got {_format_number(command.value)}")
+        elif field != FIELD_VALUE and getattr(command, field):
+            return reject(f"{field}: not used by channel {name}, got {getattr(command, field)!r}")
+    assert carried is not None
+    return AcceptedCommand(channel=name, value=carried, requested_sim_time_us=command.apply_at_sim_time_us,
+                           origin=command.origin, effective_sim_time_us=command.apply_at_sim_time_us)
 
-    if channel in (CHANNEL_AZ, CHANNEL_ETA):
-        quantity = "A_z command" if channel == CHANNEL_AZ else "eta command"
-        if value is None:
-            unit = "ft/s^2" if channel == CHANNEL_AZ else "rad"
-            return reject(f"value: channel {channel} needs a value ({quantity} in {unit}), got none")
-        if not math.isfinite(value):
-            return reject(f"value: {quantity} {value} is not a finite number")
-        if channel == CHANNEL_AZ and not limits.az_min_ft_s2 <= value <= limits.az_max_ft_s2:
-            return reject(
-                f"value: A_z command {_format_number(value)} ft/s^2 outside "
-                f"[{_format_number(limits.az_min_ft_s2)}, {_format_number(limits.az_max_ft_s2)}] ft/s^2"
-            )
-        if channel == CHANNEL_ETA and not limits.eta_min_rad <= value <= limits.eta_max_rad:
-            return reject(
-                f"value: eta command {value:.6g} rad ({math.degrees(value):.6g} deg) outside "
-                f"[{_format_number(limits.eta_min_deg)}, {_format_number(limits.eta_max_deg)}] deg"
-            )
-    elif has_value:
-        return reject(f"value: not used by channel {channel}, got {_format_number(command.value)}")
 
-    mode: str | None = None
-    if channel == CHANNEL_MODE:
-        if command.mode not in CONTROLLER_MODE_NAMES:
-            return reject(
-                f"mode: unknown controller mode {command.mode!r} (expected one of {', '.join(CONTROLLER_MODE_NAMES)})"
-            )
-        mode = command.mode
-    elif command.mode:
-        return reject(f"mode: not used by channel {channel}, got {command.mode!r}")
-
-    adaptation: str | None = None
-    if channel == CHANNEL_ADAPTATION:
-        if command.adaptation not in ADAPTATION_ACTIONS:
-            return reject(
-                f"adaptation: unknown action {command.adaptation!r} (expected one of {', '.join(ADAPTATION_ACTIONS)})"
-            )
-        adaptation = command.adaptation
-    elif command.adaptation:
-        return reject(f"adaptation: not used by channel {channel}, got {command.adaptation!r}")
-
-    return AcceptedCommand(
-        channel=channel,
-        value=value,
-        mode=mode,
-        adaptation=adaptation,
-        requested_sim_time_us=command.apply_at_sim_time_us,
-        origin=command.origin,
-        effective_sim_time_us=command.apply_at_sim_time_us,
-    )
+def _check_own_field(command: vfa_pb2.Command, spec: CommandChannel,
+                     limits: CommandLimits) -> tuple[float | str] | str:
+    """(the value,) of the channel's own field, or the rejection reason (naming field and value)."""
+    if not spec.numeric:
+        choice = getattr(command, spec.field)
+        if choice not in spec.choices:
+            return (f"{spec.field}: unknown {spec.choice_label} {choice!r} "
+                    f"(expected one of {', '.join(spec.choices)})")
+        return (choice,)
+    if not command.HasField("value"):
+        return f"value: channel {spec.name} needs a value ({spec.quantity} in {spec.wire_unit}), got none"
+    value = command.value
+    if not math.isfinite(value):
+        return f"value: {spec.quantity} {value} is not a finite number"
+    low, high = limits.of(spec.name)
+    wire_low, wire_high = limits.wire_bounds(spec.name)
+    if not wire_low <= value <= wire_high:
+        shown = (f"{_format_number(value)} {spec.unit}" if spec.wire_per_unit == 1.0 else
+                 f"{value:.6g} {spec.wire_unit} ({spec.from_wire(value):.6g} {spec.unit})")
+        return (f"value: {spec.quantity} {shown} outside [{_format_number(low)}, {_format_number(high)}] "
+                f"{spec.unit}")
+    return (float(value),)
 
 
 class CommandServer:
@@ -394,10 +369,5 @@ class CommandServer:
 def _command_message(command: AcceptedCommand) -> vfa_pb2.Command:
     message = vfa_pb2.Command(channel=command.channel, origin=command.origin,
                               apply_at_sim_time_us=command.requested_sim_time_us)
-    if command.value is not None:
-        message.value = command.value
-    if command.mode:
-        message.mode = command.mode
-    if command.adaptation:
-        message.adaptation = command.adaptation
+    setattr(message, command.spec.field, command.value)
     return message

@@ -39,18 +39,17 @@ from google.protobuf import json_format
 from google.protobuf.message import DecodeError, Message
 
 from ground.command_client import DEFAULT_TIMEOUT_S, NoAnswerError, QueryReplyError, query_status, send_command
-from proto.generated import vfa_pb2
-from proto.topics import (
+from proto.channels import (
     ADAPTATION_ACTIONS,
-    ALL_KEYS,
     CHANNEL_ADAPTATION,
-    CHANNEL_AZ,
-    CHANNEL_ETA,
+    CHANNEL_BY_NAME,
     CHANNEL_MODE,
-    CONTROLLER_MODE_NAME_BY_VALUE,
-    CONTROLLER_MODE_NAMES,
-    topic_for_key,
+    CHANNELS,
+    CONTROLLER_MODES,
 )
+from proto.exit_codes import EXIT_FAILED, EXIT_NO_ANSWER, EXIT_OK, EXIT_USAGE
+from proto.generated import vfa_pb2
+from proto.topics import ALL_KEYS, CONTROLLER_MODE_NAME_BY_VALUE, topic_for_key
 from proto.zenoh_session import (
     Role,
     ZenohSessionError,
@@ -61,10 +60,7 @@ from proto.zenoh_session import (
     settings_from_args,
 )
 
-EXIT_OK = 0
-EXIT_REJECTED = 1
-EXIT_USAGE = 2
-EXIT_NO_ANSWER = 3
+EXIT_REJECTED = EXIT_FAILED   # the flight software refused the command
 
 
 def message_to_dict(message: Message) -> dict[str, Any]:
@@ -88,16 +84,23 @@ def _origin() -> str:
 
 # --- commands ------------------------------------------------------------------------------------
 
+def _unit_tag(unit: str) -> str:
+    """``ft/s^2`` -> ``ft_s2``, ``deg/s`` -> ``deg_s``: the suffix of a JSON value key."""
+    return unit.replace("/", "_").replace("^", "")
+
+
 def _command_fields(channel: str, value: float | None, mode: str | None, adaptation: str | None) -> dict[str, Any]:
+    """The JSON fields of a command: numeric values as ``value_<wire unit>`` and, where the unit people
+    use differs, ``value_<unit>`` (``value_rad`` and ``value_deg`` for eta; proto/channels.py)."""
     fields: dict[str, Any] = {"channel": channel}
     if value is not None:
-        if channel == CHANNEL_AZ:
-            fields["value_ft_s2"] = _json_number(value)
-        elif channel == CHANNEL_ETA:
-            fields["value_rad"] = _json_number(value)
-            fields["value_deg"] = _json_number(math.degrees(value))
-        else:
+        spec = CHANNEL_BY_NAME.get(channel)
+        if spec is None or not spec.numeric:
             fields["value"] = _json_number(value)
+        else:
+            fields[f"value_{_unit_tag(spec.wire_unit)}"] = _json_number(value)
+            if spec.unit != spec.wire_unit:
+                fields[f"value_{_unit_tag(spec.unit)}"] = _json_number(spec.from_wire(value))
     if mode is not None:
         fields["mode"] = mode
     if adaptation is not None:
@@ -106,16 +109,14 @@ def _command_fields(channel: str, value: float | None, mode: str | None, adaptat
 
 
 def _describe_command(fields: dict[str, Any]) -> str:
-    channel = fields["channel"]
-    if "value_ft_s2" in fields:
-        return f"A_z command {fields['value_ft_s2']} ft/s^2"
-    if "value_deg" in fields:
-        return f"eta command {fields['value_deg']} deg"
+    spec = CHANNEL_BY_NAME.get(fields["channel"])
+    if spec is not None and spec.numeric and f"value_{_unit_tag(spec.unit)}" in fields:
+        return f"{spec.quantity} {fields[f'value_{_unit_tag(spec.unit)}']} {spec.unit}"
     if "mode" in fields:
         return f"controller mode {fields['mode']}"
     if "adaptation" in fields:
         return f"adaptation {fields['adaptation']}"
-    return f"channel {channel} value {fields.get('value')}"
+    return f"channel {fields['channel']} value {fields.get('value')}"
 
 
 def _run_command(args: argparse.Namespace, channel: str, value: float | None = None, mode: str | None = None,
@@ -197,14 +198,16 @@ def _report_no_answer(args: argparse.Namespace, reason: str, fields: dict[str, A
 
 
 def run_step(args: argparse.Namespace) -> int:
-    """``step CHANNEL VALUE``: A_z (ft/s^2) or eta (deg) step; other channels are sent as given."""
+    """``step CHANNEL VALUE``: a numeric channel's step, VALUE in the channel's unit (proto/channels.py:
+    A_z in ft/s^2, eta in deg, ...); other channels are sent as given (the flight software refuses them)."""
     channel = args.channel
     try:
         number = float(args.value)
     except ValueError:
         return _report_local_rejection(args, channel, None, None, None,
                                        f"value: {args.value!r} is not a number")
-    value = math.radians(number) if channel == CHANNEL_ETA else number
+    spec = CHANNEL_BY_NAME.get(channel)
+    value = spec.to_wire(number) if spec is not None and spec.numeric else number
     return _run_command(args, channel, value=value)
 
 
@@ -382,14 +385,16 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_arguments(log)
     log.set_defaults(handler=run_log)
 
-    step = subcommands.add_parser("step", help="step a command: az VALUE (ft/s^2) or eta VALUE_DEG (deg)")
-    step.add_argument("channel", metavar="CHANNEL", help="az or eta")
-    step.add_argument("value", metavar="VALUE", help="A_z in ft/s^2 (az) or dihedral in deg (eta)")
+    numeric = [c for c in CHANNELS if c.numeric]
+    step = subcommands.add_parser("step", help="step a command: " + ", ".join(
+        f"{c.name} VALUE ({c.unit})" for c in numeric))
+    step.add_argument("channel", metavar="CHANNEL", help=" or ".join(c.name for c in numeric))
+    step.add_argument("value", metavar="VALUE", help="; ".join(f"{c.quantity} in {c.unit} ({c.name})" for c in numeric))
     _add_query_options(step)
     step.set_defaults(handler=run_step)
 
-    mode = subcommands.add_parser("mode", help=f"controller mode: {'|'.join(CONTROLLER_MODE_NAMES)}")
-    mode.add_argument("mode", metavar="MODE", help="|".join(CONTROLLER_MODE_NAMES))
+    mode = subcommands.add_parser("mode", help=f"controller mode: {'|'.join(CONTROLLER_MODES)}")
+    mode.add_argument("mode", metavar="MODE", help="|".join(CONTROLLER_MODES))
     _add_query_options(mode)
     mode.set_defaults(handler=run_mode)
 

@@ -5,6 +5,7 @@ the simulator starts the run. Used by `vfa-ground play`, the launcher and the co
 
 from __future__ import annotations
 
+from proto.channels import CHANNEL_BY_NAME
 from proto.generated import vfa_pb2
 from proto.scenario import Scenario
 
@@ -15,12 +16,8 @@ def scenario_commands(scenario: Scenario, origin: str) -> list[vfa_pb2.Command]:
     for event in scenario.commands:
         command = vfa_pb2.Command(channel=event.channel, origin=origin,
                                   apply_at_sim_time_us=int(round(event.time_s * 1e6)))
-        if event.channel in ("az", "eta"):
-            command.value = float(event.value)
-        elif event.channel == "mode":
-            command.mode = str(event.value)
-        else:
-            command.adaptation = str(event.value)
+        spec = CHANNEL_BY_NAME[event.channel]   # proto/channels.py: which field carries the channel
+        setattr(command, spec.field, float(event.value) if spec.numeric else str(event.value))
         out.append(command)
     return out
 

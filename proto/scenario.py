@@ -14,7 +14,9 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-CONTROLLERS = ("baseline", "rd1", "rd2")
+from proto.channels import CHANNEL_BY_SCENARIO_KEY, CONTROLLER_MODES
+
+CONTROLLERS = CONTROLLER_MODES
 ACTUATOR_MODELS = ("seed", "unity-dc")   # vfa-model.md "Actuators and uncertainty"; simulator/plant.py
 FAULT_KINDS = ("link_drop", "sensor_freeze", "actuator_degradation")
 
@@ -26,8 +28,8 @@ class ScenarioError(ValueError):
 @dataclass(frozen=True)
 class CommandEvent:
     time_s: float
-    channel: str          # "az" (ft/s^2) | "eta" (rad) | "mode" | "adaptation"
-    value: float | str
+    channel: str          # a proto/channels.py channel name
+    value: float | str    # numeric channels: in the channel's wire unit (A_z ft/s^2, eta rad); else the choice
 
 
 @dataclass(frozen=True)
@@ -241,27 +243,23 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
         where = f"commands[{i}]"
         if not isinstance(c, dict):
             raise ScenarioError(f"{where} must be a table")
-        unknown = set(c) - {"time_s", "az", "eta_deg", "mode", "adaptation"}
+        keys = tuple(CHANNEL_BY_SCENARIO_KEY)   # proto/channels.py: one key per command channel
+        unknown = set(c) - {"time_s", *keys}
         if unknown:
-            raise ScenarioError(f"{where}: unknown field(s) {sorted(unknown)} (known: time_s, az, eta_deg, mode, "
-                                "adaptation)")
+            raise ScenarioError(f"{where}: unknown field(s) {sorted(unknown)} (known: time_s, {', '.join(keys)})")
         t = _num(c, "time_s", where, lo=0.0, hi=duration)
-        present = [k for k in ("az", "eta_deg", "mode", "adaptation") if k in c]
+        present = [k for k in keys if k in c]
         if len(present) != 1:
-            raise ScenarioError(f"{where} must set exactly one of az, eta_deg, mode, adaptation; got {present}")
-        key = present[0]
-        if key == "az":
-            commands.append(CommandEvent(t, "az", _num(c, "az", where, lo=-10.0, hi=10.0)))
-        elif key == "eta_deg":
-            commands.append(CommandEvent(t, "eta", math.radians(_num(c, "eta_deg", where, lo=0.0, hi=20.0))))
-        elif key == "mode":
-            if c["mode"] not in CONTROLLERS:
-                raise ScenarioError(f"{where}.mode must be one of {CONTROLLERS}, got {c['mode']!r}")
-            commands.append(CommandEvent(t, "mode", c["mode"]))
+            raise ScenarioError(f"{where} must set exactly one of {', '.join(keys)}; got {present}")
+        spec = CHANNEL_BY_SCENARIO_KEY[present[0]]
+        if spec.numeric:
+            value = _num(c, spec.scenario_key, where, lo=spec.minimum, hi=spec.maximum)
+            commands.append(CommandEvent(t, spec.name, spec.to_wire(value)))
         else:
-            if c["adaptation"] not in ("freeze", "resume"):
-                raise ScenarioError(f"{where}.adaptation must be 'freeze' or 'resume', got {c['adaptation']!r}")
-            commands.append(CommandEvent(t, "adaptation", c["adaptation"]))
+            if c[spec.scenario_key] not in spec.choices:
+                raise ScenarioError(f"{where}.{spec.scenario_key} must be one of {spec.choices}, "
+                                    f"got {c[spec.scenario_key]!r}")
+            commands.append(CommandEvent(t, spec.name, c[spec.scenario_key]))
     times = [c.time_s for c in commands]
     if times != sorted(times):
         raise ScenarioError(f"commands must be in time order, got times {times}")

@@ -1,7 +1,8 @@
-"""Zenoh key expressions of the VFA SITL service, their payload types, and the ground-command limits.
+"""Zenoh key expressions of the VFA SITL service and their payload types (the command channels and
+their limits: ``proto/channels.py``).
 
-This module is the one place where a key expression, the message type it carries and a command
-limit are defined; every process imports them from here. Payloads are the protobuf messages of
+This module is the one place where a key expression and the message type it carries are defined;
+every process imports them from here. Payloads are the protobuf messages of
 ``proto/vfa.proto`` (``proto.generated.vfa_pb2``); every published message carries
 ``sim_time_us`` (field 1) and ``seq`` (field 2).
 
@@ -30,10 +31,7 @@ Queries (answered by the flight software, ``fsw/commands.py``):
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping
-from dataclasses import dataclass, fields
-from typing import Any
+from dataclasses import dataclass
 
 from google.protobuf.message import Message
 
@@ -94,81 +92,12 @@ def topic_for_key(key: str) -> Topic | None:
     return TOPIC_BY_KEY.get(key)
 
 
-# --- ground commands -------------------------------------------------------------------------
-
-CHANNEL_AZ = "az"
-CHANNEL_ETA = "eta"
-CHANNEL_MODE = "mode"
-CHANNEL_ADAPTATION = "adaptation"
-COMMAND_CHANNELS: tuple[str, ...] = (CHANNEL_AZ, CHANNEL_ETA, CHANNEL_MODE, CHANNEL_ADAPTATION)
+# --- controller modes on the wire (the vfa.ControllerMode enum) -------------------------------
+# The command channels and their limits are in proto/channels.py.
 
 CONTROLLER_MODE_BY_NAME: dict[str, int] = {
     "baseline": vfa_pb2.CONTROLLER_MODE_BASELINE,
     "rd1": vfa_pb2.CONTROLLER_MODE_RD1,
     "rd2": vfa_pb2.CONTROLLER_MODE_RD2,
 }
-CONTROLLER_MODE_NAMES: tuple[str, ...] = tuple(CONTROLLER_MODE_BY_NAME)
 CONTROLLER_MODE_NAME_BY_VALUE: dict[int, str] = {value: name for name, value in CONTROLLER_MODE_BY_NAME.items()}
-
-ADAPTATION_FREEZE = "freeze"
-ADAPTATION_RESUME = "resume"
-ADAPTATION_ACTIONS: tuple[str, ...] = (ADAPTATION_FREEZE, ADAPTATION_RESUME)
-
-
-class CommandLimitsError(ValueError):
-    """A command-limit configuration is invalid; the message names the field and the value."""
-
-
-@dataclass(frozen=True)
-class CommandLimits:
-    """Limits that a ground command is validated against (inclusive bounds).
-
-    The A_z command is a deviation from trim in ft/s^2; the dihedral command is absolute and
-    given here in degrees (commands carry radians). The defaults are what is verified flyable: every
-    accepted command, stepped from trim (and A_z from one limit to the other), is flown by all three
-    controllers at tau 1.5 and 4 s on the default scenario without leaving the envelope
-    (tests/test_flyable_commands.py). A_z steps of +-3 or more leave it with some controller.
-    """
-
-    az_min_ft_s2: float = -2.5
-    az_max_ft_s2: float = 2.5
-    eta_min_deg: float = 8.0
-    eta_max_deg: float = 14.0
-
-    def __post_init__(self) -> None:
-        for field in fields(self):
-            value = getattr(self, field.name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-                raise CommandLimitsError(f"{field.name}: expected a finite number, got {value!r}")
-        if self.az_min_ft_s2 > self.az_max_ft_s2:
-            raise CommandLimitsError(
-                f"az_min_ft_s2: {self.az_min_ft_s2} is above az_max_ft_s2 {self.az_max_ft_s2}"
-            )
-        if self.eta_min_deg > self.eta_max_deg:
-            raise CommandLimitsError(f"eta_min_deg: {self.eta_min_deg} is above eta_max_deg {self.eta_max_deg}")
-
-    @property
-    def eta_min_rad(self) -> float:
-        """Lower dihedral command bound in rad."""
-        return math.radians(self.eta_min_deg)
-
-    @property
-    def eta_max_rad(self) -> float:
-        """Upper dihedral command bound in rad."""
-        return math.radians(self.eta_max_deg)
-
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> CommandLimits:
-        """Limits from a configuration table (e.g. a TOML ``[command_limits]`` section).
-
-        Missing keys keep their defaults; an unknown key or a bad value raises
-        ``CommandLimitsError`` naming it.
-        """
-        known = {field.name for field in fields(cls)}
-        for name in values:
-            if name not in known:
-                raise CommandLimitsError(f"{name}: unknown command limit (expected one of {', '.join(sorted(known))})")
-        return cls(**dict(values))
-
-
-DEFAULT_COMMAND_LIMITS = CommandLimits()

@@ -6,10 +6,10 @@ import argparse
 import json
 import math
 import sys
-from collections.abc import Callable
 
 import numpy as np
 
+from simulator import serve_cli
 from simulator.params import ParameterError, load_params
 from simulator.trim import TrimError, linearize, trim
 
@@ -98,17 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", default=None, metavar="FILE.png", help="write a root-locus plot")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_sweep)
-    try:
-        from simulator import serve  # noqa: F401  (registers `serve` in EXTRA_COMMANDS at its first import)
-    except ImportError:
-        pass
-    for register in EXTRA_COMMANDS:
-        register(sub)
+    p = sub.add_parser("serve", help=serve_cli.SERVE_HELP, description=serve_cli.SERVE_DESCRIPTION)
+    serve_cli.add_serve_arguments(p)   # simulator/serve_cli.py; the process loads when it runs
+    p.set_defaults(func=serve_cli.cmd_serve)
     return parser
-
-
-# Other modules (the simulator process) register their subcommands here.
-EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -121,6 +114,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from simulator import cli as _importable_cli  # where `serve` registers itself (not __main__)
-
-    raise SystemExit(_importable_cli.main())
+    raise SystemExit(main())

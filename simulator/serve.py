@@ -29,17 +29,11 @@ Nothing is written to stdout; ``--summary-json FILE`` writes the end-of-run reco
 
 from __future__ import annotations
 
-import argparse
 import hashlib
-import json
 import math
-import signal
 import struct
-import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -47,35 +41,31 @@ import zenoh
 from proto import mavlink_link
 from proto.generated import vfa_mavlink as mavlink
 from proto.generated import vfa_pb2
-from proto.mavlink_endpoint import LinkAddress, LinkAddressError, MavlinkEndpoint, parse_link_address
-from proto.scenario import Scenario, ScenarioError, load_scenario
-from proto.topics import SIM_EVENT_KEY, SIM_LINK_KEY, TOPIC_BY_KEY, TRUTH_KEY
-from proto.zenoh_session import (
-    Role,
-    TopicPublisher,
-    ZenohSessionError,
-    ZenohSettingsError,
-    add_zenoh_arguments,
-    open_session,
-    settings_from_args,
+from proto.lockstep import (
+    DEFAULT_END_TIMEOUT_S,
+    DEFAULT_RESEND_TIMEOUT_S,
+    HEARTBEAT_INTERVAL_S,
+    MAX_POLL_S,
+    POWEROFF_HEARTBEATS,
+    AnswerVerdict,
+    ControlPeriodError,
+    ResendTimer,
+    lockstep_answer_verdict,
+    realtime_answer_verdict,
+    tick_time_ms,
 )
-from simulator import cli
+from proto.lockstep import control_period_us as _whole_period_us
+from proto.mavlink_endpoint import LinkAddress, MavlinkEndpoint
+from proto.scenario import Scenario
+from proto.topics import SIM_EVENT_KEY, SIM_LINK_KEY, TOPIC_BY_KEY, TRUTH_KEY
+from proto.zenoh_session import TopicPublisher
 from simulator.envelope import divergence_reason
 from simulator.faults import FaultedSample, FaultInjector
 from simulator.plant import Plant
 from simulator.scenario_plant import build_plant
 
 PROCESS_NAME = "vfa-sim"
-DEFAULT_LINK = f"udp:127.0.0.1:{mavlink_link.DEFAULT_SIMULATOR_UDP_PORT}"
-DEFAULT_RESEND_TIMEOUT_S = 0.1
-DEFAULT_END_TIMEOUT_S = 2.0
-HEARTBEAT_INTERVAL_S = 1.0
 LINK_STATS_INTERVAL_S = 1.0
-MAX_POLL_S = 0.05             # longest a wait blocks before looking at the stop flag and the timers
-POWEROFF_HEARTBEATS = 3       # sent at the end (UDP may lose one)
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
 
 
 class ServeConfigError(ValueError):
@@ -115,12 +105,10 @@ def check_lockstep_faults(scenario: Scenario, period_us: int) -> None:
 
 def control_period_us(scenario: Scenario) -> int:
     """The control period in whole microseconds (the simulation-time grid of samples and answers)."""
-    period_us = 1e6 / scenario.control_rate_hz
-    if abs(period_us - round(period_us)) > 1e-6:
-        raise ServeConfigError(
-            f"simulation.control_rate_hz: {scenario.control_rate_hz:g} Hz gives a control period of "
-            f"{period_us:.4f} us, not a whole number of microseconds (sample times are integers in us)")
-    return int(round(period_us))
+    try:
+        return _whole_period_us(scenario.control_rate_hz, "simulation.control_rate_hz")
+    except ControlPeriodError as error:
+        raise ServeConfigError(str(error)) from None
 
 
 @dataclass
@@ -276,27 +264,24 @@ class SimulatorProcess:
 
     def _await_answer(self, pending: _PendingSample) -> bool:
         """Wait for the answer to ``pending``, re-sending it; False if the run must end without it."""
-        now = time.monotonic()
-        resend_at = now + self.options.resend_timeout_s
-        give_up_at = now + self.options.end_timeout_s if pending.final else None
+        timer = ResendTimer.start(time.monotonic(), self.options.resend_timeout_s, pending.final,
+                                  self.options.end_timeout_s)
         while not self.stop_requested:
             self._periodic()
-            now = time.monotonic()
-            for message in self.endpoint.poll(max(0.0, min(MAX_POLL_S, resend_at - now))):
+            for message in self.endpoint.poll(timer.wait_s(time.monotonic())):
                 self._handle(message, pending)
             if pending.answered:
                 if pending.final:
                     self.final_answer_received = True
                 return True
             now = time.monotonic()
-            if give_up_at is not None and now >= give_up_at:
+            if timer.gave_up(now):
                 self.end_reason = (f"scenario duration reached (no answer to the final sample within "
                                    f"{self.options.end_timeout_s:g} s)")
                 return False
-            if now >= resend_at:
+            if timer.resend_due(now):
                 self._send_pending(pending, resend=True)
                 self.counters.resends += 1
-                resend_at = now + self.options.resend_timeout_s
         self.end_reason = "stopped by signal"
         return False
 
@@ -363,7 +348,7 @@ class SimulatorProcess:
             if not self.options.lockstep:
                 return
             # Lockstep clock tick while the sensor samples are withheld (no sensor data).
-            self.endpoint.link.system_time_send(int(time.time() * 1e6), pending.sim_time_us // 1000)
+            self.endpoint.link.system_time_send(int(time.time() * 1e6), tick_time_ms(pending.sim_time_us))
             if not resend:
                 self.counters.clock_ticks_sent += 1
             return
@@ -406,35 +391,30 @@ class SimulatorProcess:
                 self._next_heartbeat_s = 0.0  # answer the first heartbeat at once (readiness)
 
     def _handle_answer(self, message: mavlink.MAVLink_message, pending: _PendingSample | None) -> None:
+        """The answer rules of proto.lockstep (lockstep: only the pending sample's answer is applied;
+        real time: the newest answer wins)."""
         self.fsw_connected = True
         time_us = int(message.time_usec)
         if not self.options.lockstep:
-            # Real time: the newest answer wins (a failsafe command repeats the last answered time).
-            if time_us > self.sim_time_us:
-                self.counters.unexpected_answers += 1
-            elif time_us < self._newest_answer_us:
-                self.counters.duplicates += 1
-            else:
+            verdict = realtime_answer_verdict(time_us, self.sim_time_us, self._newest_answer_us)
+            if verdict is AnswerVerdict.ANSWER:
                 self._newest_answer_us = time_us
                 self._newest_controls = mavlink_link.plant_inputs(message.controls)
                 self.counters.answers += 1
                 if pending is not None and time_us == pending.sim_time_us:
                     pending.answered = True
-            return
-        if pending is None or pending.answered:
-            self.counters.duplicates += 1
-            return
-        matches = time_us == pending.sim_time_us
-        if pending.measurement is None and not matches:  # a tick carries ms: accept its ms-rounded time
-            matches = time_us == (pending.sim_time_us // 1000) * 1000
-        if matches:
-            pending.answered = True
-            pending.controls = mavlink_link.plant_inputs(message.controls)
-            self.answered_sample_us = pending.sim_time_us
-            self.counters.answers += 1
-        elif time_us < pending.sim_time_us:
-            self.counters.duplicates += 1
         else:
+            verdict = lockstep_answer_verdict(time_us, None if pending is None else pending.sim_time_us,
+                                              pending is not None and pending.measurement is None,
+                                              pending is not None and pending.answered)
+            if verdict is AnswerVerdict.ANSWER:
+                pending.answered = True
+                pending.controls = mavlink_link.plant_inputs(message.controls)
+                self.answered_sample_us = pending.sim_time_us
+                self.counters.answers += 1
+        if verdict is AnswerVerdict.DUPLICATE:
+            self.counters.duplicates += 1
+        elif verdict is AnswerVerdict.UNEXPECTED:
             self.counters.unexpected_answers += 1
 
     # -- periodic, on the wall clock ---------------------------------------------------------
@@ -446,7 +426,7 @@ class SimulatorProcess:
                 self._send_heartbeat()
                 self._send_config()
                 if not self.options.lockstep and self.run_started_s is not None:
-                    self.endpoint.link.system_time_send(int(time.time() * 1e6), self.sim_time_us // 1000)
+                    self.endpoint.link.system_time_send(int(time.time() * 1e6), tick_time_ms(self.sim_time_us))
         if now >= self._next_link_stats_s:
             self._next_link_stats_s = now + LINK_STATS_INTERVAL_S
             self._publish_link_stats()
@@ -555,113 +535,3 @@ class SimulatorProcess:
 
 def _fill_surfaces(message: Any, values: tuple[float, ...]) -> None:
     message.d_ac, message.d_ao, message.d_ec, message.d_eo, message.thrust = (float(v) for v in values[:5])
-
-
-# -- command line ----------------------------------------------------------------------------
-
-def _positive(name: str) -> Callable[[str], float]:
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") from None
-        if not (math.isfinite(value) and value > 0):
-            raise argparse.ArgumentTypeError(f"{name}: expected a finite number > 0, got {text!r}")
-        return value
-
-    return parse
-
-
-def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
-    """The flags of ``vfa-sim serve`` (docs/sitl-processes.md)."""
-    parser.add_argument("--scenario", required=True, metavar="FILE", help="scenario TOML (scenarios/*.toml)")
-    parser.add_argument("--link", default=DEFAULT_LINK, metavar="udp:HOST:PORT|tcp:HOST:PORT",
-                        help=f"MAVLink address to serve on (default {DEFAULT_LINK})")
-    clock = parser.add_mutually_exclusive_group()
-    clock.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
-                       help="advance only when the flight software has answered the last sample (default)")
-    clock.add_argument("--realtime", dest="lockstep", action="store_false", help="pace by the wall clock")
-    parser.add_argument("--speedup", type=_positive("--speedup"), default=None, metavar="X",
-                        help="real time: simulation seconds per wall second (default 1); "
-                             "lockstep: never run faster than X (default: as fast as possible)")
-    parser.add_argument("--actuator-tau", type=_positive("--actuator-tau"), default=None, metavar="S",
-                        help="true actuator time constant for d_ao and d_ec, overriding the scenario (s)")
-    parser.add_argument("--resend-timeout", type=_positive("--resend-timeout"), default=DEFAULT_RESEND_TIMEOUT_S,
-                        metavar="S", help=f"lockstep: re-send an unanswered sample after S s "
-                                          f"(default {DEFAULT_RESEND_TIMEOUT_S:g})")
-    parser.add_argument("--connect-timeout", type=_positive("--connect-timeout"), default=None, metavar="S",
-                        help="give up (exit 1) if no flight software is heard within S s (default: wait)")
-    parser.add_argument("--end-timeout", type=_positive("--end-timeout"), default=DEFAULT_END_TIMEOUT_S,
-                        metavar="S", help="how long to wait for the answer to the final sample "
-                                          f"(default {DEFAULT_END_TIMEOUT_S:g})")
-    parser.add_argument("--summary-json", default=None, metavar="FILE", help="write the end-of-run record here")
-    add_zenoh_arguments(parser)
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``serve`` to the ``vfa-sim`` parser (``simulator.cli.EXTRA_COMMANDS``)."""
-    parser = subparsers.add_parser("serve", help="run a scenario as the MAVLink server of the SITL",
-                                   description=__doc__.split("\n\n")[0])
-    add_serve_arguments(parser)
-    parser.set_defaults(func=cmd_serve)
-
-
-def _error(text: str) -> int:
-    print(f"vfa-sim serve: error: {text}", file=sys.stderr)
-    return EXIT_USAGE
-
-
-def cmd_serve(args: argparse.Namespace) -> int:
-    """``vfa-sim serve``: exit 0 when the run ended (duration reached or stopped by a signal),
-    1 when it could not run (no flight software within --connect-timeout), 2 on bad input."""
-    try:
-        scenario = load_scenario(args.scenario)
-        link = parse_link_address(args.link)
-        options = ServeOptions(link=link, lockstep=args.lockstep, speedup=args.speedup,
-                               actuator_tau_s=args.actuator_tau, resend_timeout_s=args.resend_timeout,
-                               connect_timeout_s=args.connect_timeout, end_timeout_s=args.end_timeout,
-                               summary_json=args.summary_json)
-        if options.lockstep:
-            check_lockstep_faults(scenario, control_period_us(scenario))
-        else:
-            control_period_us(scenario)
-        signing_key = mavlink_link.signing_key_from_env()
-        zenoh_settings = settings_from_args(args, Role.SIM)
-    except (ScenarioError, LinkAddressError, ServeConfigError, mavlink_link.SigningKeyError,
-            ZenohSettingsError) as error:
-        return _error(str(error))
-    try:
-        endpoint = MavlinkEndpoint(link, serve=True, own_component_id=mavlink_link.SIMULATOR_COMPONENT_ID,
-                                   peer_component_id=mavlink_link.FSW_COMPONENT_ID, signing_key=signing_key,
-                                   signing_link_id=mavlink_link.SIMULATOR_SIGNING_LINK_ID)
-    except OSError as error:
-        return _error(f"--link {link}: cannot serve there: {error}")
-    try:
-        session = open_session(zenoh_settings)
-    except ZenohSessionError as error:
-        endpoint.close()
-        return _error(f"zenoh: {error}")
-    telemetry = SimulatorTelemetry(session)
-    try:
-        process = SimulatorProcess(scenario, options, endpoint, telemetry)
-    except ValueError as error:  # trim or plant configuration of the scenario
-        telemetry.close()
-        endpoint.close()
-        return _error(f"scenario {args.scenario}: {error}")
-    previous = {sig: signal.signal(sig, lambda *_: process.request_stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
-    try:
-        summary = process.run()
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        telemetry.close()
-        endpoint.close()
-    if options.summary_json:
-        Path(options.summary_json).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    if summary["end_reason"].startswith("no flight software"):
-        print(f"vfa-sim serve: {summary['end_reason']}", file=sys.stderr)
-        return EXIT_FAILED
-    return EXIT_OK
-
-
-cli.EXTRA_COMMANDS.append(register)

@@ -11,8 +11,9 @@ import pytest
 
 from fsw.commands import AcceptedCommand, CommandServer, validate_command
 from ground.command_client import query_status, send_command
+from proto.channels import CommandLimits
 from proto.generated import vfa_pb2
-from proto.topics import COMMAND_ACK_KEY, CommandLimits
+from proto.topics import COMMAND_ACK_KEY
 from proto.zenoh_session import free_loopback_port, open_session, peer_settings
 
 
@@ -26,17 +27,18 @@ def _command(channel: str, value: float | None = None, **fields: object) -> vfa_
 @pytest.mark.parametrize(
     ("command", "expected"),
     [
-        (_command("az", -1.0), ("az", -1.0, None, None)),
-        (_command("az", 2.5), ("az", 2.5, None, None)),
-        (_command("eta", math.radians(8.0)), ("eta", math.radians(8.0), None, None)),
-        (_command("mode", mode="rd2"), ("mode", None, "rd2", None)),
-        (_command("adaptation", adaptation="freeze"), ("adaptation", None, None, "freeze")),
+        (_command("az", -1.0), ("az", -1.0)),
+        (_command("az", 2.5), ("az", 2.5)),
+        (_command("eta", math.radians(8.0)), ("eta", math.radians(8.0))),
+        (_command("mode", mode="rd2"), ("mode", "rd2")),
+        (_command("adaptation", adaptation="freeze"), ("adaptation", "freeze")),
+        (_command("eta_rate", math.radians(0.5)), ("eta_rate", math.radians(0.5))),
     ],
 )
 def test_valid_commands_are_accepted(command: vfa_pb2.Command, expected: tuple[object, ...]) -> None:
     outcome = validate_command(command.SerializeToString())
     assert isinstance(outcome, AcceptedCommand)
-    assert (outcome.channel, outcome.value, outcome.mode, outcome.adaptation) == expected
+    assert (outcome.channel, outcome.value) == expected
 
 
 @pytest.mark.parametrize(
@@ -69,7 +71,7 @@ def test_bad_commands_are_rejected_naming_the_field_and_value(payload: object, r
 
 
 def test_limits_are_configurable() -> None:
-    narrow = CommandLimits(az_min_ft_s2=-1.0, az_max_ft_s2=1.0)
+    narrow = CommandLimits({"az": (-1.0, 1.0)})
     assert isinstance(validate_command(_command("az", 2.0), narrow), vfa_pb2.CommandAck)
     assert isinstance(validate_command(_command("az", 2.0)), AcceptedCommand)
 
@@ -92,7 +94,7 @@ def server_and_client() -> Iterator[tuple[CommandServer, object, _FakeClock]]:
             open_session(peer_settings(connect_ports=[port])) as client_session:
         status = vfa_pb2.Status(sim_time_us=990_000, mode=vfa_pb2.CONTROLLER_MODE_RD2, rate_hz=100.0)
         server = CommandServer(server_session, next_step_sim_time_us=clock, status=lambda: status, max_pending=3,
-                               extra_check=lambda c: "mode: rd1 not in this gain table" if c.mode == "rd1" else None)
+                               extra_check=lambda c: "mode: rd1 not in this gain table" if c.value == "rd1" else None)
         yield server, client_session, clock
         server.close()
 

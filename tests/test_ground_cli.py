@@ -105,7 +105,7 @@ def test_mode_and_adaptation_commands_are_accepted(command_server) -> None:
     assert run_ground("mode", "rd2", *zenoh_flags).returncode == 0
     result = run_ground("adaptation", "freeze", *zenoh_flags)
     assert result.returncode == 0 and result.stdout.startswith("accepted: adaptation freeze")
-    assert [(c.mode, c.adaptation) for c in server.drain()] == [("rd2", None), (None, "freeze")]
+    assert [(c.channel, c.value) for c in server.drain()] == [("mode", "rd2"), ("adaptation", "freeze")]
 
 
 def test_status_exits_zero_when_the_flight_software_answers(command_server) -> None:

@@ -26,14 +26,7 @@ from proto.mavlink_link import (
     signing_key_from_env,
 )
 from proto.schemas import file_descriptor_set
-from proto.topics import (
-    ALL_KEYS,
-    COMMAND_KEY,
-    STATUS_KEY,
-    TOPICS,
-    CommandLimits,
-    CommandLimitsError,
-)
+from proto.topics import ALL_KEYS, COMMAND_KEY, STATUS_KEY, TOPICS
 
 REPO = Path(__file__).resolve().parents[1]
 CUSTOM_MESSAGE_IDS = range(41000, 41010)
@@ -144,23 +137,6 @@ def test_key_expressions_are_unique_and_under_vfa() -> None:
     assert len(keys) == len(set(keys))
     assert all(key.startswith("vfa/") for key in [*keys, COMMAND_KEY, STATUS_KEY])
     assert ALL_KEYS == "vfa/**"
-
-
-# --- command limits --------------------------------------------------------------------------------
-
-def test_command_limits_default_to_the_seed_envelope() -> None:
-    limits = CommandLimits()
-    assert (limits.az_min_ft_s2, limits.az_max_ft_s2, limits.eta_min_deg, limits.eta_max_deg) == (-2.5, 2.5, 8, 14)
-
-
-@pytest.mark.parametrize(
-    ("values", "named"),
-    [({"az_max_ft_s2": "high"}, "az_max_ft_s2"), ({"eta_min_deg": float("nan")}, "eta_min_deg"),
-     ({"eta_min_deg": 15.0}, "eta_min_deg"), ({"pitch_max": 1.0}, "pitch_max")],
-)
-def test_bad_command_limits_name_the_field(values: dict[str, object], named: str) -> None:
-    with pytest.raises(CommandLimitsError, match=named):
-        CommandLimits.from_mapping(values)
 
 
 # --- MAVLink link conventions ------------------------------------------------------------------------

@@ -1,0 +1,173 @@
+"""The lockstep protocol between the simulator (``vfa-sim serve``) and the flight software
+(``vfa-fsw run``): both sides' rules, with no sockets (spec sitl.md, "MAVLink link"; wire contract
+docs/sitl-contracts.md; tested without sockets in tests/test_proto_lockstep.py).
+
+One control period, lockstep:
+  1. the simulator sends the sample of t_k (VFA_SENSORS, ``seq`` +1 per new sample, flag LOCKSTEP,
+     END_OF_RUN on the last) or, while a ``link_drop`` withholds samples, a clock tick (SYSTEM_TIME,
+     ``time_boot_ms`` = t_k in whole milliseconds);
+  2. the flight software steps once per new sample or tick and answers HIL_ACTUATOR_CONTROLS with
+     ``time_usec`` = the time it answers (a tick's time is rounded down to the millisecond);
+  3. the simulator advances the plant only with the answer to its pending sample or tick.
+
+Loss and duplication (UDP): the simulator re-sends the pending sample (flag RESEND, same seq) every
+``resend_timeout``; the flight software answers a re-send of the sample it last stepped on with its
+last answer again (re-packed: new MAVLink sequence and signature) and counts anything older as a
+duplicate; the simulator counts answers for an earlier time as duplicates and answers for a later
+time as unexpected. End of run: the last sample carries END_OF_RUN; after answering it, the flight
+software keeps answering its re-sends for ``END_LINGER_S`` or until the simulator's HEARTBEAT
+MAV_STATE_POWEROFF (sent ``POWEROFF_HEARTBEATS`` times); the simulator waits ``end_timeout`` for the
+final answer.
+
+The constants both processes share (heartbeat interval, poll period, timeouts) are defined here;
+the exit codes are ``proto.exit_codes``.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+HEARTBEAT_INTERVAL_S = 1.0   # both processes send HEARTBEAT at 1 Hz; the link is "up" within 2 intervals
+MAX_POLL_S = 0.05            # longest a wait blocks before looking at the stop flag and the timers
+DEFAULT_RESEND_TIMEOUT_S = 0.1
+DEFAULT_END_TIMEOUT_S = 2.0  # simulator: how long to wait for the answer to the final sample
+END_LINGER_S = 0.5           # flight software: after the final sample, answer re-sends this long
+POWEROFF_HEARTBEATS = 3      # the simulator's end-of-run HEARTBEATs (UDP may lose one)
+MICROSECONDS_PER_TICK_MS = 1000
+
+
+class ControlPeriodError(ValueError):
+    """A control rate whose period is not a whole number of microseconds."""
+
+
+def control_period_us(rate_hz: float, field: str) -> int:
+    """The control period of ``rate_hz`` in whole microseconds (sample times are integers in us);
+    ``ControlPeriodError`` naming ``field`` if it is not whole."""
+    period_us = 1e6 / rate_hz
+    if abs(period_us - round(period_us)) > 1e-6:
+        raise ControlPeriodError(f"{field}: {rate_hz:g} Hz gives a control period of {period_us:.4f} us, "
+                                 "not a whole number of microseconds (sample times are integers in us)")
+    return int(round(period_us))
+
+
+def tick_time_ms(sim_time_us: int) -> int:
+    """SYSTEM_TIME.time_boot_ms of the clock tick at ``sim_time_us`` (rounded down to the ms)."""
+    return sim_time_us // MICROSECONDS_PER_TICK_MS
+
+
+def tick_answer_time_us(sim_time_us: int) -> int:
+    """The answer time the simulator accepts for the tick at ``sim_time_us`` (its ms in us)."""
+    return tick_time_ms(sim_time_us) * MICROSECONDS_PER_TICK_MS
+
+
+# -- the flight software's side ---------------------------------------------------------------------
+
+class FswVerdict(enum.Enum):
+    STEP = "step"              # a new sample or tick: run one control period
+    RESEND = "resend"          # a re-send of what was last answered: send the last answer again
+    DUPLICATE = "duplicate"    # older than what was stepped on: count it, do nothing
+    IGNORE = "ignore"          # a tick for a period already answered with nothing to resend
+
+
+@dataclass
+class FswLockstep:
+    """What the flight software has stepped on and answered (lockstep and real time)."""
+
+    period_us: int
+    last_seq: int | None = None             # seq of the last sample stepped on
+    last_step_us: int | None = None         # simulation time of the last control step
+    last_answer_time_us: int | None = None  # time_usec of the last answer sent
+
+    def on_sample(self, seq: int, sim_time_us: int) -> FswVerdict:
+        """A lockstep VFA_SENSORS sample: step on it, re-answer it, or drop it."""
+        if self.last_seq is not None and seq <= self.last_seq:
+            if seq == self.last_seq and sim_time_us == self.last_answer_time_us:
+                return FswVerdict.RESEND
+            return FswVerdict.DUPLICATE
+        if self.last_step_us is not None and sim_time_us <= self.last_step_us:
+            return FswVerdict.DUPLICATE
+        return FswVerdict.STEP
+
+    def on_tick(self, time_boot_ms: int) -> tuple[FswVerdict, int]:
+        """A lockstep SYSTEM_TIME tick (the simulator advanced a period without a sample): the verdict
+        and the step's simulation time (the next period after the last step; the tick's own time at
+        the start, since a tick carries only milliseconds)."""
+        tick_us = int(time_boot_ms) * MICROSECONDS_PER_TICK_MS
+        if self.last_step_us is None:
+            return FswVerdict.STEP, tick_us
+        if tick_us <= self.last_step_us:
+            resend = self.last_answer_time_us == self.last_step_us
+            return (FswVerdict.RESEND if resend else FswVerdict.IGNORE), self.last_step_us
+        return FswVerdict.STEP, self.last_step_us + self.period_us
+
+    def is_newer_sample(self, seq: int, newest_pending_seq: int | None) -> bool:
+        """Real time: whether a sample is newer than the newest one held (or stepped on)."""
+        reference = newest_pending_seq if newest_pending_seq is not None else self.last_seq
+        return reference is None or seq > reference
+
+    def stepped(self, step_us: int, seq: int | None) -> None:
+        self.last_step_us = step_us
+        if seq is not None:
+            self.last_seq = seq
+
+    def answered(self, time_us: int) -> None:
+        self.last_answer_time_us = time_us
+
+
+# -- the simulator's side -----------------------------------------------------------------------------
+
+class AnswerVerdict(enum.Enum):
+    ANSWER = "answer"          # the answer to the pending sample or tick: apply it
+    DUPLICATE = "duplicate"    # an answer for an earlier time (or a second one)
+    UNEXPECTED = "unexpected"  # an answer for a time not sampled yet
+
+
+def lockstep_answer_verdict(answer_time_us: int, pending_time_us: int | None, pending_is_tick: bool,
+                            pending_answered: bool) -> AnswerVerdict:
+    """What the simulator does with a HIL_ACTUATOR_CONTROLS in lockstep (``pending_time_us`` None:
+    nothing is pending)."""
+    if pending_time_us is None or pending_answered:
+        return AnswerVerdict.DUPLICATE
+    if answer_time_us == pending_time_us:
+        return AnswerVerdict.ANSWER
+    if pending_is_tick and answer_time_us == tick_answer_time_us(pending_time_us):  # a tick carries ms
+        return AnswerVerdict.ANSWER
+    if answer_time_us < pending_time_us:
+        return AnswerVerdict.DUPLICATE
+    return AnswerVerdict.UNEXPECTED
+
+
+def realtime_answer_verdict(answer_time_us: int, sim_time_us: int, newest_answer_us: int) -> AnswerVerdict:
+    """Real time: the newest answer wins; a failsafe answer repeats the last answered time."""
+    if answer_time_us > sim_time_us:
+        return AnswerVerdict.UNEXPECTED
+    if answer_time_us < newest_answer_us:
+        return AnswerVerdict.DUPLICATE
+    return AnswerVerdict.ANSWER
+
+
+@dataclass
+class ResendTimer:
+    """The simulator's re-send schedule for one pending sample (wall-clock seconds)."""
+
+    resend_timeout_s: float
+    resend_at_s: float
+    give_up_at_s: float | None   # the final sample: stop waiting then
+
+    @classmethod
+    def start(cls, now_s: float, resend_timeout_s: float, final: bool, end_timeout_s: float) -> ResendTimer:
+        return cls(resend_timeout_s, now_s + resend_timeout_s, now_s + end_timeout_s if final else None)
+
+    def gave_up(self, now_s: float) -> bool:
+        return self.give_up_at_s is not None and now_s >= self.give_up_at_s
+
+    def resend_due(self, now_s: float) -> bool:
+        """Whether to re-send now (then the next re-send is one timeout later)."""
+        if now_s < self.resend_at_s:
+            return False
+        self.resend_at_s = now_s + self.resend_timeout_s
+        return True
+
+    def wait_s(self, now_s: float) -> float:
+        return max(0.0, min(MAX_POLL_S, self.resend_at_s - now_s))

@@ -1,0 +1,138 @@
+"""`vfa-sim serve`: command line and wiring of the simulator process (spec sitl.md, "Processes";
+process contract docs/sitl-processes.md). The process itself is ``simulator.serve``.
+
+``simulator/cli.py`` adds the subcommand with ``add_serve_arguments`` and ``cmd_serve``; at import
+time this module loads only the flag definitions (argparse, the Zenoh flags), so that the other
+``vfa-sim`` subcommands do not load MAVLink, the plant or the process.
+
+Exit codes (``proto.exit_codes``): 0 the run ended (duration reached or stopped by a signal), 1 no
+flight software within --connect-timeout, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from proto.lockstep import DEFAULT_END_TIMEOUT_S, DEFAULT_RESEND_TIMEOUT_S
+from proto.mavlink_link import DEFAULT_SIMULATOR_UDP_PORT
+from proto.zenoh_session import add_zenoh_arguments
+
+DEFAULT_LINK = f"udp:127.0.0.1:{DEFAULT_SIMULATOR_UDP_PORT}"
+SERVE_HELP = "run a scenario as the MAVLink server of the SITL"
+SERVE_DESCRIPTION = "`vfa-sim serve`: the simulator process, MAVLink server of the SITL."
+
+
+def _positive(name: str) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") from None
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"{name}: expected a finite number > 0, got {text!r}")
+        return value
+
+    return parse
+
+
+def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of ``vfa-sim serve`` (docs/sitl-processes.md)."""
+    parser.add_argument("--scenario", required=True, metavar="FILE", help="scenario TOML (scenarios/*.toml)")
+    parser.add_argument("--link", default=DEFAULT_LINK, metavar="udp:HOST:PORT|tcp:HOST:PORT",
+                        help=f"MAVLink address to serve on (default {DEFAULT_LINK})")
+    clock = parser.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
+                       help="advance only when the flight software has answered the last sample (default)")
+    clock.add_argument("--realtime", dest="lockstep", action="store_false", help="pace by the wall clock")
+    parser.add_argument("--speedup", type=_positive("--speedup"), default=None, metavar="X",
+                        help="real time: simulation seconds per wall second (default 1); "
+                             "lockstep: never run faster than X (default: as fast as possible)")
+    parser.add_argument("--actuator-tau", type=_positive("--actuator-tau"), default=None, metavar="S",
+                        help="true actuator time constant for d_ao and d_ec, overriding the scenario (s)")
+    parser.add_argument("--resend-timeout", type=_positive("--resend-timeout"), default=DEFAULT_RESEND_TIMEOUT_S,
+                        metavar="S", help=f"lockstep: re-send an unanswered sample after S s "
+                                          f"(default {DEFAULT_RESEND_TIMEOUT_S:g})")
+    parser.add_argument("--connect-timeout", type=_positive("--connect-timeout"), default=None, metavar="S",
+                        help="give up (exit 1) if no flight software is heard within S s (default: wait)")
+    parser.add_argument("--end-timeout", type=_positive("--end-timeout"), default=DEFAULT_END_TIMEOUT_S,
+                        metavar="S", help="how long to wait for the answer to the final sample "
+                                          f"(default {DEFAULT_END_TIMEOUT_S:g})")
+    parser.add_argument("--summary-json", default=None, metavar="FILE", help="write the end-of-run record here")
+    add_zenoh_arguments(parser)
+
+
+def _error(text: str) -> int:
+    print(f"vfa-sim serve: error: {text}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """``vfa-sim serve`` (exit codes in the module docstring)."""
+    from proto import mavlink_link
+    from proto.mavlink_endpoint import LinkAddressError, MavlinkEndpoint, parse_link_address
+    from proto.scenario import ScenarioError, load_scenario
+    from proto.zenoh_session import Role, ZenohSessionError, ZenohSettingsError, open_session, settings_from_args
+    from simulator.serve import (
+        ServeConfigError,
+        ServeOptions,
+        SimulatorProcess,
+        SimulatorTelemetry,
+        check_lockstep_faults,
+        control_period_us,
+    )
+
+    try:
+        scenario = load_scenario(args.scenario)
+        link = parse_link_address(args.link)
+        options = ServeOptions(link=link, lockstep=args.lockstep, speedup=args.speedup,
+                               actuator_tau_s=args.actuator_tau, resend_timeout_s=args.resend_timeout,
+                               connect_timeout_s=args.connect_timeout, end_timeout_s=args.end_timeout,
+                               summary_json=args.summary_json)
+        if options.lockstep:
+            check_lockstep_faults(scenario, control_period_us(scenario))
+        else:
+            control_period_us(scenario)
+        signing_key = mavlink_link.signing_key_from_env()
+        zenoh_settings = settings_from_args(args, Role.SIM)
+    except (ScenarioError, LinkAddressError, ServeConfigError, mavlink_link.SigningKeyError,
+            ZenohSettingsError) as error:
+        return _error(str(error))
+    try:
+        endpoint = MavlinkEndpoint(link, serve=True, own_component_id=mavlink_link.SIMULATOR_COMPONENT_ID,
+                                   peer_component_id=mavlink_link.FSW_COMPONENT_ID, signing_key=signing_key,
+                                   signing_link_id=mavlink_link.SIMULATOR_SIGNING_LINK_ID)
+    except OSError as error:
+        return _error(f"--link {link}: cannot serve there: {error}")
+    try:
+        session = open_session(zenoh_settings)
+    except ZenohSessionError as error:
+        endpoint.close()
+        return _error(f"zenoh: {error}")
+    telemetry = SimulatorTelemetry(session)
+    try:
+        process = SimulatorProcess(scenario, options, endpoint, telemetry)
+    except ValueError as error:  # trim or plant configuration of the scenario
+        telemetry.close()
+        endpoint.close()
+        return _error(f"scenario {args.scenario}: {error}")
+    previous = {sig: signal.signal(sig, lambda *_: process.request_stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        summary = process.run()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        telemetry.close()
+        endpoint.close()
+    if options.summary_json:
+        Path(options.summary_json).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    if summary["end_reason"].startswith("no flight software"):
+        print(f"vfa-sim serve: {summary['end_reason']}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
