@@ -24,10 +24,9 @@ from dataclasses import dataclass, replace
 
 from fsw import process
 from fsw.design.parameters import EPSILON_POLICIES
+from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 
-EXIT_OK = 0
-EXIT_CHECK_FAILED = 1
-EXIT_USAGE = 2
+EXIT_CHECK_FAILED = EXIT_FAILED
 
 
 @dataclass(frozen=True)
@@ -81,10 +80,6 @@ def _airframe(args: argparse.Namespace):
     return load_params(getattr(args, "airframe", None))
 
 
-def _complex_list(values) -> list[list[float]]:
-    return [[float(z.real), float(z.imag)] for z in values]
-
-
 # ---------------------------------------------------------------- design
 
 def _add_design_arguments(parser: argparse.ArgumentParser) -> None:
@@ -100,7 +95,8 @@ def _add_design_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_design(args: argparse.Namespace) -> int:
-    from fsw.design.gain_table import build_gain_table, table_to_document, write_gain_table
+    from fsw.design.gain_table import build_gain_table
+    from fsw.gain_table import table_to_document, write_gain_table
 
     if not args.out and not args.json:
         print("vfa-fsw design: give --out FILE and/or --json", file=sys.stderr)
@@ -119,8 +115,8 @@ def _run_design(args: argparse.Namespace) -> int:
     for p in table.points:
         z, pole = p.slowest_zero, p.fastest_crm_pole
         gm = p.baseline_margins["gain_margin_db"]
-        print(f"{p.eta_deg:8.2f} {p.epsilon:9.2f} {p.epsilon_min:9.2f} {z.real:12.4f}{z.imag:+10.4f}j   "
-              f"{pole.real:17.2f} {p.spr_margin:10.4f} [{gm[0]:6.1f},{gm[1]:6.1f}] "
+        print(f"{p.eta_deg:8.2f} {p.rd2.epsilon:9.2f} {p.rd2.epsilon_min:9.2f} {z.real:12.4f}{z.imag:+10.4f}j   "
+              f"{pole.real:17.2f} {p.rd2.spr_margin:10.4f} [{gm[0]:6.1f},{gm[1]:6.1f}] "
               f"{p.baseline_margins['phase_margin_deg']:7.1f}", file=log)
     document = table_to_document(table)
     if args.out:
@@ -148,25 +144,26 @@ def _add_margins_arguments(parser: argparse.ArgumentParser) -> None:
 def _run_margins(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from fsw.design.gain_table import build_gain_table, load_gain_table
+    from fsw.design.gain_table import build_gain_table
     from fsw.design.margins import baseline_margins, nominal_adaptive_parameters, plot_margins, snapshot_margins
+    from fsw.gain_table import load_gain_table
 
     if args.table:
         point = load_gain_table(args.table).point_at(args.eta)
     else:
         params = _design_params(args, eta_min_deg=args.eta, eta_max_deg=args.eta, eta_step_deg=1.0)
         point = build_gain_table(params, _airframe(args)).points[0]
-    curves = {"baseline": baseline_margins(point)}
+    curves = {"baseline": baseline_margins(point.rd2)}
     if args.snapshot_seed:
-        from simulator.plant import SEED_LAMBDA, SEED_THETA_P_T
+        from proto.scenario import SEED_LAMBDA, SEED_THETA_P_T
 
-        n, m = point.b2.shape
-        psi_lambda, psi_m = nominal_adaptive_parameters(n, m, point.c.shape[0])
+        n, m = point.rd2.B2.shape
+        psi_lambda, psi_m = nominal_adaptive_parameters(n, m, point.rd2.C.shape[0])
         curves["snapshot t=0 (seed uncertainty, tau 1.5 s)"] = snapshot_margins(
-            point, np.array(SEED_THETA_P_T), np.array(SEED_LAMBDA), np.array([1.5, 1.5]), psi_lambda, psi_m)
+            point.rd2, np.array(SEED_THETA_P_T), np.array(SEED_LAMBDA), np.array([1.5, 1.5]), psi_lambda, psi_m)
     if args.plot:
         plot_margins(curves, args.plot, f"VFA loop at the plant input, eta = {point.eta_deg:g} deg")
-    result = {"eta_deg": point.eta_deg, "epsilon": point.epsilon,
+    result = {"eta_deg": point.eta_deg, "epsilon": point.rd2.epsilon,
               "loops": {name: c.summary() for name, c in curves.items()}}
     if args.json:
         json.dump(result, sys.stdout, allow_nan=False)
@@ -267,7 +264,8 @@ def _margins_line(s) -> str:
 
 def _run_calibrate(args: argparse.Namespace) -> int:
     from fsw.design.calibration import MarginTargets, calibrate_uncertainty_scale
-    from fsw.design.gain_table import build_gain_table, load_gain_table
+    from fsw.design.gain_table import build_gain_table
+    from fsw.gain_table import load_gain_table
 
     problem = _calibrate_usage_error(args)
     if problem:
@@ -333,7 +331,7 @@ def build_parser(subcommands: list[Subcommand] | None = None) -> argparse.Argume
 
 def main(argv: list[str] | None = None) -> int:
     from fsw.design.errors import DesignCheckError
-    from fsw.design.gain_table import GainTableError
+    from fsw.gain_table import GainTableError
 
     parser = build_parser()
     try:

@@ -29,7 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# The seed's uncertainty (Sec. V), rows reordered to [d_ao, d_ec]: defined once, in the scenario contract.
+# The seed's uncertainty (Sec. V), rows reordered to [d_ao, d_ec]: defined once, in the scenario contract
+# (import them from proto.scenario; this module only uses them for UncertaintyConfig.seed).
 from proto.scenario import SEED_LAMBDA, SEED_THETA_P_T
 from simulator.model import NO_WIND, ModelConstants, derivatives, vertical_acceleration
 from simulator.trim import TrimPoint

@@ -195,11 +195,12 @@ class ProcessPair:
 def _gain_table(path: str | None, workdir: Path) -> Path:
     if path:
         return Path(path)
-    from fsw.design.gain_table import build_gain_table, write_gain_table
+    import shutil
+
+    from fsw.gain_cache import cached_gain_table
 
     target = workdir / "gain-table.json"
-    print("building the default gain table ...", file=sys.stderr, flush=True)
-    write_gain_table(build_gain_table(), target)
+    shutil.copyfile(cached_gain_table()[0], target)   # the default table, built only on a cache miss
     return target
 
 

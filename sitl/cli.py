@@ -7,31 +7,34 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import sys
-import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
-from fsw.control.gains import points_from_table
 from fsw.design.errors import DesignCheckError
-from fsw.design.gain_table import GainTableError, build_gain_table, load_gain_table, write_gain_table
+from fsw.gain_cache import cached_gain_table
+from fsw.gain_table import GainTable, GainTableError, load_gain_table
+from proto.channels import CHANNEL_AZ
+from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 from proto.scenario import ScenarioError, load_scenario
 from sitl.metrics import json_safe
 
 
-def resolve_gain_table(gains: str | None, out_dir: Path | None, quiet: bool):
-    """Load ``gains`` (validated), or build the default table and write it where the run's files go
-    (the flight software always runs on a validated file)."""
-    if gains is None:
-        if not quiet:
-            print("building the default gain table ...", file=sys.stderr, flush=True)
-        table = build_gain_table()
-        target_dir = out_dir if out_dir is not None else Path(tempfile.mkdtemp(prefix="vfa-gains-"))
-        target_dir.mkdir(parents=True, exist_ok=True)
-        gains = str(target_dir / "gain-table.json")
-        write_gain_table(table, gains)
-    return gains, load_gain_table(gains)
+def resolve_gain_table(gains: str | None, out_dir: Path | None, quiet: bool) -> tuple[str, GainTable]:
+    """Load ``gains`` (validated), or take the default table from the gain-table cache (built on a miss,
+    fsw/gain_cache.py) and copy it where the run's files go (the flight software always runs on a
+    validated file). Returns the path the run uses and the table."""
+    if gains is not None:
+        return gains, load_gain_table(gains)
+    cached_path, table = cached_gain_table(quiet=quiet)
+    if out_dir is None:
+        return str(cached_path), table
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / "gain-table.json"
+    shutil.copyfile(cached_path, target)
+    return str(target), table
 
 
 def cmd_run(args) -> int:
@@ -48,7 +51,7 @@ def cmd_run(args) -> int:
     else:
         from sitl.inprocess import run_inprocess
 
-        result = run_inprocess(scenario, points_from_table(table), controller=args.controller,
+        result = run_inprocess(scenario, list(table.points), controller=args.controller,
                                actuator_tau_s=args.actuator_tau, progress=not args.json and sys.stderr.isatty())
         summary = dict(result.summary)
         summary["mode"] = "inprocess"
@@ -58,7 +61,7 @@ def cmd_run(args) -> int:
             out_dir.mkdir(parents=True, exist_ok=True)
             (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
             if args.plot:
-                from sitl.plots import plot_adaptation, plot_tracking
+                from ground.plots import plot_adaptation, plot_tracking
 
                 label = f"{summary['controller']}, tau = {summary['actuator_tau_s']:g} s"
                 plot_tracking({label: result.trace}, out_dir / "tracking.png", scenario.name)
@@ -70,7 +73,7 @@ def cmd_run(args) -> int:
         print(f"vfa-sitl run: warning: the scenario's truth is outside the adaptive law's assumptions "
               f"(seed Assumptions 5-6): {', '.join(failed)} (summary 'assumptions')", file=sys.stderr)
     print(json.dumps(json_safe(summary)) if args.json else _human(summary))
-    return 0
+    return EXIT_OK
 
 
 def _human(summary: dict) -> str:
@@ -100,11 +103,11 @@ def cmd_study(args) -> int:
     out_dir = Path(args.out)
     extra = tuple(load_scenario(path) for path in (args.also if args.also is not None else STUDY_EXTRA_SCENARIOS))
     gains_path, table = resolve_gain_table(args.gains, out_dir, False)
-    result = run_study(scenario, table, points_from_table(table), out_dir, extra_scenarios=extra)
+    result = run_study(scenario, table, list(table.points), out_dir, extra_scenarios=extra)
     print((out_dir / "study.md").read_text())
     print(f"study written to {out_dir} (study.json, study.md, fig1-*.png, fig2-*.png, fig3-*.png, one PNG per "
           f"extra scenario); gains {gains_path}", file=sys.stderr)
-    return 0 if result else 1
+    return EXIT_OK if result else EXIT_FAILED
 
 
 def _float_list(text: str, flag: str, positive: bool = True) -> list[float]:
@@ -137,7 +140,7 @@ def cmd_map(args) -> int:
         scenario = replace(scenario, duration_s=args.duration)
     _, table = resolve_gain_table(args.gains, None, True)
     t0 = time.perf_counter()
-    rows = run_grid(scenario, points_from_table(table), map_runs(scales, taus, controllers), args.workers,
+    rows = run_grid(scenario, list(table.points), map_runs(scales, taus, controllers), args.workers,
                     progress=not args.json)
     result = write_map(rows, Path(args.out), scenario, table.content_sha256, wall_time_s=time.perf_counter() - t0)
     if args.json:
@@ -145,7 +148,7 @@ def cmd_map(args) -> int:
     else:
         print((Path(args.out) / "robustness-map.md").read_text())
         print(f"map written to {args.out} (robustness-map.json, .md, .png)", file=sys.stderr)
-    return 0
+    return EXIT_OK
 
 
 def cmd_sensitivity(args) -> int:
@@ -169,7 +172,7 @@ def cmd_sensitivity(args) -> int:
     if bad:
         raise ScenarioError(f"--modifications must be a subset of {MODIFICATIONS}, got {bad}")
     _, table = resolve_gain_table(args.gains, None, True)
-    rows = run_grid(scenario, points_from_table(table), sensitivity_runs(scales, substeps, modifications, taus),
+    rows = run_grid(scenario, list(table.points), sensitivity_runs(scales, substeps, modifications, taus),
                     args.workers, progress=not args.json)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -180,7 +183,7 @@ def cmd_sensitivity(args) -> int:
         print(json.dumps(json_safe(rows), indent=2))
     else:
         print((out / "sensitivity.md").read_text())
-    return 0
+    return EXIT_OK
 
 
 def cmd_bench(args) -> int:
@@ -198,8 +201,8 @@ def cmd_bench(args) -> int:
     if args.uncertainty_scale is not None:
         scenario = replace(scenario, uncertainty_scale=args.uncertainty_scale)
     _, table = resolve_gain_table(args.gains, None, True)
-    print(json.dumps(run_benchmark(scenario, points_from_table(table), args.controller), indent=2))
-    return 0
+    print(json.dumps(run_benchmark(scenario, list(table.points), args.controller), indent=2))
+    return EXIT_OK
 
 
 def cmd_up(args) -> int:
@@ -212,7 +215,7 @@ def cmd_up(args) -> int:
     gains_path, _ = resolve_gain_table(args.gains, out_dir, False)
     result = run_up(scenario, args.scenario, gains_path, args.controller, args.duration, out_dir, args.play_commands)
     print(json.dumps(result))
-    return 0 if result["ended_by"].startswith(("signal", "duration", "scenario")) else 1
+    return EXIT_OK if result["ended_by"].startswith(("signal", "duration", "scenario")) else EXIT_FAILED
 
 
 def cmd_reference(args) -> int:
@@ -241,7 +244,7 @@ def cmd_reference(args) -> int:
     _, table = resolve_gain_table(args.gains, None, True)
     # The continuous reference has no surface limits: --no-surface-limit removes the controller's too.
     config = ControllerConfig(surface_limit_rad=None) if args.no_surface_limit else None
-    discrete = run_inprocess(scenario, points_from_table(table), controller=args.controller,
+    discrete = run_inprocess(scenario, list(table.points), controller=args.controller,
                              actuator_tau_s=args.actuator_tau, controller_config=config,
                              linear_plant=args.linear_plant)
     if discrete.summary["diverged"]:
@@ -252,7 +255,7 @@ def cmd_reference(args) -> int:
                          linear_plant=args.linear_plant)
     n = min(ref["az"].size, discrete.trace["az"].size)
     diff = ref["az"][:n] - discrete.trace["az"][:n]
-    az_events = [e.value for e in scenario.commands if e.channel == "az"]
+    az_events = [e.value for e in scenario.commands if e.channel == CHANNEL_AZ]
     steps = [abs(b - a) for a, b in zip(az_events[:-1], az_events[1:], strict=True)]
     step = max(steps) if steps else 1.0
     rms = float(np.sqrt(np.mean(diff ** 2)))
@@ -263,7 +266,7 @@ def cmd_reference(args) -> int:
                       "reference_rtol": args.rtol, "reference_wall_time_s": time.perf_counter() - t0,
                       "linear_plant": args.linear_plant, "uncertainty_scale": scenario.uncertainty_scale,
                       "law_substeps": discrete.summary["law_substeps"]}))
-    return 0
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -274,7 +277,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", choices=("baseline", "rd1", "rd2"), default=None,
                    help="override the scenario's controller")
     p.add_argument("--actuator-tau", type=float, default=None, help="true actuator time constant (s)")
-    p.add_argument("--gains", default=None, help="gain table file (default: build the default table)")
+    p.add_argument("--gains", default=None, help="gain table file (default: the default table, built once and "
+                   "cached by its inputs; VFA_CACHE_DIR sets the cache directory)")
     p.add_argument("--inprocess", action="store_true", help="plant and controller in this process, no sockets")
     p.add_argument("--out", default=None, help="directory for the summary, plots, log and gain table")
     p.add_argument("--plot", action="store_true", help="write PNG plots into --out")
@@ -356,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args))
     except (ScenarioError, GainTableError, DesignCheckError, ValueError, RuntimeError) as exc:
         print(f"vfa-sitl {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

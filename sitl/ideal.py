@@ -17,21 +17,24 @@ from __future__ import annotations
 
 import numpy as np
 
+from fsw.gain_table import GainPoint
 
-def ideal_static_estimates(point, theta_p_t: np.ndarray, lambda_star: np.ndarray,
+
+def ideal_static_estimates(point: GainPoint, theta_p_t: np.ndarray, lambda_star: np.ndarray,
                            tau_s: float, actuator_model: str = "seed") -> tuple[np.ndarray, np.ndarray]:
-    """(Psi_Lambda, Psi_m) of the static matching form at a gain-table point (a GainPoint)."""
+    """(Psi_Lambda, Psi_m) of the static matching form at a gain-table point (its rd2 design)."""
     if actuator_model not in ("seed", "unity-dc"):
         raise ValueError(f"actuator_model must be 'seed' or 'unity-dc', got {actuator_model!r}")
-    n, m = point.b2.shape
-    p = point.c.shape[0]
+    rd2 = point.rd2
+    n, m = rd2.B2.shape
+    p = rd2.C.shape[0]
     n_p = n - 4
     lam_inv = np.linalg.inv(np.asarray(lambda_star, dtype=float))
     select_xp = np.zeros((n_p, n))
     select_xp[:, :n_p] = np.eye(n_p)
     select_up = np.zeros((m, n))
     select_up[:, n_p:n_p + m] = np.eye(m)
-    a_p, b_p = point.a[:n_p, :n_p], point.a[:n_p, n_p:n_p + m]
+    a_p, b_p = rd2.A[:n_p, :n_p], rd2.A[:n_p, n_p:n_p + m]
     theta = np.asarray(theta_p_t, dtype=float)
     psi2_t = lam_inv @ (theta @ ((tau_s * a_p + np.eye(n_p)) @ select_xp + tau_s * b_p @ select_up)
                         - (1.0 - tau_s) * select_up)

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from fsw.design.gain_table import GainTable
 from fsw.design.margins import LoopMargins, plot_margins, snapshot_margins
+from fsw.gain_table import GainTable
+from ground.plots import plot_adaptation, plot_tracking
 from proto.scenario import Scenario
 from sitl.inprocess import run_inprocess
 from sitl.metrics import json_safe, tracks
-from sitl.plots import plot_adaptation, plot_tracking
 
 CONTROLLERS = ("baseline", "rd1", "rd2")
 TAUS_S = (1.5, 4.0)
@@ -38,7 +38,7 @@ def snapshot(table: GainTable, scenario: Scenario, tau_s: float, psi_lambda: np.
     """Seed Fig. 3: the uncertain LTI plant at the scenario's trim with frozen adaptive parameters."""
     point = min(table.points, key=lambda p: abs(p.eta_deg - scenario.eta0_deg))
     theta = scenario.uncertainty_scale * np.asarray(scenario.uncertainty_theta_p_t)
-    m = snapshot_margins(point, theta, np.asarray(scenario.uncertainty_lambda), np.array([tau_s, tau_s]),
+    m = snapshot_margins(point.rd2, theta, np.asarray(scenario.uncertainty_lambda), np.array([tau_s, tau_s]),
                          psi_lambda, psi_m, actuator_model=scenario.actuator_model)
     return {"eta_deg": point.eta_deg, **_margins_json(m)}, m
 

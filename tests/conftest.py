@@ -1,8 +1,11 @@
-"""Shared fixtures: a small verified gain table (9-11 deg) built once per test session."""
+"""Shared fixtures: a small verified gain table (9-11 deg) built once per test session, and a
+private gain-table cache directory for the session."""
 
 from __future__ import annotations
 
 import dataclasses
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -11,10 +14,27 @@ REPO = Path(__file__).resolve().parents[1]
 SEED_SCENARIO = REPO / "scenarios" / "seed-fig1.toml"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def private_gain_table_cache(tmp_path_factory) -> Iterator[Path]:
+    """Hermetic tests: the gain-table cache (fsw/gain_cache.py) of this session is a fresh temporary
+    directory, set in os.environ so the subprocesses the tests start use it too."""
+    from fsw.gain_cache import CACHE_DIR_ENV
+
+    previous = os.environ.get(CACHE_DIR_ENV)
+    directory = tmp_path_factory.mktemp("vfa-cache")
+    os.environ[CACHE_DIR_ENV] = str(directory)
+    yield directory
+    if previous is None:
+        os.environ.pop(CACHE_DIR_ENV, None)
+    else:
+        os.environ[CACHE_DIR_ENV] = previous
+
+
 @pytest.fixture(scope="session")
 def small_gain_table_path(tmp_path_factory) -> Path:
-    from fsw.design.gain_table import build_gain_table, write_gain_table
+    from fsw.design.gain_table import build_gain_table
     from fsw.design.parameters import DesignParams
+    from fsw.gain_table import write_gain_table
 
     params = dataclasses.replace(DesignParams(), eta_min_deg=9.0, eta_max_deg=11.0, eta_step_deg=0.5)
     path = tmp_path_factory.mktemp("gains") / "gain-table-9-11.json"
@@ -24,9 +44,18 @@ def small_gain_table_path(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def small_points(small_gain_table_path):
-    from fsw.control.gains import load_controller_points
+    from fsw.gain_table import load_gain_table
 
-    return load_controller_points(small_gain_table_path)
+    return list(load_gain_table(small_gain_table_path).points)
+
+
+@pytest.fixture(scope="session")
+def trim_sample(small_points):
+    """(a measurement at the trim of the small table's 10 deg point, that point)."""
+    from fsw.control.flight_controller import Measurement
+
+    point = small_points[2]
+    return Measurement(0.0, float(point.trim_state[5]), 0.0), point
 
 
 @pytest.fixture(scope="session")
@@ -46,6 +75,4 @@ def default_gain_table():
 
 @pytest.fixture(scope="session")
 def default_points(default_gain_table):
-    from fsw.control.gains import points_from_table
-
-    return points_from_table(default_gain_table)
+    return list(default_gain_table.points)

@@ -15,7 +15,7 @@ import scipy.linalg as sla
 
 from fsw.design import margins
 from fsw.design.errors import DesignCheckError
-from fsw.design.gain_table import GainTableError, build_gain_table, content_hash, table_to_document, validate_document
+from fsw.design.gain_table import build_gain_table
 from fsw.design.input_normal_form import check_uncertainty_structure, input_normal_form
 from fsw.design.parameters import DesignParams
 from fsw.design.spr import UncertaintyCase, uncertain_error_system
@@ -23,7 +23,8 @@ from fsw.design.squaring_up import square_up_lemma3
 from fsw.design.statespace import input_relative_degrees, transmission_zeros
 from fsw.design.transient import baseline_step_transient, seed_actuator_uncertain_plant
 from fsw.design.uncertainty import seed_lemma_one_cases
-from simulator.plant import SEED_LAMBDA, SEED_THETA_P_T
+from fsw.gain_table import GainTableError, content_hash, table_to_document, validate_document
+from proto.scenario import SEED_LAMBDA, SEED_THETA_P_T
 from tests.test_design_synthetic import synthetic_model
 
 #: 8-14 deg every 1 deg (the default grid is every 0.5 deg; this halves the test time).
@@ -44,56 +45,65 @@ def _filtered_table():
 def _measure(point, params: DesignParams | None = None) -> tuple[float, float]:
     """(peak actuator deg, peak eta deg) of the transient measure at a table point."""
     params = params or DesignParams()
+    rd2 = point.rd2
     theta = params.transient_theta_scale * np.array(SEED_THETA_P_T)
-    results = [baseline_step_transient(point.a, point.b2, point.bz, point.c, point.k, point.l_gain, 6, theta,
-                                       np.array(SEED_LAMBDA), tau, point.tau_nominal_s, params.transient_horizon_s,
+    results = [baseline_step_transient(rd2.A, rd2.B2, rd2.Bz, rd2.C, rd2.K, rd2.L, 6, theta,
+                                       np.array(SEED_LAMBDA), tau, rd2.tau_nominal_s, params.transient_horizon_s,
                                        params.transient_sample_s) for tau in params.transient_tau_cases_s]
     return max(r.peak_actuator_deg for r in results), max(r.peak_eta_deg for r in results)
 
 
 # ---------------------------------------------------------------- the default (seed's Lemma 3) variant
 
+@pytest.mark.slow
 def test_default_is_the_seeds_lemma_3_variant() -> None:
     table = _default_table()
     assert table.params["bs1_variant"] == "relative-degree-one"
     assert table.provenance["design_params"]["bs1_variant"] == "relative-degree-one"
     for point in table.points:
-        cb_s1 = point.c @ point.bs1
-        assert np.linalg.norm(cb_s1) > 1e-3 * np.linalg.norm(point.c, 2) * np.linalg.norm(point.bs1)   # C B_s1 != 0
-        assert np.linalg.matrix_rank(np.hstack([point.c @ point.a @ point.b2, cb_s1])) == 3         # Lemma 3
-        assert input_relative_degrees(point.a, np.hstack([point.b2, point.bs1]), point.c).degrees == (2, 2, 1)
-        b2_1 = point.a1_1 * point.a @ point.b2 + point.a1_0 * point.b2
-        np.testing.assert_allclose(point.bbar, np.hstack([b2_1, point.bs1]), rtol=1e-12, atol=1e-12)   # (14)
+        rd2 = point.rd2
+        cb_s1 = rd2.C @ rd2.Bs1
+        assert np.linalg.norm(cb_s1) > 1e-3 * np.linalg.norm(rd2.C, 2) * np.linalg.norm(rd2.Bs1)   # C B_s1 != 0
+        assert np.linalg.matrix_rank(np.hstack([rd2.C @ rd2.A @ rd2.B2, cb_s1])) == 3         # Lemma 3
+        assert input_relative_degrees(rd2.A, np.hstack([rd2.B2, rd2.Bs1]), rd2.C).degrees == (2, 2, 1)
+        b2_1 = rd2.a1_1 * rd2.A @ rd2.B2 + rd2.a1_0 * rd2.B2
+        np.testing.assert_allclose(rd2.Bbar, np.hstack([b2_1, rd2.Bs1]), rtol=1e-12, atol=1e-12)   # (14)
 
 
+@pytest.mark.slow
 def test_default_zeros_are_stable_and_are_the_rosenbrock_zeros() -> None:
     table = _default_table()
     for point in table.points:
-        assert point.zeros.size == 10 - 5                                           # n - sum r_i
-        assert np.max(point.zeros.real) < -DesignParams().zero_margin
-        np.testing.assert_allclose(point.zeros, transmission_zeros(point.a, np.hstack([point.b2, point.bs1]), point.c),
+        rd2 = point.rd2
+        assert rd2.zeros.size == 10 - 5                                           # n - sum r_i
+        assert np.max(rd2.zeros.real) < -DesignParams().zero_margin
+        np.testing.assert_allclose(rd2.zeros, transmission_zeros(rd2.A, np.hstack([rd2.B2, rd2.Bs1]), rd2.C),
                                    rtol=1e-6, atol=1e-8)
         # {A, Bbar2^1, C}: the squared-up zeros plus one at -a1^0/a1^1 per real (filtered) input
-        filter_zeros = point.zeros_bbar[np.abs(point.zeros_bbar + point.a1_0 / point.a1_1) < 1e-3]
-        assert filter_zeros.size == 2 and point.zeros_bbar.size == point.zeros.size + 2
+        filter_zeros = rd2.zeros_Bbar[np.abs(rd2.zeros_Bbar + rd2.a1_0 / rd2.a1_1) < 1e-3]
+        assert filter_zeros.size == 2 and rd2.zeros_Bbar.size == rd2.zeros.size + 2
 
 
+@pytest.mark.slow
 def test_default_is_certified_with_lemma_one_at_the_seed_uncertainty() -> None:
     table = _default_table()
     assert table.params["lemma1_theta_scale"] == 1.0
     for point in table.points:
-        assert np.max(point.crm_poles.real) < 0 and point.spr_margin > 0
+        rd2 = point.rd2
+        assert np.max(rd2.crm_poles.real) < 0 and rd2.spr_margin > 0
         assert len(point.lemma1_seed_uncertainty) == 3
         assert all(case["spr"] for case in point.lemma1_seed_uncertainty.values())
 
 
+@pytest.mark.slow
 def test_default_gain_is_well_below_the_filtered_variants() -> None:
-    new = max(np.max(np.abs(p.l_gain)) for p in _default_table().points)
-    old = max(np.max(np.abs(p.l_gain)) for p in _filtered_table().points)
+    new = max(np.max(np.abs(p.rd2.L)) for p in _default_table().points)
+    old = max(np.max(np.abs(p.rd2.L)) for p in _filtered_table().points)
     assert new < 0.5 * old
     assert new < 5000 and old > 15000
 
 
+@pytest.mark.slow
 def test_default_transient_is_below_the_filtered_variants() -> None:
     for new_point, old_point in zip(_default_table().points, _filtered_table().points, strict=True):
         new_u, new_eta = _measure(new_point)
@@ -101,17 +111,20 @@ def test_default_transient_is_below_the_filtered_variants() -> None:
         assert new_u < old_u and new_eta < old_eta
 
 
+@pytest.mark.slow
 def test_filtered_variant_still_builds() -> None:
     table = _filtered_table()
     assert table.params["bs1_variant"] == "filtered-relative-degree-two"
     for point in table.points:
-        np.testing.assert_allclose(point.c @ point.bs1, 0.0, atol=1e-10 * np.linalg.norm(point.bs1))
-        assert input_relative_degrees(point.a, np.hstack([point.b2, point.bs1]), point.c).degrees == (2, 2, 2)
-        assert point.zeros.size == 4 and point.spr_margin > 0
+        rd2 = point.rd2
+        np.testing.assert_allclose(rd2.C @ rd2.Bs1, 0.0, atol=1e-10 * np.linalg.norm(rd2.Bs1))
+        assert input_relative_degrees(rd2.A, np.hstack([rd2.B2, rd2.Bs1]), rd2.C).degrees == (2, 2, 2)
+        assert rd2.zeros.size == 4 and rd2.spr_margin > 0
 
 
 # ---------------------------------------------------------------- the min_transient policy
 
+@pytest.mark.slow
 def test_min_transient_is_the_smallest_certifying_candidate() -> None:
     """The transient measure grows with epsilon, so the choice is the first candidate that certifies
     with the required SPR decay margin; the smaller ones certify only at the edge (sigma < 0.1)."""
@@ -122,33 +135,37 @@ def test_min_transient_is_the_smallest_certifying_candidate() -> None:
     chosen = next(c for c in selection["candidates"] if c["certified"])
     before = selection["candidates"][:selection["candidates"].index(chosen)]
     assert before and all(c["certified"] is False and "SPR margin" in c["failure"] for c in before)
-    assert selection["candidates"][0]["epsilon"] == pytest.approx(max(p.epsilon_min for p in table.points))
-    assert all(p.epsilon == chosen["epsilon"] == selection["epsilon"] for p in table.points)
-    assert min(p.spr_margin for p in table.points) >= DesignParams().min_spr_margin
+    assert selection["candidates"][0]["epsilon"] == pytest.approx(max(p.rd2.epsilon_min for p in table.points))
+    assert all(p.rd2.epsilon == chosen["epsilon"] == selection["epsilon"] for p in table.points)
+    assert min(p.rd2.spr_margin for p in table.points) >= DesignParams().min_spr_margin
     peaks = [c["peak_actuator_deg"] for c in selection["candidates"]]
     assert peaks == sorted(peaks)
     worst = max(_measure(p)[0] for p in table.points)
     assert chosen["peak_actuator_deg"] == pytest.approx(worst, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_the_seeds_full_theta_has_no_t0_transient() -> None:
     """At the seed's full Theta_p* the t = 0 snapshot loop is unstable: the measure is infinite there,
     which is why the measure has its own scale (transient_theta_scale)."""
     point = _default_table().point_at(10.0)
-    result = baseline_step_transient(point.a, point.b2, point.bz, point.c, point.k, point.l_gain, 6,
+    rd2 = point.rd2
+    result = baseline_step_transient(rd2.A, rd2.B2, rd2.Bz, rd2.C, rd2.K, rd2.L, 6,
                                      np.array(SEED_THETA_P_T), np.array(SEED_LAMBDA), 1.5, 1.0, 60.0, 0.01)
     assert result.closed_loop_max_real > 0 and math.isinf(result.peak_actuator_deg)
 
 
+@pytest.mark.slow
 def test_step_response_matches_a_fine_matrix_exponential_march() -> None:
     point = _default_table().point_at(11.0)
+    rd2 = point.rd2
     theta = 0.3 * np.array(SEED_THETA_P_T)
-    result = baseline_step_transient(point.a, point.b2, point.bz, point.c, point.k, point.l_gain, 6, theta,
+    result = baseline_step_transient(rd2.A, rd2.B2, rd2.Bz, rd2.C, rd2.K, rd2.L, 6, theta,
                                      np.array(SEED_LAMBDA), 4.0, 1.0, 20.0, 0.01)
-    a_t, b_t = seed_actuator_uncertain_plant(point.a, point.b2, 6, theta, np.array(SEED_LAMBDA), np.full(2, 4.0), 1.0)
-    a_cl = np.block([[a_t, -b_t @ point.k], [point.l_gain @ point.c, point.a - point.b2 @ point.k
-                                             - point.l_gain @ point.c]])
-    b_cl = np.concatenate([point.bz, point.bz]) @ np.array([0.0, 1.0])
+    a_t, b_t = seed_actuator_uncertain_plant(rd2.A, rd2.B2, 6, theta, np.array(SEED_LAMBDA), np.full(2, 4.0), 1.0)
+    a_cl = np.block([[a_t, -b_t @ rd2.K], [rd2.L @ rd2.C, rd2.A - rd2.B2 @ rd2.K
+                                             - rd2.L @ rd2.C]])
+    b_cl = np.concatenate([rd2.Bz, rd2.Bz]) @ np.array([0.0, 1.0])
     aug = np.zeros((21, 21))
     aug[:20, :20], aug[:20, 20] = a_cl * 0.01, b_cl * 0.01
     step = sla.expm(aug)
@@ -169,7 +186,7 @@ def test_transient_plant_is_the_seed_actuator_form() -> None:
     np.testing.assert_allclose(a_t[6:8, 6:8], -np.diag(1 / tau))          # pole moved to -1/tau
     np.testing.assert_allclose(b_t[6:8], np.eye(2))                        # input gain c = 1/tau_nominal
     if "actuator_model" in inspect.signature(margins.uncertain_plant).parameters:
-        point = SimpleNamespace(a=model.a, b2=model.b2, bz=model.bz, c=model.c, tau_nominal_s=1.0)
+        point = SimpleNamespace(A=model.a, B2=model.b2, Bz=model.bz, C=model.c, tau_nominal_s=1.0)
         other = margins.uncertain_plant(point, theta, lam, tau, actuator_model="seed")
         np.testing.assert_allclose(other.a, a_t)
         np.testing.assert_allclose(other.b, b_t)
@@ -250,6 +267,7 @@ def test_variant_parameter_is_validated_and_legacy_tables_are_filtered() -> None
     assert DesignParams.from_dict(data).bs1_variant == "filtered-relative-degree-two"
 
 
+@pytest.mark.slow
 def test_loader_validates_the_recorded_variant() -> None:
     document = copy.deepcopy(table_to_document(_default_table()))
     validate_document(document)

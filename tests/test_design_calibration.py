@@ -18,8 +18,8 @@ from fsw.design.calibration import (
     nearest_point,
 )
 from fsw.design.errors import DesignCheckError
-from fsw.design.gain_table import load_gain_table
 from fsw.design.margins import nominal_adaptive_parameters, snapshot_margins, uncertain_plant
+from fsw.gain_table import load_gain_table
 from proto.scenario import SEED_LAMBDA, SEED_THETA_P_T
 
 SEED_TARGETS = MarginTargets(-4.0, 4.6, 23.8)
@@ -42,24 +42,24 @@ def seed_result(table):
 
 def test_seed_actuator_form_differs_from_unity_dc_in_the_input_block(point) -> None:
     theta, lam, tau = 0.3 * np.array(SEED_THETA_P_T), np.array(SEED_LAMBDA), np.array([1.5, 4.0])
-    seed = uncertain_plant(point, theta, lam, tau, actuator_model="seed")
-    unity = uncertain_plant(point, theta, lam, tau, actuator_model="unity-dc")
+    seed = uncertain_plant(point.rd2, theta, lam, tau, actuator_model="seed")
+    unity = uncertain_plant(point.rd2, theta, lam, tau, actuator_model="unity-dc")
     np.testing.assert_array_equal(seed.a, unity.a)             # same pole -1/tau in both forms
     np.testing.assert_allclose(np.diag(seed.a[6:8, 6:8]), [-1 / 1.5, -1 / 4.0])
-    np.testing.assert_allclose(seed.b[6:8], np.eye(2) / point.tau_nominal_s)   # input coefficient stays c
+    np.testing.assert_allclose(seed.b[6:8], np.eye(2) / point.rd2.tau_nominal_s)   # input coefficient stays c
     np.testing.assert_allclose(unity.b[6:8], np.diag([1 / 1.5, 1 / 4.0]))
     np.testing.assert_array_equal(seed.b[:6], 0.0)
     np.testing.assert_array_equal(seed.b[8:], 0.0)
     # default is the seed's form, and the positional 6-argument call (sitl/study.py) still works
-    np.testing.assert_array_equal(uncertain_plant(point, theta, lam, tau).b, seed.b)
+    np.testing.assert_array_equal(uncertain_plant(point.rd2, theta, lam, tau).b, seed.b)
     psi_lambda, psi_m = nominal_adaptive_parameters(10, 2, 3)
-    positional = snapshot_margins(point, theta, lam, tau, psi_lambda, psi_m)
-    keyword = snapshot_margins(point, theta, lam, tau, psi_lambda, psi_m, actuator_model="seed")
+    positional = snapshot_margins(point.rd2, theta, lam, tau, psi_lambda, psi_m)
+    keyword = snapshot_margins(point.rd2, theta, lam, tau, psi_lambda, psi_m, actuator_model="seed")
     assert positional.alpha == keyword.alpha and positional.beta == keyword.beta
     with pytest.raises(DesignCheckError, match="actuator_model .*'bogus'"):
-        uncertain_plant(point, theta, lam, tau, actuator_model="bogus")
+        uncertain_plant(point.rd2, theta, lam, tau, actuator_model="bogus")
     with pytest.raises(DesignCheckError, match="actuator_model"):
-        snapshot_margins(point, theta, lam, tau, psi_lambda, psi_m, actuator_model="unity")
+        snapshot_margins(point.rd2, theta, lam, tau, psi_lambda, psi_m, actuator_model="unity")
 
 
 def test_calibrated_scale_reproduces_the_targeted_phase_margin(point, seed_result) -> None:
@@ -71,7 +71,7 @@ def test_calibrated_scale_reproduces_the_targeted_phase_margin(point, seed_resul
     assert match.phase_margin_deg == pytest.approx(23.8, abs=0.05)
     # an independent evaluation at the reported scale gives the same margins
     psi_lambda, psi_m = nominal_adaptive_parameters(10, 2, 3)
-    again = snapshot_margins(point, match.scale * np.array(SEED_THETA_P_T), np.array(SEED_LAMBDA),
+    again = snapshot_margins(point.rd2, match.scale * np.array(SEED_THETA_P_T), np.array(SEED_LAMBDA),
                              np.full(2, 1.5), psi_lambda, psi_m, actuator_model="seed")
     assert again.closed_loop_stable
     assert again.formulas.phase_margin_deg == pytest.approx(match.phase_margin_deg, abs=1e-9)
@@ -139,6 +139,7 @@ def test_bad_calibration_arguments_are_refused(point) -> None:
         calibrate_point(point, targets=MarginTargets(4.0, 4.6, 23.8))
 
 
+@pytest.mark.slow
 def test_cli_json(small_gain_table_path, capsys: pytest.CaptureFixture[str]) -> None:
     argv = ["calibrate-uncertainty", "--gain-margin-db", "-4.0", "4.6", "--phase-margin-deg", "23.8", "--tau", "1.5",
             "--actuator-model", "seed", "--eta", "10", "--table", str(small_gain_table_path), "--json"]

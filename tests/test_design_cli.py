@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from fsw import cli
-from fsw.design.gain_table import load_gain_table
+from fsw.gain_table import load_gain_table
 
 RD2_KEYS = {"eta_deg", "A", "B2", "B1", "Bz", "C", "Cz", "Bs1", "Bbar", "S", "Rinv", "L", "K", "trim_state",
             "trim_input", "zeros", "epsilon", "rd1", "Dz", "S2", "a1_1", "a1_0", "y_scale"}

@@ -3,25 +3,29 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from fsw.control.laws import Rd1Gains, Rd2Gains
 from fsw.design.errors import DesignCheckError
-from fsw.design.gain_table import (
+from fsw.design.gain_table import build_gain_table
+from fsw.design.parameters import DesignParams
+from fsw.gain_table import (
     FORMAT_VERSION,
+    GainPoint,
     GainTableError,
-    build_gain_table,
     content_hash,
     load_gain_table,
     table_to_document,
     validate_document,
     write_gain_table,
 )
-from fsw.design.parameters import DesignParams
 
 SMALL_GRID = DesignParams(eta_min_deg=9.0, eta_max_deg=10.0, eta_step_deg=1.0)
 
@@ -44,22 +48,23 @@ def test_every_point_is_certified() -> None:
     table = _small_table()
     assert [p.eta_deg for p in table.points] == [9.0, 10.0]
     for point in table.points:
+        rd2 = point.rd2
         # min_transient: the smallest candidate that certifies with the required SPR decay margin
-        assert point.epsilon >= max(q.epsilon_min for q in table.points)
-        assert point.spr_margin >= SMALL_GRID.min_spr_margin
-        assert np.max(point.crm_poles.real) < 0
-        assert point.spr_margin > 0
-        assert np.max(point.zeros.real) < -SMALL_GRID.zero_margin
+        assert rd2.epsilon >= max(q.rd2.epsilon_min for q in table.points)
+        assert rd2.spr_margin >= SMALL_GRID.min_spr_margin
+        assert np.max(rd2.crm_poles.real) < 0
+        assert rd2.spr_margin > 0
+        assert np.max(rd2.zeros.real) < -SMALL_GRID.zero_margin
         assert point.baseline_margins["closed_loop_stable"]
         assert point.rd1.spr_margin > 0
-        assert point.epsilon_min == point.epsilon_min_seed_uncertainty >= point.epsilon_min_nominal
+        assert rd2.epsilon_min == rd2.epsilon_min_seed_uncertainty >= rd2.epsilon_min_nominal
         assert all(case["spr"] for case in point.lemma1_seed_uncertainty.values())
         assert len(point.lemma1_seed_uncertainty) == 3
-        np.testing.assert_allclose(point.s2, point.s[:2])
-        np.testing.assert_allclose(point.l_gain, point.bbar @ point.rinv @ point.s, rtol=1e-10)
+        np.testing.assert_allclose(rd2.S2, rd2.S[:2])
+        np.testing.assert_allclose(rd2.L, rd2.Bbar @ rd2.Rinv @ rd2.S, rtol=1e-10)
         np.testing.assert_allclose(point.y_scale, [1.0, 1.0, 1.0 / point.trim_state[0]])
         assert point.trim_state.shape == (7,) and point.trim_input.shape == (5,)
-        assert not point.a.flags.writeable
+        assert not rd2.A.flags.writeable
 
 
 def test_round_trip_and_hash(tmp_path: Path) -> None:
@@ -68,9 +73,9 @@ def test_round_trip_and_hash(tmp_path: Path) -> None:
     loaded = load_gain_table(path)
     assert loaded.content_sha256 == digest == _small_table().content_sha256
     for a, b in zip(loaded.points, _small_table().points, strict=True):
-        np.testing.assert_array_equal(a.l_gain, b.l_gain)
-        np.testing.assert_array_equal(a.zeros, b.zeros)
-        np.testing.assert_array_equal(a.rd1.k, b.rd1.k)
+        np.testing.assert_array_equal(a.rd2.L, b.rd2.L)
+        np.testing.assert_array_equal(a.rd2.zeros, b.rd2.zeros)
+        np.testing.assert_array_equal(a.rd1.K, b.rd1.K)
     assert loaded.point_at(10.0).eta_deg == 10.0
     with pytest.raises(GainTableError, match="no gain-table point at eta = 9.5"):
         loaded.point_at(9.5)
@@ -145,11 +150,36 @@ def test_nominal_basis_reports_lemma_one_failures_at_the_seed_uncertainty() -> N
     table = build_gain_table(DesignParams(eta_min_deg=9.0, eta_max_deg=9.0, epsilon_basis="nominal",
                                           epsilon_policy="uniform", bs1_variant="filtered-relative-degree-two"))
     point = table.points[0]
-    assert point.epsilon == pytest.approx(1.5 * point.epsilon_min_nominal)
-    assert point.epsilon < point.epsilon_min_seed_uncertainty
+    assert point.rd2.epsilon == pytest.approx(1.5 * point.rd2.epsilon_min_nominal)
+    assert point.rd2.epsilon < point.rd2.epsilon_min_seed_uncertainty
     assert not any(case["spr"] for case in point.lemma1_seed_uncertainty.values())
 
 
 def test_build_stops_on_a_bad_trim() -> None:
     with pytest.raises(DesignCheckError, match="eta = 25 deg"):
         build_gain_table(DesignParams(eta_min_deg=25.0, eta_max_deg=25.0))
+
+
+def test_one_point_contract_for_the_builder_the_loader_and_the_flight_controller(tmp_path: Path) -> None:
+    """The builder and the loader give the same classes: the law classes of fsw.control.laws with the
+    design record after the law fields, and the point the flight controller flies directly."""
+    path = tmp_path / "table.json"
+    write_gain_table(_small_table(), path)
+    for point in (*_small_table().points, *load_gain_table(path).points):
+        assert type(point) is GainPoint and type(point.rd2) is Rd2Gains and type(point.rd1) is Rd1Gains
+        assert point.eta_rad == math.radians(point.eta_deg)
+        assert point.slowest_zero == point.rd2.zeros[np.argmax(point.rd2.zeros.real)]
+        assert point.fastest_crm_pole.real == np.min(point.rd2.crm_poles.real)
+        assert point.rd2.P_kyp.shape == (10, 10) and point.rd1.P_kyp.shape == (8, 8)
+    law_fields = [f.name for f in dataclasses.fields(Rd2Gains)][:11]
+    assert law_fields == ["A", "B2", "Bz", "C", "K", "L", "S", "S2", "Rinv", "a1_1", "a1_0"]
+    assert [f.name for f in dataclasses.fields(Rd1Gains)][:7] == ["A", "B", "Bz", "C", "K", "L", "S_m"]
+
+
+def test_a_point_without_its_design_record_is_not_written(tmp_path: Path) -> None:
+    table = _small_table()
+    r1 = table.points[1].rd1
+    law_only = Rd1Gains(r1.A, r1.B, r1.Bz, r1.C, r1.K, r1.L, r1.S_m)     # positional, as the runtime builds it
+    points = (table.points[0], dataclasses.replace(table.points[1], rd1=law_only))
+    with pytest.raises(GainTableError, match=r"points\[1\]\.rd1\.Bs: not set"):
+        write_gain_table(dataclasses.replace(table, points=points), tmp_path / "partial.json")

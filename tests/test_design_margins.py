@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
 
+from fsw.control.laws import Rd2Gains
 from fsw.design.errors import DesignCheckError
 from fsw.design.margins import (
     StateSpace,
@@ -51,16 +50,16 @@ def test_scalar_loop_against_brute_force() -> None:
     assert margins.closed_loop_stable
 
 
-def _point(seed: int = 0) -> SimpleNamespace:
+def _point(seed: int = 0) -> Rd2Gains:
     # filtered B_s1: on synthetic plant 1 (C A B2 nearly singular) both variants need epsilon ~ 3e5 and
     # ||L|| ~ 1e9; the filter-state check below is at its conditioning limit with the other variant's L
     params = DesignParams(rd2_q_diag=(1.0,) * 10, epsilon_basis="nominal", bs1_variant="filtered-relative-degree-two")
     model = synthetic_model(seed)
     structure = prepare_rd2(model, params)
     design = finalize_rd2(structure, 2.0 * structure.epsilon_min)
-    return SimpleNamespace(a=model.a, b2=model.b2, bz=model.bz, c=model.c, l_gain=design.l_gain,
-                           k=structure.baseline.k, rinv=design.rinv, s=structure.s, a1_1=params.a1_1,
-                           a1_0=params.a1_0, tau_nominal_s=1.0)
+    return Rd2Gains(A=model.a, B2=model.b2, Bz=model.bz, C=model.c, K=structure.baseline.k, L=design.l_gain,
+                    S=structure.s, S2=design.s2, Rinv=design.rinv, a1_1=params.a1_1, a1_0=params.a1_0,
+                    tau_nominal_s=1.0)
 
 
 def test_snapshot_with_nominal_parameters_is_the_baseline() -> None:
@@ -72,10 +71,11 @@ def test_snapshot_with_nominal_parameters_is_the_baseline() -> None:
     assert snap.beta == pytest.approx(base.beta, rel=1e-9)
 
 
-def _full_closed_loop_matrix(point, plant: StateSpace, psi_lambda: np.ndarray, psi_m: np.ndarray) -> np.ndarray:
+def _full_closed_loop_matrix(point: Rd2Gains, plant: StateSpace, psi_lambda: np.ndarray,
+                             psi_m: np.ndarray) -> np.ndarray:
     """Closed loop written straight from (17)-(22) with the filter states kept, Psi frozen."""
-    n, m = point.b2.shape
-    p = point.c.shape[0]
+    n, m = point.B2.shape
+    p = point.C.shape[0]
     a1, a0 = point.a1_1, point.a1_0
     sizes = [n, n, m, n, p]  # x, x_m, ubar_bl, xbar_m, ebar_ys
     total = sum(sizes)
@@ -83,12 +83,12 @@ def _full_closed_loop_matrix(point, plant: StateSpace, psi_lambda: np.ndarray, p
     def rhs(state: np.ndarray) -> np.ndarray:
         x, x_m, ubar, xbar, ebar = np.split(state, np.cumsum(sizes)[:-1])
         y = plant.c @ x
-        u_bl = -point.k @ x_m                                         # (18)
-        e_y = y - point.c @ x_m
-        e_ys = point.rinv @ point.s @ e_y                              # (21)
+        u_bl = -point.K @ x_m                                         # (18)
+        e_y = y - point.C @ x_m
+        e_ys = point.Rinv @ point.S @ e_y                              # (21)
         ebar_dot = (a1 * e_ys - a0 * ebar) / a1                       # (22)
-        x_m_dot = (point.a @ x_m + point.b2 @ u_bl
-                   + point.b2 @ (psi_m.T @ (a1 * ebar_dot + a0 * ebar)) + point.l_gain @ e_y)   # (20)
+        x_m_dot = (point.A @ x_m + point.B2 @ u_bl
+                   + point.B2 @ (psi_m.T @ (a1 * ebar_dot + a0 * ebar)) + point.L @ e_y)   # (20)
         ubar_dot = (u_bl - a0 * ubar) / a1
         xbar_dot = (x_m - a0 * xbar) / a1
         chibar = np.concatenate([ubar, -x_m, -xbar])
@@ -135,7 +135,7 @@ def test_uncertain_plant_blocks() -> None:
     theta_t = np.arange(12.0).reshape(2, 6) * 1e-2
     lam = np.array([[0.8, 0.1], [0.2, 0.9]])
     plant = uncertain_plant(point, theta_t, lam, np.array([2.0, 4.0]), actuator_model="unity-dc")
-    a_p, b_p = point.a[:6, :6], point.a[:6, 6:8]
+    a_p, b_p = point.A[:6, :6], point.A[:6, 6:8]
     np.testing.assert_allclose(plant.a[:6, :6], a_p + b_p @ theta_t)
     np.testing.assert_allclose(plant.a[:6, 6:8], b_p @ lam)
     np.testing.assert_allclose(np.diag(plant.a[6:8, 6:8]), [-0.5, -0.25])

@@ -16,10 +16,10 @@ from fsw.design.spr import (
     minimal_epsilon,
     observer_gains,
     output_matrix_s,
-    verify_kyp_matrix,
 )
 from fsw.design.squaring_up import square_up
 from fsw.design.uncertainty import seed_form_uncertainty
+from fsw.gain_table import GainTableError, verify_kyp_matrix
 from tests.test_design_synthetic import synthetic_model
 
 
@@ -103,7 +103,7 @@ def test_stored_certificate_is_rechecked() -> None:
     verify_kyp_matrix(a, bbar, c, s, l_gain, cert.p_matrix, "ok")
     bad = cert.p_matrix.copy()
     bad[0, 0] *= 1.01
-    with pytest.raises(DesignCheckError, match="P Bbar = \\(S C\\)\\^T|P A_L"):
+    with pytest.raises(GainTableError, match="P Bbar = \\(S C\\)\\^T|P A_L"):
         verify_kyp_matrix(a, bbar, c, s, l_gain, bad, "corrupted")
 
 

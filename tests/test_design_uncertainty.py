@@ -53,7 +53,7 @@ def test_seed_form_is_the_truth_plant_in_other_coordinates() -> None:
     theta_t = 0.1 * np.arange(12.0).reshape(2, 6)
     lam = np.array([[0.79, 0.52], [0.53, 0.91]])
     tau = np.array([1.5, 4.0])
-    point = type("P", (), {"a": model.a, "b2": model.b2, "bz": model.bz, "c": model.c})()
+    point = type("P", (), {"A": model.a, "B2": model.b2, "Bz": model.bz, "C": model.c})()
     truth = uncertain_plant(point, theta_t, lam, tau, actuator_model="unity-dc")
     case, lambda_e = seed_form_uncertainty(6, 2, 2, theta_t, lam, tau)
     t = np.eye(10)

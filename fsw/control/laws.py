@@ -25,7 +25,12 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Rd2Gains:
-    """Everything the relative-degree-two law needs at one design point (design coordinates)."""
+    """The relative-degree-two design at one point, in the design coordinates x = [x_p, u_p, w].
+
+    The first eleven fields are everything the law needs (seed eqs. (17)-(22), (35)); the keyword
+    fields after them are the design record the gain table stores with it (:mod:`fsw.gain_table`),
+    None when the gains were made for the law alone.
+    """
 
     A: np.ndarray      # (n, n)  seed eq. (10)
     B2: np.ndarray     # (n, m)
@@ -36,8 +41,24 @@ class Rd2Gains:
     S: np.ndarray      # (p, p)  seed eq. (23)
     S2: np.ndarray     # (m, p)  first m rows of S (seed, after Lemma 1)
     Rinv: np.ndarray   # (p, p)  seed eq. (24)
-    a1_1: float
-    a1_0: float
+    a1_1: float        # a1^1 of the filter (a1^1 s + a1^0), seed eq. (19)
+    a1_0: float        # a1^0, seed eq. (19)
+    # -- design record (the gain-table file; control-design.md "Gain scheduling")
+    B1: np.ndarray | None = None                 # (n, m)  seed eq. (10): [B_p; 0; D_z] = A B2 / c + B2
+    Cz: np.ndarray | None = None                 # (r, n)  z = C_z x = [C_pz, D_z, 0] x, seed eq. (8)
+    Dz: np.ndarray | None = None                 # (r, m)  D_z of seed eq. (8) (for reference; C_z holds it)
+    Bs1: np.ndarray | None = None                # (n, p - m)  fictitious input of Lemma 3
+    Bbar: np.ndarray | None = None               # (n, p)  Bbar2^1 of seed eq. (14)
+    P_kyp: np.ndarray | None = None              # (n, n)  KYP certificate of Lemma 1: P Bbar = (S C)^T
+    zeros: np.ndarray | None = None              # squared-up zeros of {A, [B2, Bs1], C} (Lemma 3)
+    zeros_Bbar: np.ndarray | None = None         # (n - p,)  transmission zeros of {A, Bbar, C}
+    crm_poles: np.ndarray | None = None          # (n,)  eig(A - L C), the CRM of seed eq. (20)
+    epsilon: float | None = None                 # epsilon of seed eq. (24)
+    epsilon_min: float | None = None             # smallest certifying epsilon on the chosen basis
+    epsilon_min_nominal: float | None = None     # ... for the nominal SPR condition (Lemma 1, no uncertainty)
+    epsilon_min_seed_uncertainty: float | None = None   # ... for Lemma 1 at the seed's uncertainty
+    spr_margin: float | None = None              # decay sigma with G(s - sigma) still SPR (spr.certify_spr)
+    tau_nominal_s: float | None = None           # nominal actuator time constant, c = 1/tau, seed eq. (9)
 
 
 @dataclass(frozen=True)
@@ -101,15 +122,32 @@ def rd2_linear_part(g: Rd2Gains) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class Rd1Gains:
-    """The relative-degree-one comparison law (seed ref. [14]): model without actuator states."""
+    """The relative-degree-one comparison law (seed ref. [14]): model without actuator states.
+
+    The first seven fields are what the law needs; the keyword fields after them are the design
+    record the gain table stores with it (:mod:`fsw.gain_table`), None for the law alone.
+    """
 
     A: np.ndarray      # (n1, n1), n1 = 8, x = [x_p, w]
     B: np.ndarray      # (n1, m) = [B_p; 0; D_z] without the actuator states
     Bz: np.ndarray     # (n1, r)
     C: np.ndarray      # (p, n1)
-    K: np.ndarray      # (m, n1)
-    L: np.ndarray      # (n1, p)
+    K: np.ndarray      # (m, n1)  u_bl = -K x_m, seed eq. (18) on the rd1 model
+    L: np.ndarray      # (n1, p)  L = Bbar R^-1 S, seed eqs. (25)-(26) with Bbar = [B, Bs]
     S_m: np.ndarray    # (m, p)  first m rows of S
+    # -- design record (the gain-table file; control-design.md "Relative-degree-one adaptive controller")
+    Bs: np.ndarray | None = None           # (n1, p - m)  fictitious input of the squaring-up (Lemma 3)
+    Bbar: np.ndarray | None = None         # (n1, p)  [B, Bs]
+    Cz: np.ndarray | None = None           # (r, n1)  z = Cz x + Dz u
+    Dz: np.ndarray | None = None           # (r, m)
+    S: np.ndarray | None = None            # (p, p)  seed eq. (23) with Bbar = [B, Bs]
+    Rinv: np.ndarray | None = None         # (p, p)  seed eq. (24) with Bbar = [B, Bs]
+    P_kyp: np.ndarray | None = None        # (n1, n1)  KYP certificate (Lemma 1): P Bbar = (S C)^T
+    zeros: np.ndarray | None = None        # (n1 - p,)  squared-up zeros of {A, Bbar, C}
+    crm_poles: np.ndarray | None = None    # (n1,)  eig(A - L C)
+    epsilon: float | None = None           # epsilon of seed eq. (24)
+    epsilon_min: float | None = None       # smallest certifying epsilon
+    spr_margin: float | None = None        # decay sigma with G(s - sigma) still SPR (spr.certify_spr)
 
 
 MODIFICATIONS = ("none", "sigma", "e-modification", "dead-zone")

@@ -12,7 +12,8 @@ One module per concept, functions over plain state-space data (numpy arrays):
 - `rd1`: the relative-degree-one comparison design (the seed's ref. [14]).
 - `margins`: singular-value margins of the baseline and snapshot loops (seed Fig. 3).
 - `uncertainty`: least-squares fit of Theta and Lambda at off-equilibrium points (seed Sec. V).
-- `gain_table`: the design over a dihedral grid and the versioned, hashed gain-table file.
+- `gain_table`: the design over a dihedral grid, built into a `fsw.gain_table.GainTable` (the
+  versioned, hashed file, its validating loader and the point classes live in `fsw.gain_table`).
 
 Every check raises `DesignCheckError` with a message naming the quantity and its value.
 """

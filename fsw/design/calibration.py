@@ -54,6 +54,7 @@ from fsw.design.margins import (
     nominal_adaptive_parameters,
     snapshot_margins,
 )
+from fsw.gain_table import GainPoint, GainTable
 
 #: The seed's t = 0 snapshot margins (seed Sec. V, Fig. 3).
 SEED_T0_GAIN_MARGIN_DB = (-4.0, 4.6)
@@ -176,7 +177,7 @@ def mismatch(gain_margin_db: tuple[float, float], phase_margin_deg: float, stabl
     return math.sqrt(sum(e * e for e in errors) / 3.0)
 
 
-def nearest_point(points: Iterable[Rd2LoopData], eta_deg: float) -> Rd2LoopData:
+def nearest_point(points: GainTable | Iterable[GainPoint], eta_deg: float) -> GainPoint:
     """The point whose eta_deg is nearest `eta_deg` (a GainTable or a sequence of points)."""
     candidates = list(getattr(points, "points", points))
     if not candidates:
@@ -187,18 +188,18 @@ def nearest_point(points: Iterable[Rd2LoopData], eta_deg: float) -> Rd2LoopData:
 class _Evaluator:
     """t = 0 snapshot margins as a function of the scale, cached."""
 
-    def __init__(self, point: Rd2LoopData, theta_t: np.ndarray, lambda_star: np.ndarray, tau: np.ndarray,
+    def __init__(self, rd2: Rd2LoopData, theta_t: np.ndarray, lambda_star: np.ndarray, tau: np.ndarray,
                  actuator_model: str, targets: MarginTargets, frequencies: np.ndarray):
-        self.point, self.theta_t, self.lambda_star, self.tau = point, theta_t, lambda_star, tau
+        self.rd2, self.theta_t, self.lambda_star, self.tau = rd2, theta_t, lambda_star, tau
         self.actuator_model, self.targets, self.frequencies = actuator_model, targets, frequencies
-        n, m = point.b2.shape
-        self.psi_lambda, self.psi_m = nominal_adaptive_parameters(n, m, point.c.shape[0])
+        n, m = rd2.B2.shape
+        self.psi_lambda, self.psi_m = nominal_adaptive_parameters(n, m, rd2.C.shape[0])
         self._cache: dict[float, ScaleMargins] = {}
 
     def __call__(self, scale: float) -> ScaleMargins:
         scale = float(scale)
         if scale not in self._cache:
-            m = snapshot_margins(self.point, scale * self.theta_t, self.lambda_star, self.tau, self.psi_lambda,
+            m = snapshot_margins(self.rd2, scale * self.theta_t, self.lambda_star, self.tau, self.psi_lambda,
                                  self.psi_m, self.frequencies, actuator_model=self.actuator_model)
             f = m.formulas
             gm = (float(f.gain_margin_db[0]), float(f.gain_margin_db[1]))
@@ -247,13 +248,14 @@ def _non_monotonic(scan: Sequence[ScaleMargins]) -> tuple[str, ...]:
     return tuple(issues)
 
 
-def calibrate_point(point: Rd2LoopData, *, tau_true_s: float = 1.5, actuator_model: str = "seed",
+def calibrate_point(point: GainPoint, *, tau_true_s: float = 1.5, actuator_model: str = "seed",
                     targets: MarginTargets | None = None, theta_p_star_t: np.ndarray | None = None,
                     lambda_star: np.ndarray | None = None, scale_max: float = 1.0, scan_points: int = 81,
                     scale_limit: float = 64.0, scale_tol: float = 1e-5,
                     frequencies: np.ndarray = DEFAULT_MARGIN_FREQUENCIES) -> CalibrationResult:
     """Scale of Theta_p*^T (default the seed's, rows [d_ao, d_ec]; Lambda* default the seed's) at
-    which the t = 0 snapshot loop of `point` has the targeted margins (criteria: module docstring).
+    which the t = 0 snapshot loop of `point` (its rd2 design) has the targeted margins (criteria: module
+    docstring).
 
     tau_true_s: true actuator time constant of both surfaces, s; actuator_model: "seed" (eq. (9))
     or "unity-dc" (`fsw.design.margins.uncertain_plant`); scale_max, scan_points: first scan grid
@@ -274,8 +276,8 @@ def calibrate_point(point: Rd2LoopData, *, tau_true_s: float = 1.5, actuator_mod
         raise DesignCheckError(f"calibration: scale_tol must be > 0, got {scale_tol!r}")
     theta_t = np.array(SEED_THETA_P_T if theta_p_star_t is None else theta_p_star_t, dtype=float)
     lam = np.array(SEED_LAMBDA if lambda_star is None else lambda_star, dtype=float)
-    m = point.b2.shape[1]
-    evaluate = _Evaluator(point, theta_t, lam, np.full(m, tau), actuator_model, targets,
+    m = point.rd2.B2.shape[1]
+    evaluate = _Evaluator(point.rd2, theta_t, lam, np.full(m, tau), actuator_model, targets,
                           np.asarray(frequencies, dtype=float))
 
     at_zero = evaluate(0.0)
@@ -358,7 +360,7 @@ def calibrate_point(point: Rd2LoopData, *, tau_true_s: float = 1.5, actuator_mod
         first_unstable_scale=first_unstable, scan=tuple(scan), notes=tuple(notes))
 
 
-def calibrate_uncertainty_scale(points: Iterable[Rd2LoopData], eta_deg: float = 10.0,
+def calibrate_uncertainty_scale(points: GainTable | Iterable[GainPoint], eta_deg: float = 10.0,
                                 **options: Any) -> CalibrationResult:
     """`calibrate_point` at the point of `points` (a GainTable or a sequence of points) nearest `eta_deg`."""
     if not math.isfinite(eta_deg):

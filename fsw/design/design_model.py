@@ -134,7 +134,7 @@ def vfa_plant_matrices(a_full: np.ndarray, b_full: np.ndarray, c_az_full: np.nda
     """Extract (A_p, B_p, C_pz, D_z) from the simulator's 7-state, 5-input linearization.
 
     A_p = A[x_p, x_p], B_p = B[x_p, (d_ao, d_ec)], C_pz = [e_eta^T; C_az[x_p]],
-    D_z = [0 0; D_az[(d_ao, d_ec)]] (docs/CONTRACTS.md orders).
+    D_z = [0 0; D_az[(d_ao, d_ec)]] (docs/sitl-contracts.md orders).
     """
     xi, ui = list(DESIGN_PLANT_STATE_INDICES), list(CONTROL_INPUT_INDICES)
     a_full, b_full = np.asarray(a_full, float), np.asarray(b_full, float)

@@ -41,19 +41,20 @@ DEFAULT_MARGIN_FREQUENCIES = np.logspace(-3, 4, 1401)
 
 
 class Rd2LoopData(Protocol):
-    """What the margin analysis needs of a relative-degree-two design point (e.g. a GainPoint)."""
+    """What the margin analysis needs of a relative-degree-two design point: the fields of
+    `fsw.control.laws.Rd2Gains` (e.g. `GainPoint.rd2` of a gain table)."""
 
-    a: np.ndarray
-    b2: np.ndarray
-    bz: np.ndarray
-    c: np.ndarray
-    l_gain: np.ndarray
-    k: np.ndarray
-    rinv: np.ndarray
-    s: np.ndarray
+    A: np.ndarray
+    B2: np.ndarray
+    Bz: np.ndarray
+    C: np.ndarray
+    L: np.ndarray
+    K: np.ndarray
+    Rinv: np.ndarray
+    S: np.ndarray
     a1_1: float
     a1_0: float
-    tau_nominal_s: float
+    tau_nominal_s: float | None
 
 
 @dataclass(frozen=True)
@@ -188,11 +189,11 @@ def loop_margins(plant: StateSpace, controller: StateSpace,
 
 
 def _plant_blocks(point: Rd2LoopData) -> tuple[int, int, int]:
-    m = point.b2.shape[1]
-    r = point.bz.shape[1]
-    n = point.a.shape[0]
+    m = point.B2.shape[1]
+    r = point.Bz.shape[1]
+    n = point.A.shape[0]
     n_p = n - m - r
-    if n_p <= 0 or np.linalg.norm(point.b2[:n_p]) != 0:
+    if n_p <= 0 or np.linalg.norm(point.B2[:n_p]) != 0:
         raise DesignCheckError(f"design point: cannot locate the x_p block of A ({n} states, {m} inputs)")
     return n_p, m, r
 
@@ -233,7 +234,7 @@ def uncertain_plant(point: Rd2LoopData, theta_p_star_t: np.ndarray, lambda_star:
             f"uncertain plant: Theta_p*^T must be {m}x{n_p}, Lambda* {m}x{m}, tau {m} positive values; got "
             f"{theta_t.shape}, {lam.shape}, {tau}"
         )
-    a = point.a
+    a = point.A
     a_p, b_p = a[:n_p, :n_p], a[:n_p, n_p:n_p + m]
     c_pz, d_z = a[n_p + m:, :n_p], a[n_p + m:, n_p:n_p + m]
     n = a.shape[0]
@@ -245,20 +246,20 @@ def uncertain_plant(point: Rd2LoopData, theta_p_star_t: np.ndarray, lambda_star:
     a_t[n_p + m:, n_p:n_p + m] = d_z @ lam
     b_t = np.zeros((n, m))
     if actuator_model == "seed":
-        tau_nominal = float(point.tau_nominal_s)
+        tau_nominal = math.nan if point.tau_nominal_s is None else float(point.tau_nominal_s)
         if not (math.isfinite(tau_nominal) and tau_nominal > 0):
             raise DesignCheckError(f"uncertain plant: tau_nominal_s must be > 0, got {tau_nominal}")
         b_t[n_p:n_p + m] = np.eye(m) / tau_nominal
     else:
         b_t[n_p:n_p + m] = np.diag(1.0 / tau)
-    return StateSpace(a=a_t, b=b_t, c=point.c.copy(), d=np.zeros((point.c.shape[0], m)))
+    return StateSpace(a=a_t, b=b_t, c=point.C.copy(), d=np.zeros((point.C.shape[0], m)))
 
 
 def frozen_rd2_controller(point: Rd2LoopData, psi_lambda: np.ndarray, psi_m: np.ndarray) -> StateSpace:
     """The relative-degree-two adaptive controller with Psi_Lambda (m + 2n x m, rows
     [Lambda; Psi1; Psi2]) and Psi_m (p x m) frozen, as the LTI system y -> u of the module docstring."""
-    n, m = point.b2.shape
-    p = point.c.shape[0]
+    n, m = point.B2.shape
+    p = point.C.shape[0]
     psi_lambda = np.asarray(psi_lambda, dtype=float)
     psi_m = np.asarray(psi_m, dtype=float)
     if psi_lambda.shape != (m + 2 * n, m) or psi_m.shape != (p, m):
@@ -267,9 +268,9 @@ def frozen_rd2_controller(point: Rd2LoopData, psi_lambda: np.ndarray, psi_m: np.
             f"{psi_m.shape}"
         )
     lambda_hat, psi1, psi2 = psi_lambda[:m], psi_lambda[m:m + n], psi_lambda[m + n:]
-    l_f = point.l_gain + point.a1_1 * point.b2 @ psi_m.T @ point.rinv @ point.s
-    a_c = point.a - point.b2 @ point.k - l_f @ point.c
-    c_c = -lambda_hat.T @ point.k - psi1.T @ (point.a1_1 * a_c + point.a1_0 * np.eye(n)) - psi2.T
+    l_f = point.L + point.a1_1 * point.B2 @ psi_m.T @ point.Rinv @ point.S
+    a_c = point.A - point.B2 @ point.K - l_f @ point.C
+    c_c = -lambda_hat.T @ point.K - psi1.T @ (point.a1_1 * a_c + point.a1_0 * np.eye(n)) - psi2.T
     d_c = -point.a1_1 * psi1.T @ l_f
     return StateSpace(a=a_c, b=l_f, c=c_c, d=d_c)
 
@@ -283,9 +284,9 @@ def nominal_adaptive_parameters(n: int, m: int, p: int) -> tuple[np.ndarray, np.
 
 def baseline_margins(point: Rd2LoopData, frequencies: np.ndarray = DEFAULT_MARGIN_FREQUENCIES) -> LoopMargins:
     """Baseline observer-based loop (CRM as observer) on the nominal design model; raises if unstable."""
-    n, m = point.b2.shape
-    plant = StateSpace(a=point.a, b=point.b2, c=point.c, d=np.zeros((point.c.shape[0], m)))
-    psi_lambda, psi_m = nominal_adaptive_parameters(n, m, point.c.shape[0])
+    n, m = point.B2.shape
+    plant = StateSpace(a=point.A, b=point.B2, c=point.C, d=np.zeros((point.C.shape[0], m)))
+    psi_lambda, psi_m = nominal_adaptive_parameters(n, m, point.C.shape[0])
     margins = loop_margins(plant, frozen_rd2_controller(point, psi_lambda, psi_m), frequencies)
     if not margins.closed_loop_stable:
         raise DesignCheckError(

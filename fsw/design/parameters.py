@@ -12,6 +12,7 @@ from typing import Any, Literal
 
 from fsw.design.errors import DesignCheckError
 from fsw.design.lqr import DEFAULT_R_DIAG, DEFAULT_RD1_Q_DIAG, DEFAULT_RD2_Q_DIAG
+from fsw.gain_table import BS1_VARIANTS
 
 EpsilonPolicy = Literal["min_transient", "uniform", "per_point", "fixed"]
 EpsilonBasis = Literal["nominal", "seed_uncertainty"]
@@ -22,7 +23,6 @@ Bs1Variant = Literal["relative-degree-one", "filtered-relative-degree-two"]
 #: C B_s1 != 0, and only the real inputs are filtered, Bbar2^1 = [a1^1 A B2 + a1^0 B2, B_s1] (14);
 #: "filtered-relative-degree-two" = C B_s1 = 0 (spec step 3) and all three columns filtered,
 #: Bbar2^1 = (a1^1 A + a1^0 I)[B2, B_s1].
-BS1_VARIANTS: tuple[str, ...] = ("relative-degree-one", "filtered-relative-degree-two")
 #: The variant of tables written before `bs1_variant` was a parameter (they were all filtered).
 LEGACY_BS1_VARIANT = "filtered-relative-degree-two"
 EPSILON_POLICIES: tuple[str, ...] = ("min_transient", "uniform", "per_point", "fixed")
@@ -39,7 +39,7 @@ class DesignParams:
     tau_nominal_s: float = 1.0
     # y = [q, w_eta, w_Az / V0] ["L, S, R^-1": scale y before the design]
     scale_az_by_speed: bool = True
-    # fictitious input B_s1 of Lemma 3 (BS1_VARIANTS above) ["Squaring-up"]
+    # fictitious input B_s1 of Lemma 3 (fsw.gain_table.BS1_VARIANTS) ["Squaring-up"]
     bs1_variant: Bs1Variant = "relative-degree-one"
     # squaring-up ["Squaring-up" step 4]: zeros in Re s < -zero_margin, C22 by LQR(q22 I, r22 I)
     zero_margin: float = 0.1

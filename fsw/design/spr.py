@@ -342,21 +342,3 @@ def certify_spr_system(a_l: np.ndarray, bbar: np.ndarray, cbar: np.ndarray,
                           lyapunov_max_eig=lyap_max, p_min_eig=p_min, kyp_equality_residual=kyp_res,
                           hermitian_min=float(herm_min[k]), hermitian_min_frequency=float(grid[k]),
                           high_frequency_min_eig=hf_min)
-
-
-def verify_kyp_matrix(a: np.ndarray, bbar: np.ndarray, c: np.ndarray, s: np.ndarray, l_gain: np.ndarray,
-                      p_mat: np.ndarray, name: str) -> None:
-    """Re-check a stored certificate: P > 0, P Bbar = (S C)^T, P A_L + A_L^T P < 0 (raises)."""
-    a_l = a - l_gain @ c
-    cbar = s @ c
-    p_sym = 0.5 * (p_mat + p_mat.T)
-    p_min = float(np.min(np.linalg.eigvalsh(p_sym)))
-    lyap = p_sym @ a_l + a_l.T @ p_sym
-    lyap_max = float(np.max(np.linalg.eigvalsh(0.5 * (lyap + lyap.T))))
-    kyp_res = float(np.linalg.norm(p_sym @ bbar - cbar.T) / np.linalg.norm(cbar))
-    if not p_min > 0:
-        raise DesignCheckError(f"{name}: stored KYP matrix is not positive definite, lambda_min(P) = {p_min:.3g}")
-    if not lyap_max < 0:
-        raise DesignCheckError(f"{name}: stored KYP matrix fails P A_L + A_L^T P < 0, lambda_max = {lyap_max:.3g}")
-    if not kyp_res < 1e-6:
-        raise DesignCheckError(f"{name}: stored KYP matrix fails P Bbar = (S C)^T, residual {kyp_res:.3g}")

@@ -56,7 +56,7 @@ def seed_actuator_uncertain_plant(a: np.ndarray, b2: np.ndarray, n_p: int, theta
     u_p' = -(1/tau) u_p + c u, c = 1/tau_nominal (the pole moves, c (1 + theta_a) = 1/tau), from the
     design-model blocks of ``a`` (:func:`fsw.design.margins.uncertain_plant`, the one implementation)."""
     n, m = b2.shape
-    blocks = SimpleNamespace(a=a, b2=b2, bz=np.zeros((n, n - n_p - m)), c=np.zeros((1, n)),
+    blocks = SimpleNamespace(A=a, B2=b2, Bz=np.zeros((n, n - n_p - m)), C=np.zeros((1, n)),
                              tau_nominal_s=tau_nominal_s)
     plant = uncertain_plant(blocks, theta_p_t, lambda_star, tau_true_s, actuator_model="seed")
     return plant.a, plant.b
@@ -117,7 +117,7 @@ def baseline_step_transient(a: np.ndarray, b2: np.ndarray, bz: np.ndarray, c: np
 
 def seed_transient_uncertainty(params: DesignParams) -> tuple[np.ndarray, np.ndarray]:
     """(transient_theta_scale x the seed's Theta_p*^T, the seed's Lambda*), rows [d_ao, d_ec]."""
-    from simulator.plant import SEED_LAMBDA, SEED_THETA_P_T
+    from proto.scenario import SEED_LAMBDA, SEED_THETA_P_T
 
     return params.transient_theta_scale * np.array(SEED_THETA_P_T, dtype=float), np.array(SEED_LAMBDA, dtype=float)
 

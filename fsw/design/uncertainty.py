@@ -64,8 +64,8 @@ def seed_form_uncertainty(n_p: int, m: int, r: int, theta_p_star_t: np.ndarray, 
 
 def seed_lemma_one_cases(n_p: int, m: int, r: int, taus_s: tuple[float, ...], theta_scale: float = 1.0,
                          tau_nominal_s: float = 1.0) -> tuple[UncertaintyCase, ...]:
-    """The seed's Theta_p*, Lambda* (simulator.plant, rows [d_ao, d_ec]) with each true actuator tau."""
-    from simulator.plant import SEED_LAMBDA, SEED_THETA_P_T
+    """The seed's Theta_p*, Lambda* (proto.scenario, rows [d_ao, d_ec]) with each true actuator tau."""
+    from proto.scenario import SEED_LAMBDA, SEED_THETA_P_T
 
     return tuple(
         seed_form_uncertainty(n_p, m, r, theta_scale * np.array(SEED_THETA_P_T), np.array(SEED_LAMBDA),
