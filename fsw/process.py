@@ -2,8 +2,9 @@
 process contract docs/sitl-processes.md). The loop itself is ``fsw.flight_software``.
 
 ``fsw/cli.py`` registers the subcommand as one ``SUBCOMMANDS`` entry (``RUN_HELP``,
-``add_run_arguments``, ``run_command``); this module imports only argparse-level code at import time, so that the other
-``vfa-fsw`` subcommands do not pay for Zenoh and MAVLink.
+``add_run_arguments``, ``run_command``); at import time this module loads only the flag
+definitions (argparse, the Zenoh flags, the run defaults), so that the other ``vfa-fsw``
+subcommands do not load MAVLink, the controller or the process.
 
 Exit codes: 0 the run ended (the simulator ended it, ``--duration``, SIGTERM/SIGINT); 1 the
 simulator was never heard (``--connect-timeout``) or fell silent (``--link-timeout``); 2 bad input:
@@ -21,13 +22,10 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from fsw.run_config import DEFAULT_FAILSAFE_PERIODS, DEFAULT_RATE_HZ
+from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 from proto.zenoh_session import add_zenoh_arguments
 
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
-DEFAULT_RATE_HZ = 100.0
-DEFAULT_FAILSAFE_PERIODS = 5
 RUN_HELP = "fly the controller against the simulator (SITL flight-software process)"
 
 
@@ -94,7 +92,7 @@ def _error(text: str) -> int:
 
 
 def _parse_bind(text: str) -> tuple[str, int]:
-    from fsw.flight_software import RunConfigError
+    from fsw.run_config import RunConfigError
 
     host, _, port = text.rpartition(":")
     try:
@@ -105,29 +103,29 @@ def _parse_bind(text: str) -> tuple[str, int]:
 
 def run_command(args: argparse.Namespace) -> int:
     """``vfa-fsw run`` (exit codes in the module docstring)."""
-    from fsw.control.gains import points_from_table
-    from fsw.design.gain_table import GainTableError, load_gain_table
-    from fsw.flight_software import FlightSoftwareProcess, RunConfigError, RunOptions, control_period_us
+    from fsw.flight_software import FlightSoftwareProcess
+    from fsw.gain_table import GainTableError, load_gain_table
+    from fsw.run_config import RunConfigError, RunOptions, control_period_us
     from proto import mavlink_link
+    from proto.channels import CHANNEL_AZ, CHANNEL_ETA, DEFAULT_COMMAND_LIMITS
     from proto.mavlink_endpoint import LinkAddressError, MavlinkEndpoint, parse_link_address
-    from proto.topics import DEFAULT_COMMAND_LIMITS as LIMITS
     from proto.zenoh_session import Role, ZenohSessionError, ZenohSettingsError, open_session, settings_from_args
 
     try:
-        table = load_gain_table(args.gains)  # = fsw.control.gains.load_controller_points, keeping the hash
-        points = points_from_table(table)
+        table = load_gain_table(args.gains)  # validated: version, hash, shapes, certificates
+        points = list(table.points)
     except GainTableError as error:
         return _error(f"--gains: {error}")
     try:
         link = parse_link_address(args.link)
         bind = _parse_bind(args.bind) if args.bind else None
         control_period_us(args.rate)
-        if args.eta_cmd is not None and not LIMITS.eta_min_deg <= args.eta_cmd <= LIMITS.eta_max_deg:
-            raise RunConfigError(f"--eta-cmd: {args.eta_cmd:g} deg outside [{LIMITS.eta_min_deg:g}, "
-                                 f"{LIMITS.eta_max_deg:g}] deg")
-        if not LIMITS.az_min_ft_s2 <= args.az_cmd <= LIMITS.az_max_ft_s2:
-            raise RunConfigError(f"--az-cmd: {args.az_cmd:g} ft/s^2 outside [{LIMITS.az_min_ft_s2:g}, "
-                                 f"{LIMITS.az_max_ft_s2:g}] ft/s^2")
+        eta_min, eta_max = DEFAULT_COMMAND_LIMITS.of(CHANNEL_ETA)
+        az_min, az_max = DEFAULT_COMMAND_LIMITS.of(CHANNEL_AZ)
+        if args.eta_cmd is not None and not eta_min <= args.eta_cmd <= eta_max:
+            raise RunConfigError(f"--eta-cmd: {args.eta_cmd:g} deg outside [{eta_min:g}, {eta_max:g}] deg")
+        if not az_min <= args.az_cmd <= az_max:
+            raise RunConfigError(f"--az-cmd: {args.az_cmd:g} ft/s^2 outside [{az_min:g}, {az_max:g}] ft/s^2")
         options = RunOptions(link=link, bind=bind, rate_hz=args.rate, controller=args.controller, clock=args.clock,
                              duration_s=args.duration, failsafe_periods=args.failsafe_periods,
                              az_cmd_ft_s2=args.az_cmd,

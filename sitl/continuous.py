@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from fsw.control.flight_controller import FlightController
+from fsw.control.flight_controller import SURFACE_AO, SURFACE_EC, TRIM_DIHEDRAL, TRIM_PITCH_RATE, FlightController
 from fsw.control.laws import (
     AdaptationConfig,
     Rd1Gains,
@@ -28,6 +28,7 @@ from fsw.control.laws import (
     rd2_gamma_rows,
     rd2_rates,
 )
+from proto.channels import CHANNEL_AZ, CHANNEL_ETA
 from proto.scenario import Scenario
 from simulator.scenario_plant import build_plant
 
@@ -64,22 +65,21 @@ def run_continuous(scenario: Scenario, fc: FlightController, controller: str, ac
         w = x[9:11]
         v = sched.at(plant_state[5]).values                      # gains on eta
         trim = fc.trim_schedule.at(eta_cmd).values                # trim on the eta command
-        trim_state = trim["trim_state"]
+        trim_state = trim.trim_state
         plant.time_s = t
         az = _plant_az(plant, plant_state)
-        y = v["y_scale"] * np.array([plant_state[4] - trim_state[4], w[0], w[1]])
-        z_cmd = np.array([eta_cmd - trim_state[5], az_cmd])
+        y = v.y_scale * np.array([plant_state[4] - trim_state[TRIM_PITCH_RATE], w[0], w[1]])
+        z_cmd = np.array([eta_cmd - trim_state[TRIM_DIHEDRAL], az_cmd])
         dx = np.zeros_like(x)
         if controller == "rd1":
-            g1 = Rd1Gains(v["rd1.A"], v["rd1.B"], v["rd1.Bz"], v["rd1.C"], v["rd1.K"], v["rd1.L"], v["rd1.S_m"])
+            g1 = Rd1Gains(v.rd1_A, v.rd1_B, v.rd1_Bz, v.rd1_C, v.rd1_K, v.rd1_L, v.rd1_S_m)
             st = Rd1State(x[offsets[2]:offsets[3]], x[offsets[3]:offsets[4]].reshape(m + n1, m))
             r = rd1_rates(g1, st, y, z_cmd, adapt_on, adapt_cfg)
             u = r.u
             dx[offsets[2]:offsets[3]] = r.crm_rate
             dx[offsets[3]:offsets[4]] = r.lambda_psi_rate.ravel()
         else:
-            g2 = Rd2Stacked(v["rd2.out_map"], v["rd2.error_map"], v["rd2.xi_matrix"], v["rd2.xi_input"], chi_select,
-                            a11, a10)
+            g2 = Rd2Stacked(v.rd2_out_map, v.rd2_error_map, v.rd2_xi_matrix, v.rd2_xi_input, chi_select, a11, a10)
             st = Rd2State(x[offsets[2]:offsets[3]], x[offsets[3]:offsets[4]].reshape(m + 2 * n, m),
                           x[offsets[4]:offsets[5]].reshape(p, m), n, m)
             r = rd2_rates(g2, st, y, z_cmd, adapt_on, adapt_cfg, gamma_rows)
@@ -88,8 +88,8 @@ def run_continuous(scenario: Scenario, fc: FlightController, controller: str, ac
             if adapt_on:
                 dx[offsets[3]:offsets[4]] = r.psi_lambda_rate.ravel()
                 dx[offsets[4]:offsets[5]] = r.psi_m_rate.ravel()
-        surfaces = trim["trim_input"].copy()
-        surfaces[1:3] += u
+        surfaces = trim.trim_input.copy()
+        surfaces[SURFACE_AO:SURFACE_EC + 1] += u
         plant.set_command(surfaces)
         dx[:9] = plant._rates(plant_state, t)
         dx[9:11] = [plant_state[5] - eta_cmd, az - az_cmd]   # w_dot = z - z_cmd (seed eq. 9)
@@ -100,8 +100,8 @@ def run_continuous(scenario: Scenario, fc: FlightController, controller: str, ac
     out_t, out_az, out_azc, out_eta = [], [], [], []
     x = x0
     for t0, t1 in zip(times[:-1], times[1:], strict=True):
-        az_cmd = float(scenario.command_value_at("az", t0, 0.0))
-        eta_cmd = float(scenario.command_value_at("eta", t0, np.radians(scenario.eta0_deg)))
+        az_cmd = float(scenario.command_value_at(CHANNEL_AZ, t0, 0.0))
+        eta_cmd = float(scenario.command_value_at(CHANNEL_ETA, t0, np.radians(scenario.eta0_deg)))
         k0 = int(np.ceil(t0 / sample_step_s - 1e-9))
         k1 = int(np.floor(t1 / sample_step_s + 1e-9))
         t_eval = np.arange(k0, k1 + 1) * sample_step_s

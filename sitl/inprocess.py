@@ -1,11 +1,13 @@
-"""In-process closed loop: the nonlinear plant and the flight controller with no sockets
-(project issue #4, item 2). The same step functions run inside the SITL processes.
+"""In-process closed loop: the nonlinear plant and the flight software with no sockets (project
+issue #4, item 2). The flight software is ``fsw.core.FlightSoftwareCore``, the same core the SITL
+flight-software process drives, so the two fly the same thing by construction.
 
 The loop per control period h (sample -> compute -> hold, like the lockstep SITL):
-  1. scenario commands and faults due at t are applied;
-  2. the plant's sensors are sampled (q, eta, A_z);
-  3. the controller computes the five surface commands;
-  4. the plant integrates over [t, t + h] with the command held.
+  1. faults due at t are applied and the plant's sensors sampled (q, eta, A_z), at the link's
+     resolution (float32, as the lockstep SITL carries them);
+  2. the core applies the scenario commands due at t (validated by the same rules and limits as
+     ground commands) and computes the five surface commands;
+  3. the plant integrates over [t, t + h] with the command held.
 """
 
 from __future__ import annotations
@@ -17,11 +19,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fsw.control.flight_controller import Commands, ControllerConfig, FlightController, Measurement
-from fsw.control.watchdog import SensorWatchdog
-from fsw.process import DEFAULT_FAILSAFE_PERIODS
+from fsw.commands import AcceptedCommand, validate_command
+from fsw.control.flight_controller import ControllerConfig, FlightController, Measurement
+from fsw.core import FlightSoftwareCore
+from fsw.run_config import DEFAULT_FAILSAFE_PERIODS
+from ground.play import scenario_commands
+from proto.generated import vfa_pb2
 from proto.mavlink_link import wire_floats
-from proto.scenario import Scenario
+from proto.scenario import Scenario, ScenarioError
 from simulator.envelope import divergence_reason
 from simulator.faults import FaultInjector
 from simulator.scenario_plant import build_plant  # one plant for SITL and in-process
@@ -55,54 +60,48 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
     plant = build_plant(scenario, actuator_tau_s, linear=linear_plant)
     cfg = controller_config or ControllerConfig()
     cfg = replace(cfg, rate_hz=scenario.control_rate_hz, mode=mode)
-    fc = FlightController(points, cfg)
+    eta_trim = plant.trim.eta_rad
+    core = FlightSoftwareCore(points, cfg, DEFAULT_FAILSAFE_PERIODS, az_cmd=0.0, eta_cmd=eta_trim)
+    fc = core.controller
     if initial_estimates is not None:
         fc.set_estimates(*initial_estimates)
     h = 1.0 / scenario.control_rate_hz
     n_steps = int(round(scenario.duration_s / h))
-    eta_trim = plant.trim.eta_rad
     rows = np.full((n_steps + 1, len(RECORDED)), np.nan)   # one row per step, columns RECORDED
     nan = float("nan")
-    events = sorted(scenario.commands, key=lambda e: e.time_s)
-    next_event = 0
-    az_cmd, eta_cmd, adapt = 0.0, eta_trim, True
+    pending = _scenario_commands(scenario, core)
+    next_command = 0
     injector = FaultInjector(scenario.faults)
-    watchdog = SensorWatchdog(fc, DEFAULT_FAILSAFE_PERIODS)
     reason = None
     last_pct = -1
     k = 0
     for k in range(n_steps + 1):
         t = k * h
-        while next_event < len(events) and events[next_event].time_s <= t + 1e-9:
-            ev = events[next_event]
-            if ev.channel == "az":
-                az_cmd = float(ev.value)
-            elif ev.channel == "eta":
-                eta_cmd = float(ev.value)
-            elif ev.channel == "mode":
-                fc.set_mode(str(ev.value))
-            elif ev.channel == "adaptation":
-                adapt = ev.value == "resume"
-            next_event += 1
-        # Faults (simulator/faults.py, the simulator's own injector) and the flight software's
-        # sensor watchdog (fsw/control/watchdog.py), the same rules the SITL processes run.
+        due = []
+        while next_command < len(pending) and pending[next_command][0] <= t + 1e-9:
+            due.append(pending[next_command][1])
+            next_command += 1
+        # Faults (simulator/faults.py, the simulator's own injector), then the core: commands, the
+        # sensor watchdog and the controller, as in the flight-software process.
         faulted = injector.sample(plant, t)
         measurement = None
         if not faulted.sensors_lost:
             # The link's resolution (proto.mavlink_link.wire_float): what the lockstep SITL carries.
             measurement = Measurement(*wire_floats(faulted.measurement))
-        out = watchdog.step(measurement, Commands(az_cmd, eta_cmd, adapt),
-                            with_internals=k % INTERNALS_EVERY == 0).output
+        out = core.cycle(int(round(t * 1e6)), measurement, due, with_internals=k % INTERNALS_EVERY == 0).output
         state = plant.aircraft_state
         tel = out.telemetry
-        if "lambda_norm" in tel:
-            norms = (tel["lambda_norm"], tel.get("psi1_norm", tel.get("psi_norm", nan)), tel.get("psi2_norm", nan),
-                     tel.get("psi_m_norm", nan))
+        internals = tel.internals
+        if internals is not None:
+            norms = internals.norms
+            norm_row = (norms.lambda_norm, norms.psi1_norm, nan if norms.psi2_norm is None else norms.psi2_norm,
+                        nan if norms.psi_m_norm is None else norms.psi_m_norm)
         else:
-            norms = (nan, nan, nan, nan)
+            norm_row = (nan, nan, nan, nan)
         u_ao, u_ec = out.u
-        rows[k] = (t, plant.true_outputs()[2], az_cmd, state[5], eta_cmd, state[4], state[1], state[0], u_ao, u_ec,
-                   *norms, 1.0 if tel["failsafe"] else 0.0)
+        setpoints = core.setpoints
+        rows[k] = (t, plant.true_outputs()[2], setpoints.az_cmd, state[5], setpoints.eta_cmd, state[4], state[1],
+                   state[0], u_ao, u_ec, *norm_row, 1.0 if tel.failsafe else 0.0)
         reason = divergence_reason(state, eta_trim)
         command = wire_floats(out.surfaces)
         if reason is not None or not all(math.isfinite(v) for v in command):
@@ -144,3 +143,17 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
     if reason is not None:
         summary["diverged_at_s"] = sim_time
     return RunResult(summary, trace, fc)
+
+
+def _scenario_commands(scenario: Scenario, core: FlightSoftwareCore) -> list[tuple[float, AcceptedCommand]]:
+    """The scenario's [[commands]] as the flight software would accept them from the ground
+    (``ground.play``, ``fsw.commands.validate_command`` with the core's limits), with their times;
+    ``ScenarioError`` naming the first refused one (the SITL launcher refuses it too)."""
+    out = []
+    for index, (event, message) in enumerate(zip(scenario.commands, scenario_commands(scenario, "scenario"),
+                                                 strict=True)):
+        accepted = validate_command(message, core.limits)
+        if isinstance(accepted, vfa_pb2.CommandAck):
+            raise ScenarioError(f"commands[{index}] at {event.time_s:g} s: {accepted.reason}")
+        out.append((event.time_s, accepted))
+    return out

@@ -30,6 +30,7 @@ import numpy as np
 
 from fsw.control.laws import AdaptationConfig
 from proto.scenario import Scenario
+from proto.topics import ADAPTATION_KEY, CONTROL_KEY, TRUTH_KEY
 from proto.zenoh_session import free_loopback_port, loopback_endpoint
 from simulator.envelope import divergence_reason
 from sitl.assumptions import check_assumptions
@@ -98,12 +99,11 @@ def read_run_log(log_path: Path) -> dict[str, np.ndarray]:
     norms: dict[int, tuple] = {}
     with log_path.open("rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, channel, _, msg in reader.iter_decoded_messages(topics=["vfa/sim/truth", "vfa/fsw/control",
-                                                                       "vfa/fsw/adaptation"]):
-            if channel.topic == "vfa/sim/truth":
+        for _, channel, _, msg in reader.iter_decoded_messages(topics=[TRUTH_KEY, CONTROL_KEY, ADAPTATION_KEY]):
+            if channel.topic == TRUTH_KEY:
                 s = msg.state
                 truth[msg.sim_time_us] = (msg.az, s.v, s.alpha, s.h, s.theta, s.q, s.eta, s.eta_dot)
-            elif channel.topic == "vfa/fsw/control":
+            elif channel.topic == CONTROL_KEY:
                 control[msg.sim_time_us] = (msg.az_cmd, msg.eta_cmd, msg.failsafe)
             else:
                 norms[msg.sim_time_us] = (msg.lambda_norm, msg.psi1_norm, msg.psi2_norm, msg.psi_m_norm)
@@ -191,7 +191,7 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
     }
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     if plot:
-        from sitl.plots import plot_adaptation, plot_tracking
+        from ground.plots import plot_adaptation, plot_tracking
 
         label = f"{mode}, tau = {summary['actuator_tau_s']:g} s (SITL)"
         plot_tracking({label: trace}, out_dir / "tracking.png", scenario.name)

@@ -1,17 +1,11 @@
-"""Issue 4: the controllers as pure step functions (seed eqs. 17-22, 35) and their discretization."""
+"""fsw/control/laws.py: the adaptive laws as pure rate functions (seed eqs. 17-22, 35), projection."""
 
 from __future__ import annotations
-
-import dataclasses
-import math
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-from scipy.linalg import expm
 
-from fsw.control.discrete import zoh
-from fsw.control.flight_controller import Commands, ControllerConfig, FlightController, Measurement
 from fsw.control.laws import (
     AdaptationConfig,
     Rd2Stacked,
@@ -19,10 +13,8 @@ from fsw.control.laws import (
     clip_to_ball,
     project_rate,
     rd2_gamma_rows,
-    rd2_linear_part,
     rd2_rates,
 )
-from fsw.control.schedule import GainSchedule
 
 CFG = AdaptationConfig(modification="none")   # the seed's (35), without the robustness modification
 
@@ -85,23 +77,6 @@ def test_product_rule_equals_the_derivative_of_the_filtered_signal(small_points)
     np.testing.assert_allclose(derivative, expected, rtol=1e-4, atol=1e-7)
 
 
-def test_zoh_is_exact_for_a_scalar_system():
-    phi, gamma = zoh(np.array([[-1000.0]]), np.array([[2.0]]), 0.01)
-    assert phi[0, 0] == pytest.approx(math.exp(-10.0), rel=1e-12)
-    assert gamma[0, 0] == pytest.approx(2.0 * (1 - math.exp(-10.0)) / 1000.0, rel=1e-12)
-
-
-def test_discrete_crm_is_stable_where_forward_euler_is_not(small_points):
-    """control-design.md: forward Euler on a CRM with a -1000 rad/s pole at 100 Hz is unstable."""
-    F, G = rd2_linear_part(small_points[2].rd2)
-    fastest = np.min(np.linalg.eigvals(F).real)
-    assert fastest < -500.0
-    phi, _ = zoh(F, G, 0.01)
-    assert np.max(np.abs(np.linalg.eigvals(phi))) < 1.0
-    assert np.max(np.abs(np.linalg.eigvals(np.eye(F.shape[0]) + 0.01 * F))) > 1.0
-    np.testing.assert_allclose(phi, expm(F * 0.01), rtol=1e-10, atol=1e-12)
-
-
 def test_projection_never_pushes_outward():
     rng = np.random.default_rng(3)
     for _ in range(50):
@@ -115,103 +90,6 @@ def test_projection_never_pushes_outward():
     big = np.ones((2, 2)) * 10
     clipped, norm2 = clip_to_ball(big, 2.0)
     assert np.linalg.norm(clipped) == pytest.approx(2.0) and norm2 == pytest.approx(4.0)
-
-
-def test_schedule_interpolates_bumplessly_and_flags_the_envelope():
-    sched = GainSchedule(np.array([0.1, 0.2]), [{"k": np.array([1.0, 2.0])}, {"k": np.array([3.0, 6.0])}])
-    np.testing.assert_allclose(sched.at(0.1)["k"], [1.0, 2.0])
-    np.testing.assert_allclose(sched.at(0.15)["k"], [2.0, 4.0])
-    a = sched.at(0.15 - 1e-9)["k"].copy()
-    b = sched.at(0.15 + 1e-9)["k"].copy()
-    assert np.max(np.abs(a - b)) < 1e-7
-    out = sched.at(0.3)
-    assert not out.in_envelope and out.eta_rad == pytest.approx(0.2)
-    np.testing.assert_allclose(out["k"], [3.0, 6.0])
-    with pytest.raises(ValueError, match="strictly increasing"):
-        GainSchedule(np.array([0.2, 0.1]), [{"k": np.zeros(1)}, {"k": np.zeros(1)}])
-
-
-def _trim_measurement(points):
-    pt = points[2]
-    return Measurement(0.0, float(pt.trim_state[5]), 0.0), pt
-
-
-def test_at_trim_with_zero_commands_the_controller_holds_trim(small_points):
-    meas, pt = _trim_measurement(small_points)
-    fc = FlightController(small_points, ControllerConfig(mode="rd2"))
-    for _ in range(100):
-        out = fc.step(meas, Commands(0.0, meas.eta, True))
-    np.testing.assert_allclose(out.surfaces, pt.trim_input, atol=1e-12)
-
-
-def test_failsafe_commands_trim_and_freezes_adaptation(small_points):
-    meas, pt = _trim_measurement(small_points)
-    fc = FlightController(small_points, ControllerConfig(mode="rd2"))
-    for _ in range(50):
-        fc.step(dataclasses.replace(meas, az=0.3), Commands(-1.0, meas.eta, True))
-    psi_before = fc.rd2_state.psi_lambda.copy()
-    w_before = (fc.w_eta, fc.w_az)
-    out = fc.step(dataclasses.replace(meas, az=0.3), Commands(-1.0, meas.eta, True), failsafe=True)
-    np.testing.assert_array_equal(out.surfaces, pt.trim_input)
-    assert out.telemetry["failsafe"] is True
-    np.testing.assert_array_equal(fc.rd2_state.psi_lambda, psi_before)
-    assert (fc.w_eta, fc.w_az) == w_before
-
-
-def test_adaptation_freeze_holds_the_estimates(small_points):
-    meas, _ = _trim_measurement(small_points)
-    fc = FlightController(small_points, ControllerConfig(mode="rd2"))
-    for _ in range(20):
-        fc.step(dataclasses.replace(meas, az=0.3), Commands(-1.0, meas.eta, True))
-    frozen = fc.rd2_state.psi_lambda.copy()
-    for _ in range(20):
-        out = fc.step(dataclasses.replace(meas, az=0.3), Commands(-1.0, meas.eta, False))
-    assert out.telemetry["adapting"] is False
-    np.testing.assert_array_equal(fc.rd2_state.psi_lambda, frozen)
-    fc.step(dataclasses.replace(meas, az=0.3), Commands(-1.0, meas.eta, True))
-    assert not np.array_equal(fc.rd2_state.psi_lambda, frozen)
-
-
-def test_surface_limit_and_anti_windup(small_points):
-    meas, pt = _trim_measurement(small_points)
-    limit = math.radians(2.0)
-    fc = FlightController(small_points, ControllerConfig(mode="baseline", surface_limit_rad=limit))
-    saturated_steps = 0
-    for _ in range(3000):
-        out = fc.step(dataclasses.replace(meas, az=5.0), Commands(-4.0, meas.eta, True))
-        assert np.all(np.abs(out.surfaces[1:3]) <= limit + 1e-12)
-        saturated_steps += out.telemetry["saturated"]
-    assert saturated_steps > 0
-    # Conditional integration: the A_z integrator stops growing once the command saturates.
-    w_after = fc.w_az
-    for _ in range(200):
-        out = fc.step(dataclasses.replace(meas, az=5.0), Commands(-4.0, meas.eta, True))
-    assert out.telemetry["saturated"], "a 9 ft/s^2 error held for 32 s must saturate a 2 deg surface"
-    assert fc.w_az == w_after
-
-
-def test_mode_switch_keeps_the_crm_state(small_points):
-    meas, _ = _trim_measurement(small_points)
-    fc = FlightController(small_points, ControllerConfig(mode="rd2"))
-    for _ in range(30):
-        fc.step(dataclasses.replace(meas, az=0.2), Commands(-1.0, meas.eta, True))
-    crm = fc.rd2_state.crm_state.copy()
-    fc.set_mode("rd1")
-    np.testing.assert_array_equal(fc.rd1_state.crm_state[:6], crm[:6])
-    np.testing.assert_array_equal(fc.rd1_state.crm_state[6:], crm[8:10])
-    fc.set_mode("baseline")
-    np.testing.assert_array_equal(fc.rd2_state.psi_lambda[:2], np.eye(2))
-    with pytest.raises(ValueError, match="mode must be one of"):
-        fc.set_mode("pid")
-
-
-def test_bad_controller_configuration_is_refused(small_points):
-    with pytest.raises(ValueError, match="controller.rate_hz"):
-        FlightController(small_points, ControllerConfig(rate_hz=float("nan")))
-    with pytest.raises(ValueError, match="adaptation.gamma_m"):
-        FlightController(small_points, ControllerConfig(adaptation=AdaptationConfig(gamma_m=-1.0)))
-    with pytest.raises(ValueError, match="controller.mode"):
-        FlightController(small_points, ControllerConfig(mode="lqg"))
 
 
 def test_stacked_rates_equal_the_seed_equations_written_out(small_points):
@@ -243,24 +121,3 @@ def test_stacked_rates_equal_the_seed_equations_written_out(small_points):
     np.testing.assert_allclose(r.psi_term, psi_term, rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(r.u, u, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(r.psi_lambda_rate, psi_l_rate, rtol=1e-12, atol=1e-15)
-
-
-def test_sensor_watchdog_holds_then_fails_safe_then_recovers(small_points):
-    from fsw.control.watchdog import SensorWatchdog
-
-    meas, pt = _trim_measurement(small_points)
-    fc = FlightController(small_points, ControllerConfig(mode="rd2"))
-    dog = SensorWatchdog(fc, failsafe_periods=5)
-    cmd = Commands(-1.0, meas.eta, True)
-    first = dog.step(dataclasses.replace(meas, az=0.4), cmd)
-    assert not first.entered_failsafe and not dog.failsafe
-    for k in range(1, 5):   # periods 1-4 without a sample: the last command is held
-        held = dog.step(None, cmd)
-        assert held.output is first.output and not dog.failsafe, k
-    entered = dog.step(None, cmd)   # the 5th: failsafe
-    assert entered.entered_failsafe and dog.failsafe and entered.ran_failsafe_step
-    np.testing.assert_array_equal(entered.output.surfaces, pt.trim_input)
-    back = dog.step(meas, cmd)
-    assert back.left_failsafe and not dog.failsafe and dog.missed_samples == 0
-    with pytest.raises(ValueError, match="failsafe_periods"):
-        SensorWatchdog(fc, 0)

@@ -4,8 +4,11 @@
 What it adds around the laws of :mod:`fsw.control.laws` (and what a flight-control engineer
 expects of it, written down where the spec is silent):
 - integral states w = [int(eta - eta_cmd), int(A_z - A_z_cmd)] from the *measured* z, trapezoidal
-  rule, conditional integration (anti-windup: a channel stops integrating while the surface
-  command is at a limit in the direction that would drive it further);
+  rule, conditional integration (anti-windup): both integrators hold for a period when either
+  surface command was at its position or rate limit in the period before, whatever the direction.
+  Both channels are coupled through both surfaces in this design (B2 is full), so one saturated
+  surface stops both; the hold is not direction-aware (tests/test_control_flight_controller.py
+  checks this rule);
 - measured y = diag(y_scale) [q - q_trim, w_eta, w_Az] exactly as the design (control-design.md:
   w_Az scaled by 1/V0);
 - z_cmd of the design model = [eta_cmd - eta_trim(eta), A_z_cmd];
@@ -21,18 +24,20 @@ expects of it, written down where the spec is silent):
   *commanded* eta, passed through a rate limiter so an eta command step moves it bumplessly.
   Scheduling the trim on the measured eta, the regulated variable itself, closes an extra
   eta -> surface loop (the slope d u_trim / d eta) that the design never saw; on this model it
-  sustains a 1.5-2 deg eta oscillation after every A_z step (measured: eta_max_error 1.6-2.2 deg
-  against 0.17-0.25 deg with the trim on the command).
+  sustains an eta oscillation after every A_z step (docs/controllers.md, "Scheduling and command
+  shaping", has the comparison).
 - command shaping: the tracked eta reference (z_cmd and the w_eta integrator) is the same
-  rate-limited eta command, so an eta step is flown as a ramp (0.2 deg/s by default). A raw 1 deg eta
-  step with 4 s actuators excites the loop to a 3-4 deg eta error (issue 8, "every accepted
-  command is flyable"); the ramp keeps the trim point, the reference and the integrator consistent.
+  rate-limited eta command, so an eta step is flown as a ramp (0.2 deg/s by default, ground channel
+  ``eta_rate``). A raw eta step with slow actuators excites the loop (docs/controllers.md); the
+  ramp keeps the trim point, the reference and the integrator consistent.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -42,7 +47,6 @@ from fsw.control.laws import (
     AdaptationConfig,
     Rd1Gains,
     Rd1State,
-    Rd2Gains,
     Rd2Stacked,
     Rd2State,
     chi_selection,
@@ -54,20 +58,24 @@ from fsw.control.laws import (
 )
 from fsw.control.schedule import GainSchedule
 
+if TYPE_CHECKING:
+    from fsw.gain_table import GainPoint
+
 MODES = ("baseline", "rd1", "rd2")
-X_P_INDICES = (0, 1, 3, 4, 5, 6)   # x_p = [V, alpha, theta, q, eta, eta_dot] inside the plant state
 
-
-@dataclass(frozen=True)
-class DesignPointGains:
-    """One gain-table point as the runtime uses it."""
-
-    eta_rad: float
-    trim_state: np.ndarray     # (7,)
-    trim_input: np.ndarray     # (5,)
-    y_scale: np.ndarray        # (3,)
-    rd2: Rd2Gains
-    rd1: Rd1Gains
+# Indices into the plant state of a trim point (vfa-model.md: [V, alpha, h, theta, q, eta, eta_dot]).
+TRIM_PITCH_RATE = 4
+TRIM_DIHEDRAL = 5
+# Indices into the design state x = [x_p, u_p, w] (control-design.md "Design model": x_p = [V, alpha,
+# theta, q, eta, eta_dot], u_p the two actuator states, w = [w_eta, w_Az]) and the relative-degree-one
+# state [x_p, w]: a mode switch carries x_p and w across.
+DESIGN_AIRFRAME_STATES = slice(0, 6)
+DESIGN_INTEGRATOR_STATES = slice(8, 10)
+RD1_AIRFRAME_STATES = slice(0, 6)
+RD1_INTEGRATOR_STATES = slice(6, 8)
+# Surfaces in the plant input [d_ac, d_ao, d_ec, d_eo, T]: the two the controller moves.
+SURFACE_AO = 1
+SURFACE_EC = 2
 
 
 @dataclass(frozen=True)
@@ -127,10 +135,55 @@ class Commands:
 
 
 @dataclass(frozen=True)
+class AdaptationNorms:
+    """Frobenius norms of the active law's estimates (rd1: Lambda and Psi; rd2 adds Psi_2, Psi_m)."""
+
+    lambda_norm: float
+    psi1_norm: float                 # rd2: Psi_1; rd1: Psi
+    psi2_norm: float | None = None   # rd2 only
+    psi_m_norm: float | None = None  # rd2 only
+
+
+@dataclass(frozen=True)
+class ControllerInternals:
+    """What the flight software publishes at its telemetry rate (``with_internals``)."""
+
+    e_y: np.ndarray
+    u_bl: np.ndarray
+    y: np.ndarray
+    x_crm: np.ndarray
+    norms: AdaptationNorms
+
+
+@dataclass(frozen=True)
+class ControllerTelemetry:
+    """Every step's controller telemetry."""
+
+    failsafe: bool
+    mode: str
+    eta_sched: float                 # eta the gains were interpolated at (rad)
+    in_envelope: bool                # eta inside the table
+    w_eta: float
+    w_az: float
+    adapting: bool
+    saturated: bool
+    internals: ControllerInternals | None = None
+
+
+@dataclass(frozen=True)
 class ControlOutput:
     surfaces: np.ndarray       # (5,) absolute [d_ac, d_ao, d_ec, d_eo, T]
     u: np.ndarray              # (2,) command deviation [d_ao, d_ec] from trim
-    telemetry: dict
+    telemetry: ControllerTelemetry
+
+
+@dataclass(frozen=True)
+class LawStep:
+    """One period of the active adaptive law: the input it holds and its internals."""
+
+    u: np.ndarray
+    adapting: bool
+    internals: ControllerInternals | None
 
 
 def _fro(matrix: np.ndarray) -> float:
@@ -138,19 +191,54 @@ def _fro(matrix: np.ndarray) -> float:
     return math.sqrt(float(np.vdot(matrix, matrix)))
 
 
-def _build_trim_schedule(points: list[DesignPointGains]) -> GainSchedule:
-    return GainSchedule(np.array([p.eta_rad for p in points]),
-                        [{"trim_state": p.trim_state, "trim_input": p.trim_input} for p in points])
+@dataclass(frozen=True)
+class TrimPoint:
+    """The operating point the deviations are taken from, scheduled on the shaped eta command."""
+
+    trim_state: np.ndarray     # (7,) plant state
+    trim_input: np.ndarray     # (5,) plant input
 
 
-def fastest_law_eigenvalues(points: list[DesignPointGains]) -> tuple[float, float]:
+@dataclass(frozen=True)
+class ScheduledGains:
+    """What the laws use at one table point, scheduled on measured eta: the rd2 law's stacked maps
+    (laws.Rd2Stacked), the rd1 gains, and both laws' exact discretizations at the full step (``phi``,
+    ``gamma``: used while nothing adapts) and at the law's sub-step (``*_sub``)."""
+
+    y_scale: np.ndarray
+    rd2_out_map: np.ndarray
+    rd2_error_map: np.ndarray
+    rd2_xi_matrix: np.ndarray
+    rd2_xi_input: np.ndarray
+    rd2_phi: np.ndarray
+    rd2_gamma: np.ndarray
+    rd2_phi_sub: np.ndarray
+    rd2_gamma_sub: np.ndarray
+    rd1_A: np.ndarray
+    rd1_B: np.ndarray
+    rd1_Bz: np.ndarray
+    rd1_C: np.ndarray
+    rd1_K: np.ndarray
+    rd1_L: np.ndarray
+    rd1_S_m: np.ndarray
+    rd1_phi: np.ndarray
+    rd1_gamma: np.ndarray
+    rd1_phi_sub: np.ndarray
+    rd1_gamma_sub: np.ndarray
+
+
+def _build_trim_schedule(points: Sequence[GainPoint]) -> GainSchedule[TrimPoint]:
+    return GainSchedule(np.array([p.eta_rad for p in points]), [TrimPoint(p.trim_state, p.trim_input) for p in points])
+
+
+def fastest_law_eigenvalues(points: Sequence[GainPoint]) -> tuple[float, float]:
     """max |eig| of the linear parts of the rd2 and rd1 laws over the table (rad/s)."""
     rd2 = max(float(np.max(np.abs(np.linalg.eigvals(rd2_linear_part(p.rd2)[0])))) for p in points)
     rd1 = max(float(np.max(np.abs(np.linalg.eigvals(rd1_linear_part(p.rd1)[0])))) for p in points)
     return rd2, rd1
 
 
-def law_substep_counts(points: list[DesignPointGains], config: ControllerConfig) -> tuple[int, int]:
+def law_substep_counts(points: Sequence[GainPoint], config: ControllerConfig) -> tuple[int, int]:
     """Sub-steps per period of the rd2 and rd1 laws: config.law_substeps, or the smallest count with
     h_sub |lambda_max| <= config.substep_h_lambda (control-design.md, "Discretizing the adaptive law")."""
     if config.law_substeps is not None:
@@ -161,7 +249,8 @@ def law_substep_counts(points: list[DesignPointGains], config: ControllerConfig)
             max(1, math.ceil(h * lam1 / config.substep_h_lambda - 1e-9)))
 
 
-def _build_schedule(points: list[DesignPointGains], step_s: float, substeps: tuple[int, int]) -> GainSchedule:
+def _build_schedule(points: Sequence[GainPoint], step_s: float,
+                    substeps: tuple[int, int]) -> GainSchedule[ScheduledGains]:
     """Per point: the full-step ZOH (exact while nothing adapts) and the sub-step ZOH of the adaptive
     laws, whose parameters are integrated together with the CRM and filters."""
     entries = []
@@ -174,22 +263,18 @@ def _build_schedule(points: list[DesignPointGains], step_s: float, substeps: tup
         f1, gi1 = rd1_linear_part(g1)
         phi1, gam1 = zoh(f1, gi1, step_s)
         phi1_sub, gam1_sub = zoh(f1, gi1, step_s / substeps[1])
-        entries.append({
-            "y_scale": pt.y_scale,
-            "rd2.out_map": st2.out_map, "rd2.error_map": st2.error_map, "rd2.xi_matrix": st2.xi_matrix,
-            "rd2.xi_input": st2.xi_input, "rd2.phi": phi2, "rd2.gamma": gam2,
-            "rd2.phi_sub": phi2_sub, "rd2.gamma_sub": gam2_sub,
-            "rd1.A": g1.A, "rd1.B": g1.B, "rd1.Bz": g1.Bz, "rd1.C": g1.C, "rd1.K": g1.K, "rd1.L": g1.L,
-            "rd1.S_m": g1.S_m, "rd1.phi": phi1, "rd1.gamma": gam1, "rd1.phi_sub": phi1_sub,
-            "rd1.gamma_sub": gam1_sub,
-        })
+        entries.append(ScheduledGains(
+            y_scale=pt.y_scale, rd2_out_map=st2.out_map, rd2_error_map=st2.error_map, rd2_xi_matrix=st2.xi_matrix,
+            rd2_xi_input=st2.xi_input, rd2_phi=phi2, rd2_gamma=gam2, rd2_phi_sub=phi2_sub, rd2_gamma_sub=gam2_sub,
+            rd1_A=g1.A, rd1_B=g1.B, rd1_Bz=g1.Bz, rd1_C=g1.C, rd1_K=g1.K, rd1_L=g1.L, rd1_S_m=g1.S_m,
+            rd1_phi=phi1, rd1_gamma=gam1, rd1_phi_sub=phi1_sub, rd1_gamma_sub=gam1_sub))
     return GainSchedule(np.array([p.eta_rad for p in points]), entries)
 
 
 class FlightController:
     """Fixed-step controller; call :meth:`step` once per control period."""
 
-    def __init__(self, points: list[DesignPointGains], config: ControllerConfig | None = None):
+    def __init__(self, points: Sequence[GainPoint], config: ControllerConfig | None = None):
         self.config = (config or ControllerConfig()).validate()
         if not points:
             raise ValueError("the gain table has no points")
@@ -216,10 +301,9 @@ class FlightController:
         self._rd1_weights = trapezoid_weights(self.substeps[1], self.config.step_s)
         # Gains objects over the schedule's in-place views: built once, current after every at().
         v = self.schedule.views
-        self._rd2_gains = Rd2Stacked(v["rd2.out_map"], v["rd2.error_map"], v["rd2.xi_matrix"], v["rd2.xi_input"],
+        self._rd2_gains = Rd2Stacked(v.rd2_out_map, v.rd2_error_map, v.rd2_xi_matrix, v.rd2_xi_input,
                                      chi_selection(self.n, self.m, self.p), self.a1_1, self.a1_0)
-        self._rd1_gains = Rd1Gains(v["rd1.A"], v["rd1.B"], v["rd1.Bz"], v["rd1.C"], v["rd1.K"], v["rd1.L"],
-                                   v["rd1.S_m"])
+        self._rd1_gains = Rd1Gains(v.rd1_A, v.rd1_B, v.rd1_Bz, v.rd1_C, v.rd1_K, v.rd1_L, v.rd1_S_m)
         self.reset()
 
     # -- state ---------------------------------------------------------------------------------
@@ -235,15 +319,14 @@ class FlightController:
         self._last_u = np.zeros(self.m)
         self.steps = 0
 
-    def adaptation_norms(self) -> dict[str, float]:
+    def adaptation_norms(self) -> AdaptationNorms:
         """Frobenius norms of the current adaptive estimates of the active law (telemetry)."""
         m, n = self.m, self.n
         if self.mode == "rd1":
             lp = self.rd1_state.lambda_psi
-            return {"lambda_norm": _fro(lp[:m]), "psi_norm": _fro(lp[m:])}
+            return AdaptationNorms(_fro(lp[:m]), _fro(lp[m:]))
         pl = self.rd2_state.psi_lambda
-        return {"lambda_norm": _fro(pl[:m]), "psi1_norm": _fro(pl[m:m + n]), "psi2_norm": _fro(pl[m + n:]),
-                "psi_m_norm": _fro(self.rd2_state.psi_m)}
+        return AdaptationNorms(_fro(pl[:m]), _fro(pl[m:m + n]), _fro(pl[m + n:]), _fro(self.rd2_state.psi_m))
 
     def set_estimates(self, psi_lambda: np.ndarray, psi_m: np.ndarray) -> None:
         """Load adaptive-parameter estimates into the rd2 law (analysis: frozen-parameter runs)."""
@@ -266,13 +349,13 @@ class FlightController:
         if mode == "rd1":
             x_m = self.rd2_state.crm_state
             self.rd1_state = Rd1State.nominal(self.n1, self.m)
-            self.rd1_state.crm_state[:6] = x_m[:6]
-            self.rd1_state.crm_state[6:] = x_m[8:10]
+            self.rd1_state.crm_state[RD1_AIRFRAME_STATES] = x_m[DESIGN_AIRFRAME_STATES]
+            self.rd1_state.crm_state[RD1_INTEGRATOR_STATES] = x_m[DESIGN_INTEGRATOR_STATES]
         else:
             crm = self.rd2_state.crm_state.copy()
             if self.mode == "rd1":
-                crm[:6] = self.rd1_state.crm_state[:6]
-                crm[8:10] = self.rd1_state.crm_state[6:]
+                crm[DESIGN_AIRFRAME_STATES] = self.rd1_state.crm_state[RD1_AIRFRAME_STATES]
+                crm[DESIGN_INTEGRATOR_STATES] = self.rd1_state.crm_state[RD1_INTEGRATOR_STATES]
             self.rd2_state = Rd2State.nominal(self.n, self.m, self.p)
             self.rd2_state.xi[:self.n] = crm
         self.mode = mode
@@ -282,114 +365,126 @@ class FlightController:
              with_internals: bool = True) -> ControlOutput:
         """One control period. ``with_internals`` adds the adaptive-parameter norms and e_y to the
         telemetry (the flight software asks for them at its telemetry rate only)."""
-        h = self.config.step_s
         sched = self.schedule.at(meas.eta)              # gains on the measured eta
-        v = sched.values
-        if self.trim_reference_eta is None:
-            self.trim_reference_eta = cmd.eta_cmd
-        else:                                           # trim on the rate-limited eta command
-            max_move = self.config.trim_reference_rate_rad_s * h
-            delta = min(max(cmd.eta_cmd - self.trim_reference_eta, -max_move), max_move)
-            self.trim_reference_eta += delta
-        trim = self.trim_schedule.at(self.trim_reference_eta).values
-        trim_state, trim_input = trim["trim_state"], trim["trim_input"]
-        m, n = self.m, self.n
+        trim_state, trim_input = self._trim_point(cmd.eta_cmd)
         if failsafe:
             # Failsafe: trim surfaces, adaptation frozen, integrators held (module docstring).
-            self._last_u = np.zeros(m)
+            self._last_u = np.zeros(self.m)
             self._last_tracking_error = None
             self._saturated = False
             self.steps += 1
-            return ControlOutput(trim_input.copy(), np.zeros(m), {
-                "failsafe": True, "mode": self.mode, "eta_sched": sched.eta_rad, "in_envelope": sched.in_envelope,
-                "w_eta": self.w_eta, "w_az": self.w_az, "adapting": False, "saturated": False,
-            })
-
-        # Integral states from measured z (trapezoidal), seed eqs. (9)-(10): w_dot = z - z_cmd.
-        # The tracked eta reference: the command through the same rate limiter as the trim schedule
-        # (command shaping, module docstring) unless disabled; A_z commands are tracked as given.
+            return ControlOutput(trim_input.copy(), np.zeros(self.m), ControllerTelemetry(
+                failsafe=True, mode=self.mode, eta_sched=sched.eta_rad, in_envelope=sched.in_envelope,
+                w_eta=self.w_eta, w_az=self.w_az, adapting=False, saturated=False))
         eta_ref = self.trim_reference_eta if self.config.shape_eta_command else cmd.eta_cmd
-        err_eta, err_az = meas.eta - eta_ref, meas.az - cmd.az_cmd
-        last = self._last_tracking_error or (err_eta, err_az)
-        self._last_tracking_error = (err_eta, err_az)
-        if not self._saturated:   # conditional integration (anti-windup)
-            self.w_eta += 0.5 * h * (err_eta + last[0])
-            self.w_az += 0.5 * h * (err_az + last[1])
-        y = v["y_scale"] * np.array((meas.q - trim_state[4], self.w_eta, self.w_az))
-        z_cmd = np.array((eta_ref - trim_state[5], cmd.az_cmd))
+        self._integrate(meas, eta_ref, cmd.az_cmd)
+        v = sched.values
+        y = v.y_scale * np.array((meas.q - trim_state[TRIM_PITCH_RATE], self.w_eta, self.w_az))
+        z_cmd = np.array((eta_ref - trim_state[TRIM_DIHEDRAL], cmd.az_cmd))
         adapt = cmd.adaptation_enabled and self.mode != "baseline"
         if self.config.freeze_adaptation_when_saturated and self._saturated:
             adapt = False
-        cfg = self.config.adaptation
-        internals: dict = {}
+        law = self._rd1_period(v, y, z_cmd, adapt, with_internals) if self.mode == "rd1" else \
+            self._rd2_period(v, y, z_cmd, adapt, with_internals)
+        u_cmd, saturated = self._limit(law.u, trim_input)
+        self._saturated = saturated
+        self._last_u = u_cmd
+        surfaces = trim_input.copy()
+        surfaces[SURFACE_AO] += u_cmd[0]
+        surfaces[SURFACE_EC] += u_cmd[1]
+        self.steps += 1
+        return ControlOutput(surfaces, u_cmd, ControllerTelemetry(
+            failsafe=False, mode=self.mode, eta_sched=sched.eta_rad, in_envelope=sched.in_envelope,
+            w_eta=self.w_eta, w_az=self.w_az, adapting=law.adapting, saturated=saturated,
+            internals=law.internals))
 
-        if self.mode == "rd1":
-            st1 = self.rd1_state
-            yz = np.concatenate((y, z_cmd))
-            r1 = rd1_rates(self._rd1_gains, st1, y, z_cmd, False, cfg)   # u does not use the rate
-            u = r1.u                                      # held over the period
-            e_y, u_bl = r1.e_y, r1.u_bl
-            if adapt:   # the law over the period (fsw.control.adaptive_period)
-                points = self._rd1_points
-                propagate(v["rd1.phi_sub"], v["rd1.gamma_sub"] @ yz, st1.crm_state, points)
-                st1.lambda_psi = rd1_period_update(points, y, v["rd1.C"], v["rd1.K"], v["rd1.S_m"],
-                                                   self._rd1_weights, self._rd1_gamma, m, st1.lambda_psi, cfg)
-                st1.crm_state = points[-1].copy()
-            else:       # nothing adapts: one exact ZOH step over the period
-                st1.crm_state = v["rd1.phi"] @ st1.crm_state + v["rd1.gamma"] @ yz
-            if with_internals:
-                internals = {"e_y": e_y, "u_bl": u_bl, "y": y, "x_crm": st1.crm_state.copy(),
-                             **self.adaptation_norms()}
+    def _trim_point(self, eta_cmd: float) -> tuple[np.ndarray, np.ndarray]:
+        """Trim state and input on the rate-limited eta command (module docstring: the trim is
+        scheduled on the command, not the measurement)."""
+        if self.trim_reference_eta is None:
+            self.trim_reference_eta = eta_cmd
         else:
-            st = self.rd2_state
-            r2 = rd2_rates(self._rd2_gains, st, y, z_cmd, adapt, cfg, self._gamma_rows)
-            u = r2.u                                      # held over the period
-            e_y, u_bl = r2.e_y, r2.u_bl
-            inputs = np.concatenate((y, z_cmd, r2.psi_term))
-            if adapt:
-                # The law over the period (fsw.control.adaptive_period): xi at the sub-steps with
-                # [y, z_cmd, psi_term] held, (35) integrated over them, then kept on the projection set.
-                points = self._rd2_points
-                propagate(v["rd2.phi_sub"], v["rd2.gamma_sub"] @ inputs, st.xi, points)
-                out_map, error_map = v["rd2.out_map"], v["rd2.error_map"]
-                st.psi_lambda, st.psi_m, st.block_norms2 = rd2_period_update(
-                    points, y, out_map[:self.p], error_map[self.p:], self._rd2_weights, self._gamma_rows,
-                    n, m, st.psi_lambda, st.psi_m, cfg)
-                st.xi = points[-1].copy()
-            else:
-                # Nothing adapts (baseline, frozen, saturated): with the inputs held, one exact ZOH
-                # step over the period is what the sub-steps compose to.
-                st.xi = v["rd2.phi"] @ st.xi + v["rd2.gamma"] @ inputs
-            if with_internals:
-                internals = {"e_y": e_y, "u_bl": u_bl, "y": y, "x_crm": st.crm_state.copy(),
-                             **self.adaptation_norms()}
+            max_move = self.config.trim_reference_rate_rad_s * self.config.step_s
+            delta = min(max(eta_cmd - self.trim_reference_eta, -max_move), max_move)
+            self.trim_reference_eta += delta
+        trim = self.trim_schedule.at(self.trim_reference_eta).values
+        return trim.trim_state, trim.trim_input
 
-        # Surface limits on the absolute command [d_ao, d_ec]: position, then rate.
+    def _integrate(self, meas: Measurement, eta_ref: float, az_cmd: float) -> None:
+        """Integral states from measured z (trapezoidal), seed eqs. (9)-(10): w_dot = z - z_cmd. The
+        tracked eta reference is the shaped command (module docstring); A_z is tracked as given.
+        Conditional integration: held while the last period saturated (module docstring)."""
+        h = self.config.step_s
+        err_eta, err_az = meas.eta - eta_ref, meas.az - az_cmd
+        last = self._last_tracking_error or (err_eta, err_az)
+        self._last_tracking_error = (err_eta, err_az)
+        if not self._saturated:
+            self.w_eta += 0.5 * h * (err_eta + last[0])
+            self.w_az += 0.5 * h * (err_az + last[1])
+
+    def _rd1_period(self, v: ScheduledGains, y: np.ndarray, z_cmd: np.ndarray, adapt: bool,
+                    with_internals: bool) -> LawStep:
+        """The relative-degree-one law over one period (seed ref. [14]; fsw.control.adaptive_period)."""
+        st1 = self.rd1_state
+        yz = np.concatenate((y, z_cmd))
+        r1 = rd1_rates(self._rd1_gains, st1, y, z_cmd, False, self.config.adaptation)   # u does not use the rate
+        if adapt:   # the law over the period (fsw.control.adaptive_period)
+            points = self._rd1_points
+            propagate(v.rd1_phi_sub, v.rd1_gamma_sub @ yz, st1.crm_state, points)
+            st1.lambda_psi = rd1_period_update(points, y, v.rd1_C, v.rd1_K, v.rd1_S_m, self._rd1_weights,
+                                               self._rd1_gamma, self.m, st1.lambda_psi, self.config.adaptation)
+            st1.crm_state = points[-1].copy()
+        else:       # nothing adapts: one exact ZOH step over the period
+            st1.crm_state = v.rd1_phi @ st1.crm_state + v.rd1_gamma @ yz
+        internals = None
+        if with_internals:
+            internals = ControllerInternals(r1.e_y, r1.u_bl, y, st1.crm_state.copy(), self.adaptation_norms())
+        return LawStep(r1.u, adapt, internals)
+
+    def _rd2_period(self, v: ScheduledGains, y: np.ndarray, z_cmd: np.ndarray, adapt: bool,
+                    with_internals: bool) -> LawStep:
+        """The relative-degree-two law over one period: u from seed eq. (19) held, then xi and the
+        estimates of (35) over the period (fsw.control.adaptive_period)."""
+        st = self.rd2_state
+        cfg = self.config.adaptation
+        r2 = rd2_rates(self._rd2_gains, st, y, z_cmd, adapt, cfg, self._gamma_rows)
+        inputs = np.concatenate((y, z_cmd, r2.psi_term))
+        if adapt:
+            # xi at the sub-steps with [y, z_cmd, psi_term] held, (35) integrated over them, then
+            # kept on the projection set.
+            points = self._rd2_points
+            propagate(v.rd2_phi_sub, v.rd2_gamma_sub @ inputs, st.xi, points)
+            out_map, error_map = v.rd2_out_map, v.rd2_error_map
+            st.psi_lambda, st.psi_m, st.block_norms2 = rd2_period_update(
+                points, y, out_map[:self.p], error_map[self.p:], self._rd2_weights, self._gamma_rows,
+                self.n, self.m, st.psi_lambda, st.psi_m, cfg)
+            st.xi = points[-1].copy()
+        else:
+            # Nothing adapts (baseline, frozen, saturated): with the inputs held, one exact ZOH
+            # step over the period is what the sub-steps compose to.
+            st.xi = v.rd2_phi @ st.xi + v.rd2_gamma @ inputs
+        internals = None
+        if with_internals:
+            internals = ControllerInternals(r2.e_y, r2.u_bl, y, st.crm_state.copy(), self.adaptation_norms())
+        return LawStep(r2.u, adapt, internals)
+
+    def _limit(self, u: np.ndarray, trim_input: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Surface limits on the absolute command [d_ao, d_ec]: position, then rate; whether either
+        limit was active."""
         u0, u1 = float(u[0]), float(u[1])
         saturated = False
         lim = self.config.surface_limit_rad
         if lim is not None:
-            t1, t2 = trim_input[1], trim_input[2]
+            t1, t2 = trim_input[SURFACE_AO], trim_input[SURFACE_EC]
             c0, c1 = min(max(u0, -lim - t1), lim - t1), min(max(u1, -lim - t2), lim - t2)
             saturated = c0 != u0 or c1 != u1
             u0, u1 = c0, c1
         rate_lim = self.config.surface_rate_limit_rad_s
         if rate_lim is not None and self.steps > 0:
-            step_lim = rate_lim * h
+            step_lim = rate_lim * self.config.step_s
             p0, p1 = self._last_u
             c0 = min(max(u0, p0 - step_lim), p0 + step_lim)
             c1 = min(max(u1, p1 - step_lim), p1 + step_lim)
             saturated = saturated or c0 != u0 or c1 != u1
             u0, u1 = c0, c1
-        self._saturated = saturated
-        u_cmd = np.array((u0, u1))
-        self._last_u = u_cmd
-        surfaces = trim_input.copy()
-        surfaces[1] += u0
-        surfaces[2] += u1
-        self.steps += 1
-        internals.update({
-            "failsafe": False, "mode": self.mode, "eta_sched": sched.eta_rad, "in_envelope": sched.in_envelope,
-            "w_eta": self.w_eta, "w_az": self.w_az, "adapting": adapt, "saturated": saturated,
-        })
-        return ControlOutput(surfaces, u_cmd, internals)
+        return np.array((u0, u1)), saturated

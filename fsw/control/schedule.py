@@ -4,37 +4,46 @@ Every matrix of every table point, and the matrices of the exact discretization 
 step, are stacked in one array (points x values); at run time one linear interpolation between the
 two neighbouring points gives every gain at once. Linear interpolation is continuous in eta, so
 scheduling is bumpless; outside the table the end point is held and the controller says so.
+
+A point is a frozen dataclass whose fields are arrays (e.g. ``fsw.control.flight_controller.
+ScheduledGains``); :meth:`GainSchedule.at` returns an instance of the same class whose fields are
+views into the interpolated buffer.
 """
 
 from __future__ import annotations
 
 import bisect
+import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
+EntryT = TypeVar("EntryT")
+
 
 @dataclass(frozen=True)
-class ScheduledValues:
-    """Views into one interpolated buffer, by name."""
+class ScheduledValues(Generic[EntryT]):
+    """The interpolated point (fields are views into one buffer) and where it was taken."""
 
     eta_rad: float
     in_envelope: bool
-    values: dict[str, np.ndarray]
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.values[name]
+    values: EntryT
 
 
-class GainSchedule:
-    def __init__(self, etas_rad: np.ndarray, points: list[dict[str, np.ndarray]]):
+class GainSchedule(Generic[EntryT]):
+    def __init__(self, etas_rad: np.ndarray, points: Sequence[EntryT]):
         etas = np.asarray(etas_rad, dtype=float)
         if etas.ndim != 1 or etas.size < 1 or not np.all(np.diff(etas) > 0):
             raise ValueError(f"schedule dihedrals must be strictly increasing, got {etas!r}")
         if len(points) != etas.size:
             raise ValueError(f"{len(points)} points for {etas.size} dihedrals")
-        names = list(points[0])
-        self._shapes = {k: np.asarray(points[0][k]).shape for k in names}
+        if not dataclasses.is_dataclass(points[0]):
+            raise TypeError(f"schedule points must be dataclass instances, got {type(points[0]).__name__}")
+        entry_type: Any = type(points[0])
+        names = [f.name for f in dataclasses.fields(points[0])]
+        self._shapes = {k: np.asarray(getattr(points[0], k)).shape for k in names}
         self._slices: dict[str, slice] = {}
         offset = 0
         for k in names:
@@ -43,8 +52,10 @@ class GainSchedule:
             offset += size
         table = np.empty((etas.size, offset))
         for i, point in enumerate(points):
+            if type(point) is not entry_type:
+                raise TypeError(f"point {i}: {type(point).__name__}, expected {entry_type.__name__}")
             for k in names:
-                arr = np.asarray(point[k], dtype=float)
+                arr = np.asarray(getattr(point, k), dtype=float)
                 if arr.shape != self._shapes[k]:
                     raise ValueError(f"point {i}: {k} has shape {arr.shape}, expected {self._shapes[k]}")
                 table[i, self._slices[k]] = arr.ravel()
@@ -53,20 +64,21 @@ class GainSchedule:
         self._table = table
         self._slopes = np.diff(table, axis=0) if etas.size > 1 else np.zeros((0, offset))
         self._buffer = np.empty(offset)
-        self._views = {k: self._buffer[s].reshape(self._shapes[k]) for k, s in self._slices.items()}
+        self._views: EntryT = entry_type(**{k: self._buffer[s].reshape(self._shapes[k])
+                                            for k, s in self._slices.items()})
         self._last_eta: float | None = None
-        self._last_result: ScheduledValues | None = None
+        self._last_result: ScheduledValues[EntryT] | None = None
 
     @property
-    def views(self) -> dict[str, np.ndarray]:
-        """The arrays every :meth:`at` call fills in place (build objects on them once)."""
+    def views(self) -> EntryT:
+        """The point whose arrays every :meth:`at` call fills in place (build objects on them once)."""
         return self._views
 
     @property
     def names(self) -> list[str]:
         return list(self._slices)
 
-    def at(self, eta_rad: float) -> ScheduledValues:
+    def at(self, eta_rad: float) -> ScheduledValues[EntryT]:
         """Interpolated values at ``eta_rad``; the returned arrays are reused by the next call (and
         not recomputed when eta has not changed)."""
         if eta_rad == self._last_eta and self._last_result is not None:

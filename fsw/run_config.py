@@ -1,0 +1,73 @@
+"""How a flight-software run is configured (``vfa-fsw run`` flags): the options, their defaults, the
+control period, and what the simulator said about itself. Imported by the command line
+(``fsw.process``), the process (``fsw.flight_software``) and the core (``fsw.core``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from proto.lockstep import ControlPeriodError
+from proto.lockstep import control_period_us as _whole_period_us
+from proto.mavlink_endpoint import LinkAddress
+
+DEFAULT_RATE_HZ = 100.0
+DEFAULT_FAILSAFE_PERIODS = 5
+DEFAULT_CONTROLLER = "rd2"
+
+
+class RunConfigError(ValueError):
+    """Bad input to ``vfa-fsw run`` or a simulator it cannot fly with; names the option or field."""
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How the flight-software process runs (the ``run`` flags)."""
+
+    link: LinkAddress
+    bind: tuple[str, int] | None = None
+    rate_hz: float = DEFAULT_RATE_HZ
+    controller: str = DEFAULT_CONTROLLER
+    clock: str = "auto"
+    duration_s: float | None = None
+    failsafe_periods: int = DEFAULT_FAILSAFE_PERIODS
+    az_cmd_ft_s2: float = 0.0
+    eta_cmd_rad: float | None = None           # None: the first measured eta
+    connect_timeout_s: float | None = None
+    link_timeout_s: float | None = None
+    summary_json: str | None = None
+
+
+def control_period_us(rate_hz: float) -> int:
+    """The control period of ``rate_hz`` in whole microseconds; ``RunConfigError`` if it is not whole."""
+    try:
+        return _whole_period_us(rate_hz, "--rate")
+    except ControlPeriodError as error:
+        raise RunConfigError(str(error)) from None
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    """What the simulator said in VFA_SIM_CONFIG."""
+
+    sample_period_us: int
+    speedup: float
+    lockstep: bool
+    scenario: str
+
+    def describe(self) -> str:
+        return (f"{self.sample_period_us} us, "
+                f"{'lockstep' if self.lockstep else f'real time x{self.speedup:g}'}")
+
+
+def check_simulator_config(config: SimulatorConfig, options: RunOptions, period_us: int) -> None:
+    """Refuse a simulator with another control period, or another clock than ``--lockstep`` /
+    ``--realtime`` asked for (``RunConfigError``, exit 2)."""
+    if config.sample_period_us != period_us:
+        raise RunConfigError(
+            f"--rate: the simulator samples every {config.sample_period_us} us "
+            f"({1e6 / max(config.sample_period_us, 1):g} Hz), this flight software runs at "
+            f"{options.rate_hz:g} Hz ({period_us} us); start both with the same rate")
+    if options.clock != "auto" and config.lockstep != (options.clock == "lockstep"):
+        raise RunConfigError(f"--{options.clock}: the simulator runs in "
+                             f"{'lockstep' if config.lockstep else 'real time'}; start both with the same "
+                             "clock (or leave the flight software's clock to auto)")

@@ -1,0 +1,191 @@
+"""The flight software's Zenoh telemetry (docs/sitl-contracts.md; key expressions in
+``proto/topics.py``): protobuf messages built from the core's typed cycle results, published with
+congestion control DROP (a slow or absent subscriber never holds the loop; failures are counted).
+
+``FswTelemetry(None)`` publishes nothing (tests of the loop without Zenoh)."""
+
+from __future__ import annotations
+
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any
+
+import zenoh
+
+from fsw.commands import CommandServer
+from fsw.core import CoreEvent, CycleResult, FlightSoftwareCore
+from fsw.scheduler import RateGroupSchedule, percentile
+from proto.generated import vfa_pb2
+from proto.mavlink_endpoint import MavlinkEndpoint
+from proto.topics import (
+    ADAPTATION_KEY,
+    CONTROL_KEY,
+    CONTROLLER_MODE_BY_NAME,
+    FSW_EVENT_KEY,
+    FSW_LINK_KEY,
+    STATUS_KEY,
+    TIMING_KEY,
+    TOPIC_BY_KEY,
+)
+from proto.zenoh_session import TopicPublisher
+
+PROCESS_NAME = "vfa-fsw"
+_PUBLISHED = (("control", CONTROL_KEY), ("adaptation", ADAPTATION_KEY), ("timing", TIMING_KEY),
+              ("event", FSW_EVENT_KEY), ("link", FSW_LINK_KEY), ("status", STATUS_KEY))
+
+
+class FswTelemetry:
+    def __init__(self, session: zenoh.Session | None) -> None:
+        self.session = session
+        self.publishers: dict[str, TopicPublisher] = {}
+        if session is not None:
+            self.publishers = {name: TopicPublisher(session, TOPIC_BY_KEY[key]) for name, key in _PUBLISHED}
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.publishers)
+
+    @property
+    def failed(self) -> int:
+        return sum(publisher.failed for publisher in self.publishers.values())
+
+    def control(self, cycle: CycleResult, core: FlightSoftwareCore, sensor_seq: int) -> None:
+        """``vfa/fsw/control``: every step."""
+        publisher = self.publishers.get("control")
+        if publisher is None:
+            return
+        output, tel = cycle.output, cycle.output.telemetry
+        mode = core.controller.mode
+        setpoints = core.setpoints
+        message = vfa_pb2.ControlTelemetry(
+            sim_time_us=cycle.step_us, az_cmd=setpoints.az_cmd, eta_cmd=setpoints.eta_cmd or 0.0,
+            mode=CONTROLLER_MODE_BY_NAME.get(mode, 0), failsafe=core.failsafe, failsafe_reason=core.failsafe_reason,
+            adaptation_frozen=core.adaptation_frozen or mode == "baseline" or not tel.adapting,
+            sensor_seq=sensor_seq, missed_samples=core.missed_samples, schedule_eta=float(tel.eta_sched))
+        measurement = cycle.measurement
+        if measurement is not None:
+            message.az, message.eta, message.q = measurement.az, measurement.eta, measurement.q
+        cmd = message.surface_cmd
+        cmd.d_ac, cmd.d_ao, cmd.d_ec, cmd.d_eo, cmd.thrust = (float(value) for value in output.surfaces)
+        message.u_cmd.extend(float(value) for value in output.u)
+        internals = tel.internals
+        if internals is not None:
+            message.u_baseline.extend(float(value) for value in internals.u_bl)
+            message.y.extend(float(value) for value in internals.y)
+            message.e_y.extend(float(value) for value in internals.e_y)
+            message.x_crm.extend(float(value) for value in internals.x_crm)
+            message.y_crm.extend(float(y) - float(e) for y, e in zip(internals.y, internals.e_y, strict=True))
+        publisher.publish(message)
+
+    def adaptation(self, step_us: int, core: FlightSoftwareCore, adapting: bool) -> None:
+        """``vfa/fsw/adaptation``: the current estimates' norms, at the telemetry rate."""
+        publisher = self.publishers.get("adaptation")
+        if publisher is None:
+            return
+        norms = core.controller.adaptation_norms()
+        publisher.publish(vfa_pb2.Adaptation(
+            sim_time_us=step_us, mode=CONTROLLER_MODE_BY_NAME.get(core.controller.mode, 0),
+            frozen=core.adaptation_frozen or not adapting, lambda_norm=norms.lambda_norm, psi1_norm=norms.psi1_norm,
+            psi2_norm=norms.psi2_norm or 0.0, psi_m_norm=norms.psi_m_norm or 0.0))
+
+    def event(self, event: CoreEvent) -> None:
+        """``vfa/fsw/event``."""
+        publisher = self.publishers.get("event")
+        if publisher is not None:
+            publisher.publish(vfa_pb2.Event(sim_time_us=event.sim_time_us,
+                                            severity=getattr(vfa_pb2, f"SEVERITY_{event.severity}"),
+                                            source=PROCESS_NAME, code=event.code, text=event.text))
+
+    def health(self, timing: vfa_pb2.Timing, link: vfa_pb2.LinkStats, status: vfa_pb2.Status) -> None:
+        """``vfa/fsw/timing``, ``vfa/fsw/link``, ``vfa/fsw/status``: the 1 Hz health group."""
+        if self.enabled:
+            self.publishers["timing"].publish(timing)
+            self.link_and_status(link, status)
+
+    def link_and_status(self, link: vfa_pb2.LinkStats, status: vfa_pb2.Status) -> None:
+        if self.enabled:
+            self.publishers["link"].publish(link)
+            self.publishers["status"].publish(status)
+
+    def close(self) -> None:
+        for publisher in self.publishers.values():
+            publisher.close()
+
+
+def link_stats(step_us: int, endpoint: MavlinkEndpoint, connected: bool, duplicates: int, resends: int,
+               timeouts: int) -> vfa_pb2.LinkStats:
+    """``vfa.LinkStats`` of the flight software's MAVLink endpoint."""
+    counters = endpoint.counters
+    dropped = counters.dropped
+    return vfa_pb2.LinkStats(
+        sim_time_us=step_us, endpoint=endpoint.describe(), connected=connected, signing=endpoint.signing,
+        rx_packets=counters.rx_packets, tx_packets=counters.tx_packets, dropped_malformed=dropped["malformed"],
+        dropped_unsigned=dropped["unsigned"], dropped_bad_signature=dropped["bad_signature"],
+        dropped_replayed=dropped["replayed"], dropped_foreign=dropped["foreign"], dropped_duplicate=duplicates,
+        resends=resends, timeouts=timeouts)
+
+
+def status(core: FlightSoftwareCore, **fields: Any) -> vfa_pb2.Status:
+    """``vfa.Status`` from the core's state plus the process's ``fields`` (clock, link, uptime...)."""
+    setpoints = core.setpoints
+    return vfa_pb2.Status(process=PROCESS_NAME, mode=CONTROLLER_MODE_BY_NAME.get(core.controller.mode, 0),
+                          failsafe=core.failsafe, adaptation_frozen=core.adaptation_frozen, az_cmd=setpoints.az_cmd,
+                          eta_cmd=setpoints.eta_cmd or 0.0, **fields)
+
+
+def clock_mode(lockstep: bool | None) -> int:
+    """The ``vfa.ClockMode`` of a run (None: not known yet)."""
+    if lockstep is None:
+        return vfa_pb2.CLOCK_MODE_UNSPECIFIED
+    return vfa_pb2.CLOCK_MODE_LOCKSTEP if lockstep else vfa_pb2.CLOCK_MODE_REALTIME
+
+
+def timing_window(step_us: int, schedule: RateGroupSchedule, clock: int, telemetry_dropped: int,
+                  window_start: tuple[float, int], now_s: float) -> vfa_pb2.Timing:
+    """``vfa.Timing`` of the rate groups since ``window_start`` = (monotonic s, simulation us)."""
+    window_start_s, window_start_us = window_start
+    elapsed = now_s - window_start_s
+    timing = vfa_pb2.Timing(sim_time_us=step_us, clock=clock, telemetry_dropped=telemetry_dropped,
+                            realtime_factor=(step_us - window_start_us) / 1e6 / elapsed if elapsed > 0 else 0.0)
+    for group in schedule.groups:
+        timing.rate_groups.add(**group.take_window())
+    return timing
+
+
+def percentiles(values: list[float]) -> dict[str, float]:
+    return {"p50": percentile(values, 0.5), "p99": percentile(values, 0.99), "max": max(values, default=0.0)}
+
+
+def run_summary(core: FlightSoftwareCore, schedule: RateGroupSchedule, endpoint: MavlinkEndpoint,
+                server: CommandServer | None, telemetry: FswTelemetry, run: dict[str, Any],
+                link_counters: dict[str, int], compute_time_us: list[float], step_time_us: list[float]
+                ) -> dict[str, Any]:
+    """The flight software's end-of-run record (``--summary-json``; docs/sitl-processes.md)."""
+    wall, sim_time_s = run["wall_time_s"], run["sim_time_s"]
+    last_output = core.last_output
+    return {
+        "process": PROCESS_NAME, **run, "final_mode": core.controller.mode,
+        "link": endpoint.describe(), "signing": endpoint.signing,
+        "speed_factor": sim_time_s / wall if wall > 0 else None,
+        **core.counters.as_dict(), **link_counters,
+        "overruns": schedule.control.overruns, "skipped_ticks": schedule.skipped_ticks,
+        "jitter_us": schedule.control.run_summary()["jitter_us"],
+        "compute_time_us": percentiles(compute_time_us), "step_time_us": percentiles(step_time_us),
+        "rate_groups": {group.name: group.run_summary() for group in schedule.groups},
+        "dropped": {**endpoint.counters.dropped, "duplicate": link_counters["duplicates"]},
+        "link_counters": endpoint.counters.to_dict(),
+        "commands_accepted": server.accepted_count if server else 0,
+        "commands_rejected": server.rejected_count if server else 0,
+        "telemetry_failed": telemetry.failed,
+        "final_surfaces": [float(v) for v in last_output.surfaces] if last_output is not None else None,
+        "failsafe_at_end": core.failsafe,
+    }
+
+
+def _package_version() -> str:
+    try:
+        return version("vfa-sitl")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+VERSION = _package_version()

@@ -1,0 +1,81 @@
+"""fsw/core.py: the flight-software core (no I/O): command application, set-points, watchdog and
+failsafe with their events and counters, the table's command limits."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fsw.commands import AcceptedCommand, validate_command
+from fsw.control.flight_controller import ControllerConfig, Measurement
+from fsw.core import CoreConfigError, FlightSoftwareCore
+from proto.channels import CHANNEL_ETA, CommandLimits
+from proto.generated import vfa_pb2
+
+
+def _accepted(channel: str, **fields: object) -> AcceptedCommand:
+    outcome = validate_command(vfa_pb2.Command(channel=channel, **fields))
+    assert isinstance(outcome, AcceptedCommand), outcome
+    return outcome
+
+
+def _core(points, **kwargs) -> FlightSoftwareCore:
+    return FlightSoftwareCore(points, ControllerConfig(), failsafe_periods=3, **kwargs)
+
+
+def _sample(points) -> Measurement:
+    return Measurement(0.0, points[len(points) // 2].eta_rad, 0.0)
+
+
+def test_commands_apply_in_order_with_their_events(default_points) -> None:
+    core = _core(default_points)
+    commands = [_accepted("az", value=-1.0), _accepted("mode", mode="rd1"), _accepted("mode", mode="rd1"),
+                _accepted("adaptation", adaptation="freeze"), _accepted("eta", value=math.radians(10.0))]
+    result = core.cycle(0, _sample(default_points), commands)
+    assert core.setpoints.az_cmd == -1.0 and core.setpoints.eta_cmd == math.radians(10.0)
+    assert core.controller.mode == "rd1" and not core.setpoints.adaptation_enabled and core.adaptation_frozen
+    codes = [event.code for event in result.events]
+    assert codes.count("mode.change") == 1                     # the second rd1 changes nothing
+    assert codes.count("command.applied") == 5 and "adaptation.freeze" in codes
+    assert core.counters.commands_applied == 5 and core.counters.steps == 1 and core.counters.samples_used == 1
+    assert result.output.telemetry.adapting is False           # frozen by the command
+    assert core.cycle(10_000, _sample(default_points)).events == ()
+
+
+def test_first_measured_eta_becomes_the_command_unless_given(default_points) -> None:
+    core = _core(default_points)
+    assert core.setpoints.eta_cmd is None
+    core.cycle(0, Measurement(0.0, 0.171, 0.0))
+    assert core.setpoints.eta_cmd == 0.171
+    given = _core(default_points, eta_cmd=0.17)
+    given.cycle(0, Measurement(0.0, 0.171, 0.0))
+    assert given.setpoints.eta_cmd == 0.17
+
+
+def test_watchdog_holds_then_fails_safe_then_recovers(default_points) -> None:
+    core = _core(default_points)
+    first = core.cycle(0, _sample(default_points))
+    held = core.cycle(10_000, None)
+    np.testing.assert_array_equal(held.surfaces, first.surfaces)     # period 1 without a sample: hold
+    assert core.cycle(20_000, None).events == ()                       # period 2: hold
+    entered = core.cycle(30_000, None)                                # period 3 = failsafe_periods
+    assert core.failsafe and [e.code for e in entered.events] == ["failsafe.enter"]
+    assert "no sensor sample for 3 control periods (30 ms)" in core.failsafe_reason
+    assert entered.output.telemetry.failsafe
+    core.cycle(40_000, None)
+    back = core.cycle(50_000, _sample(default_points))
+    assert not core.failsafe and [e.code for e in back.events] == ["failsafe.exit"] and core.failsafe_reason == ""
+    c = core.counters
+    assert (c.steps, c.samples_used, c.steps_without_sample) == (6, 2, 4)
+    assert (c.failsafe_entries, c.failsafe_exits, c.failsafe_steps) == (1, 1, 2)
+
+
+def test_eta_limits_are_narrowed_to_the_table(default_points) -> None:
+    core = _core(default_points)
+    etas = [math.degrees(p.eta_rad) for p in default_points]
+    assert core.limits.of(CHANNEL_ETA) == (max(8.0, min(etas)), min(14.0, max(etas)))
+    outside = CommandLimits({CHANNEL_ETA: (max(etas) + 1.0, max(etas) + 2.0)})
+    with pytest.raises(CoreConfigError, match="dihedral range"):
+        _core(default_points, base_limits=outside)
