@@ -1,0 +1,45 @@
+"""The repository stands alone (issue 9, item 7): nothing in its code, tests, docs or configuration
+reaches outside it. A clone with nothing beside it passes its own tests; CI runs from a clean clone."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+# A path that leaves the repository: the workspace's shared folder, or an absolute path into the
+# machine this was written on.
+OUTSIDE = re.compile(r"\.\./shared|/work/(main|shared)\b|\.\./\.\./")
+
+
+def _tracked_text_files() -> list[Path]:
+    try:
+        listed = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("not a git checkout")
+    files = []
+    for name in listed.splitlines():
+        path = REPO / name
+        if path.suffix in {".py", ".md", ".toml", ".yml", ".yaml", ".txt", ".cfg", ".json", ".proto", ".xml", ""} \
+                and path.is_file() and "generated" not in path.parts:
+            files.append(path)
+    return files
+
+
+def test_no_file_reaches_outside_the_repository() -> None:
+    this = Path(__file__).resolve()
+    found = []
+    for path in _tracked_text_files():
+        if path.resolve() == this:
+            continue
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            continue
+        for number, line in enumerate(text.splitlines(), 1):
+            if OUTSIDE.search(line):
+                found.append(f"{path.relative_to(REPO)}:{number}: {line.strip()[:100]}")
+    assert not found, "references outside the repository:\n" + "\n".join(found)
