@@ -82,3 +82,35 @@ def test_a_channel_added_to_the_registry_flows_through_loader_validator_and_core
                     'eta_rate_deg_s = 5.0\n')
     with pytest.raises(ScenarioError, match="eta_rate_deg_s"):
         load_scenario(text)
+
+
+@pytest.mark.parametrize("spec", [c for c in CHANNELS if c.numeric], ids=lambda c: c.name)
+def test_every_numeric_channel_loads_validates_and_applies(tmp_path, default_points, spec) -> None:
+    """Generic over the registry, so a channel added there is tested here without a test change:
+    its scenario key loads at both limits and is refused outside them, the validator accepts the
+    limits and rejects beyond them naming the field, and the core applies it."""
+    from fsw.control.flight_controller import ControllerConfig
+
+    core = FlightSoftwareCore(default_points, ControllerConfig(), 5)
+    low, high = core.limits.of(spec.name)
+    for value in (low, high):
+        path = tmp_path / "s.toml"
+        path.write_text(f'[scenario]\nname = "x"\nduration_s = 2.0\n[trim]\neta_deg = 10.0\n'
+                        f'[[commands]]\ntime_s = 1.0\n{spec.scenario_key} = {value!r}\n')
+        (command,) = scenario_commands(load_scenario(path), "test")
+        accepted = validate_command(command, core.limits)
+        assert not isinstance(accepted, vfa_pb2.CommandAck), accepted.reason
+        assert accepted.value == pytest.approx(spec.to_wire(value))
+        core.apply(accepted, 0)
+        core.cycle(0, None)
+    span = high - low or 1.0
+    for value in (low - 0.5 * span, high + 0.5 * span):
+        outside = vfa_pb2.Command(channel=spec.name, value=spec.to_wire(value))
+        rejected = validate_command(outside, core.limits)
+        assert isinstance(rejected, vfa_pb2.CommandAck) and rejected.reason.startswith(f"value: {spec.quantity}")
+    too_high = spec.maximum + (spec.maximum - spec.minimum) + 1.0
+    path = tmp_path / "bad.toml"
+    path.write_text(f'[scenario]\nname = "x"\nduration_s = 2.0\n[trim]\neta_deg = 10.0\n'
+                    f'[[commands]]\ntime_s = 1.0\n{spec.scenario_key} = {too_high!r}\n')
+    with pytest.raises(ScenarioError, match=spec.scenario_key):
+        load_scenario(path)
