@@ -38,6 +38,7 @@ from proto.channels import (
     CHANNEL_ETA,
     CHANNEL_ETA_RATE,
     CHANNEL_MODE,
+    CHANNEL_SURFACE_LIMIT,
     CHANNELS,
     DEFAULT_COMMAND_LIMITS,
     CommandLimits,
@@ -120,6 +121,7 @@ class FlightSoftwareCore:
         self._handlers: dict[str, Callable[[AcceptedCommand, int], None]] = {
             CHANNEL_AZ: self._set_az, CHANNEL_ETA: self._set_eta, CHANNEL_MODE: self._set_mode,
             CHANNEL_ADAPTATION: self._set_adaptation, CHANNEL_ETA_RATE: self._set_eta_rate,
+            CHANNEL_SURFACE_LIMIT: self._set_surface_limit,
         }
         missing = [c.name for c in CHANNELS if c.name not in self._handlers]
         if missing:
@@ -191,6 +193,10 @@ class FlightSoftwareCore:
     def _set_eta_rate(self, command: AcceptedCommand, step_us: int) -> None:
         controller = self.controller
         controller.config = replace(controller.config, trim_reference_rate_rad_s=float(command.value)).validate()
+
+    def _set_surface_limit(self, command: AcceptedCommand, step_us: int) -> None:
+        controller = self.controller
+        controller.config = replace(controller.config, surface_limit_rad=float(command.value)).validate()
 
     def _event(self, severity: str, code: str, text: str, step_us: int) -> None:
         self._events.append(CoreEvent(severity, code, text, step_us))

@@ -68,6 +68,7 @@ CHANNEL_ETA = "eta"
 CHANNEL_MODE = "mode"
 CHANNEL_ADAPTATION = "adaptation"
 CHANNEL_ETA_RATE = "eta_rate"
+CHANNEL_SURFACE_LIMIT = "surface_limit"
 
 #: The channels, in the order they are listed to users. The A_z and eta limits are what is
 #: verified flyable: every accepted command, stepped from trim (and A_z from one limit to the other),
@@ -86,6 +87,10 @@ CHANNELS: tuple[CommandChannel, ...] = (
                    "rate limit of the shaped dihedral command (trim reference and tracked eta)",
                    scenario_key="eta_rate_deg_s", unit="deg/s", wire_unit="rad/s", wire_per_unit=DEG,
                    minimum=0.05, maximum=1.0),
+    CommandChannel(CHANNEL_SURFACE_LIMIT, FIELD_VALUE, "surface limit",
+                   "position limit of the d_ao and d_ec commands (absolute, about zero); reduced authority",
+                   scenario_key="surface_limit_deg", unit="deg", wire_unit="rad", wire_per_unit=DEG,
+                   minimum=5.0, maximum=30.0),
 )
 CHANNEL_BY_NAME: dict[str, CommandChannel] = {channel.name: channel for channel in CHANNELS}
 CHANNEL_NAMES: tuple[str, ...] = tuple(CHANNEL_BY_NAME)
