@@ -169,7 +169,7 @@ class FlightSoftwareProcess:
 
     def _link_stats(self, step_us: int) -> vfa_pb2.LinkStats:
         counters = self.link.counters
-        return link_stats(step_us, self.endpoint, self.link.up(), counters["duplicates"], counters["resent_answers"],
+        return link_stats(step_us, self.endpoint, self.link.up(), counters.duplicates, counters.resent_answers,
                           self.core.counters.steps_without_sample)
 
     def _event(self, severity: str, code: str, text: str) -> None:
@@ -225,4 +225,4 @@ class FlightSoftwareProcess:
             "rate_hz": self.options.rate_hz, "controller": self.options.controller,
             "gain_table_sha256": self.gain_table_id, "scenario": sim_config.scenario if sim_config else None,
             "end_reason": self.end_reason, "sim_time_s": (self.link.state.last_step_us or 0) / 1e6,
-            "wall_time_s": wall}, self.link.counters, self._compute_time_us.values, self._step_time_us.values)
+            "wall_time_s": wall}, self.link.counters.as_dict(), self._compute_time_us.values, self._step_time_us.values)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, fields
 from typing import Any
 
 from fsw.run_config import RunOptions, SimulatorConfig, check_simulator_config
@@ -16,8 +17,21 @@ from proto.lockstep import HEARTBEAT_INTERVAL_S, FswLockstep, FswVerdict
 from proto.mavlink_endpoint import MavlinkEndpoint
 
 FLAG_LOCKSTEP, FLAG_END_OF_RUN = mavlink.VFA_SENSOR_FLAGS_LOCKSTEP, mavlink.VFA_SENSOR_FLAGS_END_OF_RUN
-LINK_COUNTERS = ("duplicates", "resent_answers", "samples_superseded", "samples_before_config", "ignored_messages")
 END_SIM = "the simulator ended the run"
+
+
+@dataclass
+class LinkCounters:
+    """What the flight software's link counts over a run (the end-of-run record)."""
+
+    duplicates: int = 0             # samples or ticks older than the last step, answers not re-sent
+    resent_answers: int = 0         # re-sends of the last answer (the simulator re-sent its sample)
+    samples_superseded: int = 0     # real time: samples replaced by a newer one before they were used
+    samples_before_config: int = 0  # samples before the simulator's VFA_SIM_CONFIG (dropped)
+    ignored_messages: int = 0       # other message types
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 class FswLink:
@@ -28,7 +42,7 @@ class FswLink:
         self.state = FswLockstep(period_us)
         self.sim_config: SimulatorConfig | None = None
         self.lockstep: bool | None = None if options.clock == "auto" else options.clock == "lockstep"
-        self.counters = dict.fromkeys(LINK_COUNTERS, 0)
+        self.counters = LinkCounters()
         self.newest_sample: mavlink.MAVLink_vfa_sensors_message | None = None  # real time: not yet used
         self.last_answer: mavlink.MAVLink_hil_actuator_controls_message | None = None
         self.last_sample_time_us = 0
@@ -39,7 +53,7 @@ class FswLink:
     def receive(self, message: mavlink.MAVLink_message) -> None:
         kind = message.get_type()
         if kind == "VFA_SENSORS" and self.sim_config is None:
-            self.counters["samples_before_config"] += 1
+            self.counters.samples_before_config += 1
         elif kind == "VFA_SENSORS" and self.lockstep:
             verdict = self.state.on_sample(int(message.seq), int(message.sim_time_us))
             self._lockstep_verdict(verdict, int(message.sim_time_us), message)
@@ -48,9 +62,9 @@ class FswLink:
         elif kind == "VFA_SENSORS":
             newest = self.newest_sample
             if not self.state.is_newer_sample(int(message.seq), None if newest is None else int(newest.seq)):
-                self.counters["duplicates"] += 1
+                self.counters.duplicates += 1
             else:
-                self.counters["samples_superseded"] += int(newest is not None)
+                self.counters.samples_superseded += int(newest is not None)
                 self.newest_sample = message
         elif kind == "SYSTEM_TIME":
             if self.sim_config is not None and self.lockstep:
@@ -62,16 +76,16 @@ class FswLink:
         elif kind == "VFA_SIM_CONFIG":
             self._adopt_config(message)
         else:
-            self.counters["ignored_messages"] += 1
+            self.counters.ignored_messages += 1
 
     def _lockstep_verdict(self, verdict: FswVerdict, step_us: int, sample: Any) -> None:
         if verdict is FswVerdict.STEP:
             self.on_step(step_us, sample, sample is None or bool(sample.flags & FLAG_LOCKSTEP))
         elif verdict is FswVerdict.RESEND and self.last_answer is not None:
             self.endpoint.link.send(self.last_answer)  # packed again: new sequence number and signature
-            self.counters["resent_answers"] += 1
+            self.counters.resent_answers += 1
         elif verdict is FswVerdict.DUPLICATE:
-            self.counters["duplicates"] += 1
+            self.counters.duplicates += 1
 
     def _adopt_config(self, message: mavlink.MAVLink_vfa_sim_config_message) -> None:
         config = SimulatorConfig(int(message.sample_period_us), float(message.speedup), bool(message.lockstep),
