@@ -36,13 +36,13 @@ UNSTABLE_KEYS = ("speed_factor", "gain_table", "plots")
 
 
 def _points(path: Path) -> list:
-    try:
-        from fsw.gain_table import load_gain_table
-    except ImportError:   # a commit before issue 9
+    try:   # a commit before issue 9 (tried first: an editable install can map the new module names)
         from fsw.control.gains import load_controller_points
+    except ImportError:
+        from fsw.gain_table import load_gain_table
 
-        return load_controller_points(path)
-    return list(load_gain_table(path).points)
+        return list(load_gain_table(path).points)
+    return load_controller_points(path)
 
 
 def _trace_hash(trace: dict) -> str:
