@@ -17,6 +17,8 @@ simulator's VFA_SIM_CONFIG (a mismatched clock or period is refused, exit 2). Ra
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
+from dataclasses import asdict
 from typing import Any
 
 import zenoh
@@ -24,6 +26,7 @@ import zenoh
 from fsw.commands import CommandServer
 from fsw.control.flight_controller import ControllerConfig, Measurement
 from fsw.core import CoreEvent, CycleResult, FlightSoftwareCore
+from fsw.gain_table import GainPoint
 from fsw.link import END_SIM, FLAG_END_OF_RUN, FswLink
 from fsw.run_config import RunConfigError, RunOptions, control_period_us
 from fsw.scheduler import RateGroupSchedule, RunSamples, WallClockTicker
@@ -39,7 +42,7 @@ TELEMETRY_RATE_HZ, HEALTH_RATE_HZ = 20.0, 1.0
 class FlightSoftwareProcess:
     """The flight-software process: link, clock, rate groups and publishing around the core."""
 
-    def __init__(self, points: Any, gain_table_id: str, options: RunOptions, endpoint: MavlinkEndpoint,
+    def __init__(self, points: Sequence[GainPoint], gain_table_id: str, options: RunOptions, endpoint: MavlinkEndpoint,
                  session: zenoh.Session | None) -> None:
         self.options, self.endpoint, self.gain_table_id = options, endpoint, gain_table_id
         self.period_us = control_period_us(options.rate_hz)
@@ -225,4 +228,4 @@ class FlightSoftwareProcess:
             "rate_hz": self.options.rate_hz, "controller": self.options.controller,
             "gain_table_sha256": self.gain_table_id, "scenario": sim_config.scenario if sim_config else None,
             "end_reason": self.end_reason, "sim_time_s": (self.link.state.last_step_us or 0) / 1e6,
-            "wall_time_s": wall}, self.link.counters.as_dict(), self._compute_time_us.values, self._step_time_us.values)
+            "wall_time_s": wall}, asdict(self.link.counters), self._compute_time_us.values, self._step_time_us.values)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 from fsw.run_config import RunOptions, SimulatorConfig, check_simulator_config
@@ -29,9 +29,6 @@ class LinkCounters:
     samples_superseded: int = 0     # real time: samples replaced by a newer one before they were used
     samples_before_config: int = 0  # samples before the simulator's VFA_SIM_CONFIG (dropped)
     ignored_messages: int = 0       # other message types
-
-    def as_dict(self) -> dict[str, int]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 class FswLink:

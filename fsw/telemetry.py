@@ -6,6 +6,7 @@ congestion control DROP (a slow or absent subscriber never holds the loop; failu
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
@@ -166,7 +167,7 @@ def run_summary(core: FlightSoftwareCore, schedule: RateGroupSchedule, endpoint:
         "process": PROCESS_NAME, **run, "final_mode": core.controller.mode,
         "link": endpoint.describe(), "signing": endpoint.signing,
         "speed_factor": sim_time_s / wall if wall > 0 else None,
-        **core.counters.as_dict(), **link_counters,
+        **asdict(core.counters), **link_counters,
         "overruns": schedule.control.overruns, "skipped_ticks": schedule.skipped_ticks,
         "jitter_us": schedule.control.run_summary()["jitter_us"],
         "compute_time_us": percentiles(compute_time_us), "step_time_us": percentiles(step_time_us),

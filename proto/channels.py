@@ -55,10 +55,10 @@ class CommandChannel:
         return self.choice_noun or self.quantity
 
     def to_wire(self, value_in_unit: float) -> float:
-        return value_in_unit * self.wire_per_unit if self.wire_per_unit != 1.0 else float(value_in_unit)
+        return float(value_in_unit) * self.wire_per_unit   # exact when wire_per_unit is 1
 
     def from_wire(self, wire_value: float) -> float:
-        return wire_value / self.wire_per_unit if self.wire_per_unit != 1.0 else float(wire_value)
+        return float(wire_value) / self.wire_per_unit
 
 
 DEG = math.pi / 180.0
