@@ -349,6 +349,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:  # trim, parameter and airframe errors of the simulator name their field
         print(f"vfa-fsw {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return EXIT_CHECK_FAILED
+    except OSError as exc:   # a path: a directory given as a file, an unwritable output
+        from proto.exit_codes import path_error
+
+        print(f"vfa-fsw {args.command}: error: {path_error(exc)}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

@@ -47,10 +47,11 @@ from proto.channels import (
     CHANNELS,
     CONTROLLER_MODES,
 )
-from proto.exit_codes import EXIT_FAILED, EXIT_NO_ANSWER, EXIT_OK, EXIT_USAGE
+from proto.exit_codes import EXIT_FAILED, EXIT_NO_ANSWER, EXIT_OK, EXIT_USAGE, path_error
 from proto.generated import vfa_pb2
 from proto.topics import ALL_KEYS, CONTROLLER_MODE_NAME_BY_VALUE, topic_for_key
 from proto.zenoh_session import (
+    INSECURE_WARNING,
     Role,
     ZenohSessionError,
     ZenohSettings,
@@ -169,10 +170,12 @@ def _with_session(args: argparse.Namespace, role: Role, action: Callable[[Any, Z
                   fields: dict[str, Any] | None = None) -> int:
     """Open the session of ``role``, run ``action``; map Zenoh and no-answer failures to exit codes."""
     try:
-        settings = settings_from_args(args, role)
-    except ZenohSettingsError as error:
+        settings = settings_from_args(args, role, _environment(args))
+    except (ZenohSettingsError, EnvFileError) as error:
         print(f"vfa-ground: {error}", file=sys.stderr)
         return EXIT_USAGE
+    if getattr(args, "insecure", False):
+        print(f"vfa-ground: {INSECURE_WARNING}", file=sys.stderr)
     try:
         session = open_session(settings)
     except ZenohSessionError as error:
@@ -184,7 +187,54 @@ def _with_session(args: argparse.Namespace, role: Role, action: Callable[[Any, Z
     except QueryReplyError as error:
         return _report_no_answer(args, f"bad answer: {error}", fields)
     finally:
-        session.close()
+        close_bounded(session)
+
+
+SESSION_CLOSE_TIMEOUT_S = 3.0
+
+
+def close_bounded(session: Any, timeout_s: float = SESSION_CLOSE_TIMEOUT_S) -> None:
+    """Close a Zenoh session, but never wait longer than ``timeout_s``: zenoh-python's close or
+    undeclare can block on a peer that went away (issue 10: the logger hung on SIGINT). Everything
+    this tool had to write is written before; a close that does not return ends the process."""
+    closer = threading.Thread(target=session.close, daemon=True)
+    closer.start()
+    closer.join(timeout_s)
+    if closer.is_alive():
+        print(f"vfa-ground: the Zenoh session did not close within {timeout_s:g} s; exiting without waiting",
+              file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(EXIT_OK)
+
+
+class EnvFileError(ValueError):
+    """The ``--env`` file cannot be read or has a line that is not ``VFA_ZENOH_NAME=VALUE``."""
+
+
+def read_env_file(path: str) -> dict[str, str]:
+    """The ``VFA_ZENOH_*`` variables of an env file (``vfa-sitl up`` writes ``DIR/ground.env``)."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as error:
+        raise EnvFileError(f"--env {path}: cannot read it: {error.strerror}") from None
+    variables: dict[str, str] = {}
+    for number, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        name, separator, value = line.partition("=")
+        if not separator or not name.startswith("VFA_ZENOH_"):
+            raise EnvFileError(f"--env {path}: line {number}: expected VFA_ZENOH_NAME=VALUE, got {line[:40]!r}")
+        variables[name.strip()] = value.strip()
+    return variables
+
+
+def _environment(args: argparse.Namespace) -> dict[str, str]:
+    environment = dict(os.environ)
+    if getattr(args, "env", None):
+        environment = {k: v for k, v in environment.items() if not k.startswith("VFA_ZENOH_")}
+        environment.update(read_env_file(args.env))
+    return environment
 
 
 def _report_no_answer(args: argparse.Namespace, reason: str, fields: dict[str, Any] | None) -> int:
@@ -330,6 +380,15 @@ def run_plot(args: argparse.Namespace) -> int:
 
 # --- parser ------------------------------------------------------------------------------------------
 
+def _add_session_options(parser: argparse.ArgumentParser) -> None:
+    """The Zenoh flags, ``--env FILE`` (a session's ground.env) and ``--insecure``."""
+    parser.add_argument("--env", default=None, metavar="FILE",
+                        help="read a session's VFA_ZENOH_* variables from FILE (vfa-sitl up writes DIR/ground.env)")
+    parser.add_argument("--insecure", action="store_true",
+                        help="allow a Zenoh session without credentials (warns; docs/security.md)")
+    add_zenoh_arguments(parser)
+
+
 def _add_query_options(parser: argparse.ArgumentParser, commands: bool = True) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S,
@@ -337,7 +396,7 @@ def _add_query_options(parser: argparse.ArgumentParser, commands: bool = True) -
     if commands:
         parser.add_argument("--at", type=float, default=None, metavar="SIM_TIME_S",
                             help="apply at this simulation time (default: the next control step)")
-    add_zenoh_arguments(parser)
+    _add_session_options(parser)
 
 
 def run_play(args: argparse.Namespace) -> int:
@@ -382,7 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
     log.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
                      help="finish and flush a chunk at least this often (default: %(default)s s)")
     log.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S wall-clock seconds")
-    add_zenoh_arguments(log)
+    _add_session_options(log)
     log.set_defaults(handler=run_log)
 
     numeric = [c for c in CHANNELS if c.numeric]
@@ -412,7 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
     echo.add_argument("--count", type=int, default=1, help="samples to wait for (default: %(default)s)")
     echo.add_argument("--json", action="store_true", help="one JSON object per line")
     echo.add_argument("--timeout", type=float, default=5.0, help="seconds (default: %(default)s)")
-    add_zenoh_arguments(echo)
+    _add_session_options(echo)
     echo.set_defaults(handler=run_echo)
 
     plot = subcommands.add_parser("plot", help="plot a log like the seed's Fig. 1 and Fig. 2")
@@ -436,7 +495,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--timeout: expected seconds > 0, got {args.timeout}")
     if getattr(args, "count", 1) < 1:
         parser.error(f"--count: expected at least 1, got {args.count}")
-    return int(args.handler(args))
+    try:
+        return int(args.handler(args))
+    except OSError as error:   # a path: an unwritable --out, a directory given as a file
+        print(f"vfa-ground {args.subcommand}: error: {path_error(error)}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

@@ -47,6 +47,7 @@ DEFAULT_FLUSH_INTERVAL_S = 1.0
 LOG_FILE_PREFIX = "vfa"
 SUMMARY_SUFFIX = ".summary.json"
 _POLL_INTERVAL_S = 0.05
+UNDECLARE_TIMEOUT_S = 2.0
 
 
 @dataclass
@@ -206,6 +207,7 @@ class ZenohMcapLogger:
         self.undecodable: dict[str, int] = {}
         self._report = report
         self._received: queue.SimpleQueue[_ReceivedSample] = queue.SimpleQueue()
+        self._closing = False
         self._started_utc = datetime.now(UTC).isoformat(timespec="seconds")
         self._started = time.monotonic()
         self.log_file.add_metadata("vfa.log", {
@@ -223,7 +225,7 @@ class ZenohMcapLogger:
         return self.log_file.path
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        if sample.kind != zenoh.SampleKind.PUT:
+        if sample.kind != zenoh.SampleKind.PUT or self._closing:
             return
         self._received.put(_ReceivedSample(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
 
@@ -272,8 +274,10 @@ class ZenohMcapLogger:
                 self._process(sample)
                 self.log_file.flush_if_due()
         finally:
-            self._subscriber.undeclare()
-            while True:  # what arrived before the subscriber went away
+            # The file is closed before Zenoh is touched: undeclaring a subscriber can block in
+            # zenoh-python (issue 10: 1 logger in 7 hung on SIGINT), and the log must be whole anyway.
+            self._closing = True
+            while True:  # what arrived before the stop
                 try:
                     self._process(self._received.get_nowait())
                 except queue.Empty:
@@ -283,6 +287,9 @@ class ZenohMcapLogger:
             self.log_file.finish()
             summary_path_for(self.path).write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n",
                                                    encoding="utf-8")
+            undeclare = threading.Thread(target=self._subscriber.undeclare, daemon=True)
+            undeclare.start()
+            undeclare.join(UNDECLARE_TIMEOUT_S)
         return summary
 
     def summary(self, stopped_by: str = "") -> dict[str, Any]:

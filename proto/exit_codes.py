@@ -6,3 +6,11 @@ EXIT_FAILED = 1      # the work failed: the peer was never heard or fell silent,
                      # the flight software rejected the command
 EXIT_USAGE = 2       # bad input: flags, files, keys, a peer with another rate or clock
 EXIT_NO_ANSWER = 3   # vfa-ground: nobody answered (no flight software on the Zenoh session)
+EXIT_PEER_LOST = 4   # vfa-sim / vfa-fsw: the peer process died or fell silent for --peer-timeout during the run
+
+
+def path_error(error: OSError) -> str:
+    """``PATH: what is wrong`` of a failed file operation, for a CLI error message (exit 2)."""
+    path = error.filename if error.filename is not None else "(path)"
+    other = f" -> {error.filename2}" if getattr(error, "filename2", None) else ""
+    return f"{path}{other}: {error.strerror or error}"

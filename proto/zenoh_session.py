@@ -16,8 +16,14 @@ role         listens on              connects to
 ``ground``   (nothing)               7447, 7448, 7449 (short-lived CLI commands)
 ===========  ======================  ==========================================
 
-Compose: **client mode** to a ``zenohd`` router (``VFA_ZENOH_MODE=client``,
-``VFA_ZENOH_CONNECT=tcp/zenoh-router:7447``).
+Launcher sessions (``vfa-sitl run`` / ``up``, ``sitl.session``) and compose: **client mode** to a
+router of the session (``VFA_ZENOH_MODE=client``, ``VFA_ZENOH_CONNECT=tcp/...``) with a per-role
+user and password and the router's access-control list (``proto.zenoh_access``), in the session's
+key namespace (``VFA_ZENOH_NAMESPACE``, e.g. ``sitl/s1a2b3c4d``: Zenoh prefixes every key on the
+wire, so the processes and the MCAP keep the ``vfa/...`` keys of ``proto.topics``).
+
+Authentication is on by default: opening a session without a user (``VFA_ZENOH_USER``) is refused
+with ``ZenohSettingsError`` unless the tool was given ``--insecure`` (which warns).
 
 Configuration, lowest to highest precedence: the role defaults above, the environment, command
 line flags (``add_zenoh_arguments``):
@@ -26,7 +32,12 @@ line flags (``add_zenoh_arguments``):
 - ``VFA_ZENOH_CONNECT``: comma-separated endpoints to connect to (empty: none);
 - ``VFA_ZENOH_LISTEN``: comma-separated endpoints to listen on (empty: none);
 - ``VFA_ZENOH_CONFIG``: path of a Zenoh JSON5 configuration file loaded first (advanced);
-- ``VFA_ZENOH_CONNECT_TIMEOUT_MS``: client mode: how long opening waits for the router.
+- ``VFA_ZENOH_CONNECT_TIMEOUT_MS``: client mode: how long opening waits for the router;
+- ``VFA_ZENOH_USER`` and ``VFA_ZENOH_PASSWORD`` or ``VFA_ZENOH_PASSWORD_FILE``: Zenoh
+  user/password authentication (``transport/auth/usrpwd``); the file form is for Docker secrets;
+- ``VFA_ZENOH_NAMESPACE``: the session's key namespace (Zenoh's ``namespace``).
+
+Scouting is off (multicast and gossip): a process meets only the endpoints it is given.
 
 Zenoh API used (eclipse-zenoh 1.x): ``zenoh.Config``, ``Config.insert_json5``, ``zenoh.open``,
 ``Session.declare_publisher``, ``Encoding.with_schema``, ``CongestionControl.DROP``.
@@ -37,11 +48,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import socket
 import threading
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
+from pathlib import Path
 
 import zenoh
 from google.protobuf.message import Message
@@ -53,10 +66,15 @@ ENV_CONNECT = "VFA_ZENOH_CONNECT"
 ENV_LISTEN = "VFA_ZENOH_LISTEN"
 ENV_CONFIG = "VFA_ZENOH_CONFIG"
 ENV_CONNECT_TIMEOUT_MS = "VFA_ZENOH_CONNECT_TIMEOUT_MS"
+ENV_USER = "VFA_ZENOH_USER"
+ENV_PASSWORD = "VFA_ZENOH_PASSWORD"
+ENV_PASSWORD_FILE = "VFA_ZENOH_PASSWORD_FILE"
+ENV_NAMESPACE = "VFA_ZENOH_NAMESPACE"
 
 MODES = ("peer", "client")
 DEFAULT_CLIENT_CONNECT = "tcp/127.0.0.1:7447"
 DEFAULT_CONNECT_TIMEOUT_MS = 10_000
+_NAMESPACE = re.compile(r"[A-Za-z0-9_-]+(/[A-Za-z0-9_-]+)*")
 
 
 class Role(StrEnum):
@@ -93,8 +111,16 @@ class ZenohSettings:
     multicast_scouting: bool = False
     config_file: str | None = None
     connect_timeout_ms: int = DEFAULT_CONNECT_TIMEOUT_MS
+    user: str | None = None
+    password: str | None = field(default=None, repr=False)
+    namespace: str | None = None
 
     def __post_init__(self) -> None:
+        if (self.user is None) != (self.password is None):
+            raise ZenohSettingsError(f"{ENV_USER}/{ENV_PASSWORD}: a user needs a password and a password a user")
+        if self.namespace is not None and not _NAMESPACE.fullmatch(self.namespace):
+            raise ZenohSettingsError(f"{ENV_NAMESPACE}: expected key chunks of [A-Za-z0-9_-] separated by '/', "
+                                     f"got {self.namespace!r}")
         if self.mode not in MODES:
             raise ZenohSettingsError(f"mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
         for name in ("listen", "connect"):
@@ -110,6 +136,11 @@ class ZenohSettings:
         config.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         config.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        config.insert_json5("scouting/gossip/enabled", "false")
+        if self.user is not None:
+            config.insert_json5("transport/auth/usrpwd", json.dumps({"user": self.user, "password": self.password}))
+        if self.namespace:
+            config.insert_json5("namespace", json.dumps(self.namespace))
         # Reconnect quickly to a peer or router that restarts (defaults back off to several seconds).
         config.insert_json5(
             "connect/retry",
@@ -123,7 +154,14 @@ class ZenohSettings:
         """One line for logs and error messages."""
         listen = ",".join(self.listen) or "-"
         connect = ",".join(self.connect) or "-"
-        return f"zenoh {self.mode} listen={listen} connect={connect}"
+        who = f" user={self.user}" if self.user else " unauthenticated"
+        namespace = f" namespace={self.namespace}" if self.namespace else ""
+        return f"zenoh {self.mode} listen={listen} connect={connect}{who}{namespace}"
+
+    @property
+    def authenticated(self) -> bool:
+        """Whether the session authenticates (user/password)."""
+        return self.user is not None
 
 
 def _check_endpoint(name: str, endpoint: str) -> None:
@@ -150,9 +188,35 @@ def default_settings(role: Role | str) -> ZenohSettings:
 def settings_from_env(role: Role | str, environ: Mapping[str, str] | None = None) -> ZenohSettings:
     """Role defaults overridden by the ``VFA_ZENOH_*`` environment variables."""
     environ = os.environ if environ is None else environ
-    return _override(default_settings(role), environ.get(ENV_MODE), environ.get(ENV_LISTEN),
-                     environ.get(ENV_CONNECT), environ.get(ENV_CONFIG), environ.get(ENV_CONNECT_TIMEOUT_MS),
-                     names=(ENV_MODE, ENV_LISTEN, ENV_CONNECT, ENV_CONNECT_TIMEOUT_MS))
+    settings = _override(default_settings(role), environ.get(ENV_MODE), environ.get(ENV_LISTEN),
+                         environ.get(ENV_CONNECT), environ.get(ENV_CONFIG), environ.get(ENV_CONNECT_TIMEOUT_MS),
+                         names=(ENV_MODE, ENV_LISTEN, ENV_CONNECT, ENV_CONNECT_TIMEOUT_MS))
+    user = (environ.get(ENV_USER) or "").strip() or None
+    password = _password_from_env(environ)
+    if user is None and password is not None:
+        raise ZenohSettingsError(f"{ENV_PASSWORD}: a password was given without {ENV_USER}")
+    if user is not None and password is None:
+        raise ZenohSettingsError(f"{ENV_USER}={user!r}: no password ({ENV_PASSWORD} or {ENV_PASSWORD_FILE})")
+    namespace = (environ.get(ENV_NAMESPACE) or "").strip() or None
+    try:
+        return replace(settings, user=user, password=password, namespace=namespace)
+    except ZenohSettingsError as error:
+        raise ZenohSettingsError(str(error)) from None
+
+
+def _password_from_env(environ: Mapping[str, str]) -> str | None:
+    inline, path = environ.get(ENV_PASSWORD) or None, (environ.get(ENV_PASSWORD_FILE) or "").strip() or None
+    if inline is not None and path is not None:
+        raise ZenohSettingsError(f"{ENV_PASSWORD} and {ENV_PASSWORD_FILE} are both set: give one")
+    if path is None:
+        return inline
+    try:
+        text = Path(path).read_text(encoding="utf-8").strip()
+    except OSError as error:
+        raise ZenohSettingsError(f"{ENV_PASSWORD_FILE}={path!r}: cannot read it: {error.strerror}") from None
+    if not text:
+        raise ZenohSettingsError(f"{ENV_PASSWORD_FILE}={path!r}: the file is empty")
+    return text
 
 
 def _override(
@@ -209,9 +273,25 @@ def settings_from_args(
 ) -> ZenohSettings:
     """Settings from the role defaults, the environment, then the flags of ``add_zenoh_arguments``."""
     settings = settings_from_env(role, environ)
-    return _override(settings, getattr(args, "zenoh_mode", None), getattr(args, "zenoh_listen", None),
-                     getattr(args, "zenoh_connect", None), None, None,
-                     names=("--zenoh-mode", "--zenoh-listen", "--zenoh-connect", "-"))
+    settings = _override(settings, getattr(args, "zenoh_mode", None), getattr(args, "zenoh_listen", None),
+                         getattr(args, "zenoh_connect", None), None, None,
+                         names=("--zenoh-mode", "--zenoh-listen", "--zenoh-connect", "-"))
+    require_authentication(settings, insecure=bool(getattr(args, "insecure", False)))
+    return settings
+
+
+INSECURE_WARNING = ("warning: --insecure: Zenoh without authentication and MAVLink without signing; any local "
+                    "process can read, forge and command (docs/security.md)")
+
+
+def require_authentication(settings: ZenohSettings, insecure: bool) -> None:
+    """Refuse an unauthenticated session unless ``insecure`` (the tool's ``--insecure`` flag)."""
+    if settings.authenticated or insecure:
+        return
+    raise ZenohSettingsError(
+        f"{ENV_USER}: no Zenoh credentials (authentication is on by default): source the ground.env that "
+        f"`vfa-sitl up --out DIR` writes (vfa-ground --env DIR/ground.env), set {ENV_USER} and {ENV_PASSWORD} "
+        f"or {ENV_PASSWORD_FILE}, or pass --insecure")
 
 
 def open_session(settings: ZenohSettings) -> zenoh.Session:

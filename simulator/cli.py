@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 
+from proto.exit_codes import EXIT_USAGE, path_error
 from simulator import serve_cli
 from simulator.params import ParameterError, load_params
 from simulator.trim import TrimError, linearize, trim
@@ -110,7 +111,10 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args))
     except (TrimError, ParameterError, ValueError) as exc:
         print(f"vfa-sim {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
+    except OSError as exc:   # a path: a directory given as a file, an unwritable output
+        print(f"vfa-sim {args.command}: error: {path_error(exc)}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

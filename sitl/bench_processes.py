@@ -7,16 +7,15 @@ answer out, median and p99) and, from a short real-time run, the scheduler's wak
 
     python -m sitl.bench_processes [--scenario FILE] [--gains FILE] [--realtime-seconds 10] [--json]
 
-``ProcessPair`` starts the two processes with free loopback ports (MAVLink and Zenoh); the tests
-of the processes (``tests/test_sitl_*.py``) use it too. Zenoh: the simulator listens, the flight
-software listens and connects to the simulator, an observer (a test) may connect to both.
+``ProcessPair`` starts the two processes with free loopback ports and their own session (Zenoh
+router, credentials, namespace, signing key: ``sitl.session``); the tests of the processes
+(``tests/test_sitl_*.py``) use it too.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -27,7 +26,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from proto.zenoh_session import free_loopback_port, loopback_endpoint
+from proto.zenoh_access import AccessRole
+from proto.zenoh_session import free_loopback_port
+from sitl.session import SitlSession
 
 REPO = Path(__file__).resolve().parents[1]
 # The benchmark flies the full 450 s of the seed study at the calibrated uncertainty (it stays in the envelope).
@@ -46,8 +47,14 @@ def free_udp_port() -> int:
 class ProcessPair:
     """``vfa-sim serve`` and ``vfa-fsw run`` on loopback with free ports, each writing its summary.
 
+    Zenoh: both are clients of a session router (``sitl.session.SitlSession``: its own port,
+    namespace, per-role passwords and ACL), the pair's own unless ``session`` is given; an observer
+    (a test, the launcher) opens ``pair.session.settings(role)``. MAVLink: signed with the session's
+    key (or ``signing_key_hex``); ``insecure`` runs unsigned and unauthenticated (``--insecure``).
+
     Start with ``start_fsw()`` then ``start_sim()`` (or ``start()``); ``wait()`` returns both exit
-    codes; ``stop()`` ends whatever still runs (SIGTERM, then kill). Use as a context manager.
+    codes; ``stop()`` ends whatever still runs (SIGTERM, then kill) and the pair's own router. Use as
+    a context manager.
     """
 
     scenario: Path
@@ -56,15 +63,15 @@ class ProcessPair:
     lockstep: bool = True
     speedup: float | None = None
     transport: str = "udp"
-    signing_key_hex: str | None = None
+    signing_key_hex: str | None = None       # None: the session's key
+    insecure: bool = False
+    peer_timeout_s: float | None = None      # None: the processes' default --peer-timeout
     sim_args: Sequence[str] = ()
     fsw_args: Sequence[str] = ()
-    extra_zenoh_connect: Sequence[str] = ()
     connect_timeout_s: float | None = 30.0   # each process gives up (exit 1) if the other is not heard
+    session: SitlSession | None = None
     link_port: int = field(default_factory=free_udp_port)
     fsw_bind_port: int = field(default_factory=free_udp_port)
-    sim_zenoh_port: int = field(default_factory=free_loopback_port)
-    fsw_zenoh_port: int = field(default_factory=free_loopback_port)
     sim: subprocess.Popen | None = None
     fsw: subprocess.Popen | None = None
 
@@ -74,6 +81,9 @@ class ProcessPair:
         self.workdir.mkdir(parents=True, exist_ok=True)
         if self.transport == "tcp":
             self.link_port = free_loopback_port()
+        self._owns_session = self.session is None
+        if self.session is None:
+            self.session = SitlSession(self.workdir, insecure=self.insecure, signing_key_hex=self.signing_key_hex)
 
     @property
     def link(self) -> str:
@@ -88,46 +98,47 @@ class ProcessPair:
     def fsw_summary_path(self) -> Path:
         return self.workdir / "fsw-summary.json"
 
-    def _environment(self) -> dict[str, str]:
-        environment = {k: v for k, v in os.environ.items() if not k.startswith("VFA_ZENOH_")}
-        environment.pop("VFA_MAVLINK_KEY", None)
-        if self.signing_key_hex:
+    def _environment(self, role: AccessRole) -> dict[str, str]:
+        environment = self.session.environment(role)
+        if self.signing_key_hex and not self.insecure:
             environment["VFA_MAVLINK_KEY"] = self.signing_key_hex
-        environment["PYTHONUNBUFFERED"] = "1"
         return environment
 
-    def _spawn(self, argv: list[str], name: str) -> subprocess.Popen:
-        return subprocess.Popen(argv, cwd=self.workdir, env=self._environment(), stdin=subprocess.DEVNULL,
+    def _common_flags(self) -> list[str]:
+        flags = ["--insecure"] if self.insecure else []
+        if self.peer_timeout_s is not None:
+            flags += ["--peer-timeout", f"{self.peer_timeout_s:g}"]
+        return flags
+
+    def _spawn(self, argv: list[str], name: str, role: AccessRole) -> subprocess.Popen:
+        self.start_session()
+        argv = [*argv, *self._common_flags()]
+        return subprocess.Popen(argv, cwd=self.workdir, env=self._environment(role), stdin=subprocess.DEVNULL,
                                 stdout=(self.workdir / f"{name}.stdout").open("wb"),
                                 stderr=(self.workdir / f"{name}.stderr").open("wb"))
 
     def start_fsw(self) -> subprocess.Popen:
         """Start ``vfa-fsw run`` (it waits for the simulator)."""
-        connect = [loopback_endpoint(self.sim_zenoh_port), *self.extra_zenoh_connect]
         argv = [sys.executable, "-m", "fsw.cli", "run", "--gains", str(self.gains), "--link", self.link,
-                "--summary-json", str(self.fsw_summary_path),
-                "--zenoh-listen", loopback_endpoint(self.fsw_zenoh_port), "--zenoh-connect", ",".join(connect)]
+                "--summary-json", str(self.fsw_summary_path)]
         if self.transport == "udp":
             argv += ["--bind", f"127.0.0.1:{self.fsw_bind_port}"]
         if self.connect_timeout_s is not None:
             argv += ["--connect-timeout", f"{self.connect_timeout_s:g}"]
         argv += ["--lockstep" if self.lockstep else "--realtime", *self.fsw_args]
-        self.fsw = self._spawn(argv, "fsw")
+        self.fsw = self._spawn(argv, "fsw", AccessRole.FSW)
         return self.fsw
 
     def start_sim(self) -> subprocess.Popen:
         """Start ``vfa-sim serve``."""
         argv = [sys.executable, "-m", "simulator.cli", "serve", "--scenario", str(self.scenario), "--link", self.link,
-                "--summary-json", str(self.sim_summary_path),
-                "--zenoh-listen", loopback_endpoint(self.sim_zenoh_port),
-                "--zenoh-connect", ",".join(self.extra_zenoh_connect),
-                "--lockstep" if self.lockstep else "--realtime"]
+                "--summary-json", str(self.sim_summary_path), "--lockstep" if self.lockstep else "--realtime"]
         if self.speedup is not None:
             argv += ["--speedup", f"{self.speedup:g}"]
         if self.connect_timeout_s is not None:
             argv += ["--connect-timeout", f"{self.connect_timeout_s:g}"]
         argv += list(self.sim_args)
-        self.sim = self._spawn(argv, "sim")
+        self.sim = self._spawn(argv, "sim", AccessRole.SIM)
         return self.sim
 
     def start(self) -> None:
@@ -141,11 +152,11 @@ class ProcessPair:
         simulator: in lockstep each command then takes effect exactly at its step. Returns how many."""
         from ground.play import play_scenario_commands
         from proto.scenario import load_scenario
-        from proto.zenoh_session import open_session, peer_settings
+        from proto.zenoh_session import open_session
 
         scenario = load_scenario(self.scenario)
         self.start_fsw()
-        with open_session(peer_settings(connect_ports=[self.fsw_zenoh_port])) as session:
+        with open_session(self.session.settings(AccessRole.GROUND)) as session:
             commands = play_scenario_commands(session, scenario, timeout_s, origin="sitl.bench_processes")
         self.start_sim()
         return len(commands)
@@ -164,7 +175,7 @@ class ProcessPair:
         return (None if self.sim is None else self.sim.poll(), None if self.fsw is None else self.fsw.poll())
 
     def stop(self, grace_s: float = 5.0) -> None:
-        """SIGTERM whatever still runs, then SIGKILL after ``grace_s``."""
+        """SIGTERM whatever still runs, then SIGKILL after ``grace_s``; then the pair's own router."""
         for process in (self.sim, self.fsw):
             if process is not None and process.poll() is None:
                 process.terminate()
@@ -175,6 +186,8 @@ class ProcessPair:
                 except subprocess.TimeoutExpired:
                     process.kill()
                     process.wait(timeout=grace_s)
+        if self._owns_session:
+            self.session.stop()
 
     def stderr(self, name: str) -> str:
         """What ``sim`` or ``fsw`` wrote on stderr."""
@@ -185,7 +198,20 @@ class ProcessPair:
         """(simulator summary, flight-software summary)."""
         return (json.loads(self.sim_summary_path.read_text()), json.loads(self.fsw_summary_path.read_text()))
 
+    def start_session(self) -> None:
+        """Start the pair's own router (if it has one and it is not running yet)."""
+        if self._owns_session and self.session.router is None:
+            self.session.start()
+
+    def observer(self, role: AccessRole = AccessRole.GROUND) -> Any:
+        """An open Zenoh session of ``role`` in the pair's session (close it, or use ``with``)."""
+        from proto.zenoh_session import open_session
+
+        self.start_session()
+        return open_session(self.session.settings(role))
+
     def __enter__(self) -> ProcessPair:
+        self.start_session()
         return self
 
     def __exit__(self, *exc_info: object) -> None:

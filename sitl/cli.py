@@ -17,8 +17,9 @@ from fsw.design.errors import DesignCheckError
 from fsw.gain_cache import cached_gain_table
 from fsw.gain_table import GainTable, GainTableError, load_gain_table
 from proto.channels import CHANNEL_AZ
-from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE, path_error
 from proto.scenario import ScenarioError, load_scenario
+from proto.zenoh_session import INSECURE_WARNING
 from sitl.metrics import json_safe
 
 
@@ -42,12 +43,15 @@ def cmd_run(args) -> int:
     if args.actuator_tau is not None and not (math.isfinite(args.actuator_tau) and args.actuator_tau > 0):
         raise ScenarioError(f"--actuator-tau must be > 0 s, got {args.actuator_tau}")
     out_dir = Path(args.out) if args.out else None
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)   # an unusable --out fails before any work
     gains_path, table = resolve_gain_table(args.gains, out_dir, args.json)
     if not args.inprocess:
         from sitl.launcher import run_processes
 
         summary = run_processes(scenario, args.scenario, gains_path, args.controller, args.actuator_tau,
-                                out_dir, progress=not args.json and sys.stderr.isatty(), plot=args.plot)
+                                out_dir, progress=not args.json and sys.stderr.isatty(), plot=args.plot,
+                                insecure=args.insecure)
     else:
         from sitl.inprocess import run_inprocess
 
@@ -72,7 +76,7 @@ def cmd_run(args) -> int:
         failed = [name for name, ok in assumptions["checks"].items() if not ok]
         print(f"vfa-sitl run: warning: the scenario's truth is outside the adaptive law's assumptions "
               f"(seed Assumptions 5-6): {', '.join(failed)} (summary 'assumptions')", file=sys.stderr)
-    print(json.dumps(json_safe(summary)) if args.json else _human(summary))
+    print(json.dumps(json_safe(summary), allow_nan=False) if args.json else _human(summary))
     return EXIT_OK
 
 
@@ -213,9 +217,10 @@ def cmd_up(args) -> int:
         raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
     out_dir = Path(args.out)
     gains_path, _ = resolve_gain_table(args.gains, out_dir, False)
-    result = run_up(scenario, args.scenario, gains_path, args.controller, args.duration, out_dir, args.play_commands)
-    print(json.dumps(result))
-    return EXIT_OK if result["ended_by"].startswith(("signal", "duration", "scenario")) else EXIT_FAILED
+    result = run_up(scenario, args.scenario, gains_path, args.controller, args.duration, out_dir, args.play_commands,
+                    insecure=args.insecure)
+    print(json.dumps(result, allow_nan=False))
+    return EXIT_OK if result["ended_by"].startswith(("signal", "duration", "scenario end")) else EXIT_FAILED
 
 
 def cmd_reference(args) -> int:
@@ -269,6 +274,10 @@ def cmd_reference(args) -> int:
     return EXIT_OK
 
 
+INSECURE_HELP = ("no MAVLink signing and no Zenoh authentication/ACL (warns; the session still has its own ports "
+                 "and namespace; docs/security.md)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vfa-sitl", description="VFA SITL launcher")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -283,6 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="directory for the summary, plots, log and gain table")
     p.add_argument("--plot", action="store_true", help="write PNG plots into --out")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (no progress bar)")
+    p.add_argument("--insecure", action="store_true", help=INSECURE_HELP)
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("up", help="the SITL processes in real time, for the ground CLI")
     p.add_argument("scenario", nargs="?", default="scenarios/seed-fig1.toml",
@@ -292,6 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="stop after S wall-clock seconds")
     p.add_argument("--out", default="runs/up", help="directory for the log and process outputs")
     p.add_argument("--play-commands", action="store_true", help="also play the scenario's command sequence")
+    p.add_argument("--insecure", action="store_true", help=INSECURE_HELP)
     p.set_defaults(func=cmd_up)
     p = sub.add_parser("study", help="the seed's study: 3 controllers x tau in {1.5, 4} s")
     p.add_argument("--scenario", default="scenarios/seed-fig1.toml")
@@ -356,8 +367,18 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--plot needs --out DIR")
     if args.command == "bench":
         args.scenario_given = args.scenario is not None
+    if getattr(args, "insecure", False):
+        print(f"vfa-sitl {args.command}: {INSECURE_WARNING}", file=sys.stderr)
+    from sitl.launcher import LaunchError
+
     try:
         return int(args.func(args))
+    except LaunchError as exc:
+        print(f"vfa-sitl {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except OSError as exc:   # a path: unwritable --out, a directory given as a file, ...
+        print(f"vfa-sitl {args.command}: error: {path_error(exc)}", file=sys.stderr)
+        return EXIT_USAGE
     except (ScenarioError, GainTableError, DesignCheckError, ValueError, RuntimeError) as exc:
         print(f"vfa-sitl {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

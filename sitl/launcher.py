@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -29,16 +28,20 @@ from pathlib import Path
 import numpy as np
 
 from fsw.control.laws import AdaptationConfig
+from proto.exit_codes import EXIT_PEER_LOST
 from proto.scenario import Scenario
 from proto.topics import ADAPTATION_KEY, CONTROL_KEY, TRUTH_KEY
-from proto.zenoh_session import free_loopback_port, loopback_endpoint
+from proto.zenoh_access import AccessRole
 from simulator.envelope import divergence_reason
 from sitl.assumptions import check_assumptions
 from sitl.bench_processes import ProcessPair
-from sitl.metrics import tracking_summary
+from sitl.metrics import json_safe, tracking_summary
+from sitl.session import SessionError, SitlSession
 
 LOGGER_READY_TIMEOUT_S = 30.0
+LOGGER_STOP_TIMEOUT_S = 30.0
 RUN_TIMEOUT_FACTOR_S = 2.0      # generous: the run may not take longer than 2 wall s per sim s (+60 s)
+PROCESS_NAMES = {"sim": "the simulator", "fsw": "the flight software"}
 
 
 class LaunchError(RuntimeError):
@@ -46,21 +49,22 @@ class LaunchError(RuntimeError):
 
 
 class LoggerProcess:
-    """`vfa-ground log` on its own Zenoh port (the other processes connect to it)."""
+    """`vfa-ground log` as the session's ``logger`` role (subscribe only)."""
 
-    def __init__(self, out_dir: Path):
+    def __init__(self, out_dir: Path, session: SitlSession):
         self.out_dir = out_dir
-        self.zenoh_port = free_loopback_port()
+        self.session = session
         self.stderr_path = out_dir / "logger.stderr"
         self.process: subprocess.Popen | None = None
         self.log_path: Path | None = None
+        self.stopped_by_launcher = False
 
     def start(self) -> None:
-        env = {k: v for k, v in os.environ.items() if not k.startswith("VFA_ZENOH_")}
-        env["PYTHONUNBUFFERED"] = "1"
-        argv = [sys.executable, "-m", "ground.cli", "log", "--out", str(self.out_dir),
-                "--zenoh-listen", loopback_endpoint(self.zenoh_port)]
-        self.process = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+        argv = [sys.executable, "-m", "ground.cli", "log", "--out", str(self.out_dir)]
+        if self.session.insecure:
+            argv.append("--insecure")
+        self.process = subprocess.Popen(argv, env=self.session.environment(AccessRole.LOGGER),
+                                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                         stderr=self.stderr_path.open("wb"))
         deadline = time.monotonic() + LOGGER_READY_TIMEOUT_S
         while time.monotonic() < deadline:
@@ -73,10 +77,16 @@ class LoggerProcess:
             time.sleep(0.05)
         raise LaunchError(f"the logger did not start within {LOGGER_READY_TIMEOUT_S} s: {self._stderr()}")
 
-    def stop(self, timeout_s: float = 60.0) -> int:
+    @property
+    def exited(self) -> bool:
+        """Whether the logger ended on its own (it must run until the launcher stops it)."""
+        return self.process is not None and not self.stopped_by_launcher and self.process.poll() is not None
+
+    def stop(self, timeout_s: float = LOGGER_STOP_TIMEOUT_S) -> int:
         if self.process is None:
             return 0
         if self.process.poll() is None:
+            self.stopped_by_launcher = True
             self.process.send_signal(signal.SIGINT)
             try:
                 self.process.wait(timeout=timeout_s)
@@ -87,6 +97,51 @@ class LoggerProcess:
 
     def _stderr(self) -> str:
         return self.stderr_path.read_text(errors="replace") if self.stderr_path.exists() else ""
+
+
+def describe_exit(name: str, code: int | None) -> str:
+    """``the flight software was killed by SIGKILL``, ``the simulator lost its peer (exit 4)``..."""
+    who = PROCESS_NAMES.get(name, name)
+    if code is None:
+        return f"{who} was still running (stopped by the launcher)"
+    if code < 0:
+        return f"{who} died: killed by {signal.Signals(-code).name}"
+    if code == EXIT_PEER_LOST:
+        return f"{who} lost its peer (exit {code})"
+    return f"{who} exited with {code}"
+
+
+def process_failure(codes: tuple[int | None, int | None]) -> str:
+    """Which process failed first and how the other ended (launcher error message)."""
+    named = dict(zip(("sim", "fsw"), codes, strict=True))
+    failed = [name for name, code in named.items() if code not in (None, 0, EXIT_PEER_LOST)]
+    order = failed + [name for name in named if name not in failed]
+    return "; ".join(describe_exit(name, named[name]) for name in order)
+
+
+def log_completeness(log_summary: dict, sim_summary: dict, fsw_summary: dict) -> list[str]:
+    """What is missing from the log: per key, the sequence coverage against the number of samples the
+    publishing process says it produced (truth: one per simulated period; control: one per step)."""
+    period_us = int(sim_summary.get("control_period_us") or 0)
+    expected = {TRUTH_KEY: (round(float(sim_summary.get("sim_time_s", 0.0)) * 1e6 / period_us) + 1
+                            if period_us else None),
+                CONTROL_KEY: fsw_summary.get("steps")}
+    channels = log_summary.get("channels", {})
+    problems = []
+    for key, count in expected.items():
+        record = channels.get(key)
+        if record is None:
+            problems.append(f"{key}: no message in the log")
+            continue
+        if record.get("first_seq") != 0:
+            problems.append(f"{key}: the log starts at seq {record.get('first_seq')}, not 0")
+        if record.get("missing"):
+            problems.append(f"{key}: {record['missing']} messages missing in {len(record.get('gaps', []))} gaps")
+        if record.get("publisher_restarts"):
+            problems.append(f"{key}: {record['publisher_restarts']} publisher restarts (another publisher?)")
+        if count is not None and record.get("messages") != count:
+            problems.append(f"{key}: {record.get('messages')} messages logged, {count} published")
+    return problems
 
 
 def read_run_log(log_path: Path) -> dict[str, np.ndarray]:
@@ -125,39 +180,63 @@ def read_run_log(log_path: Path) -> dict[str, np.ndarray]:
 
 def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, controller: str | None,
                   actuator_tau_s: float | None, out_dir: Path | None, progress: bool = False,
-                  plot: bool = False) -> dict:
-    """Run ``scenario`` through logger + flight software + simulator; returns the summary."""
+                  plot: bool = False, insecure: bool = False) -> dict:
+    """Run ``scenario`` through logger + flight software + simulator in a session of their own
+    (``sitl.session``); returns the summary. ``LaunchError`` names the process that failed, or what
+    the log is missing."""
     wall0 = time.perf_counter()
     mode = controller or scenario.controller
     if out_dir is None:
         out_dir = Path("runs") / f"{scenario.name}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
     out_dir = out_dir.resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
-    logger = LoggerProcess(out_dir)
+    session = SitlSession(out_dir, insecure=insecure)
+    logger = LoggerProcess(out_dir, session)
     sim_args = [] if actuator_tau_s is None else ["--actuator-tau", f"{actuator_tau_s!r}"]
     pair = ProcessPair(Path(scenario_path), Path(gains_path), out_dir / "processes", lockstep=True,
-                       sim_args=sim_args,
-                       fsw_args=["--controller", mode, "--eta-cmd", f"{scenario.eta0_deg!r}", "--az-cmd", "0"],
-                       extra_zenoh_connect=[loopback_endpoint(logger.zenoh_port)])
+                       sim_args=sim_args, insecure=insecure, session=session,
+                       fsw_args=["--controller", mode, "--eta-cmd", f"{scenario.eta0_deg!r}", "--az-cmd", "0"])
     try:
+        try:
+            session.start()
+        except SessionError as error:
+            raise LaunchError(str(error)) from None
         logger.start()
         if progress:
-            print(f"vfa-sitl: logger writing {logger.log_path}", file=sys.stderr, flush=True)
+            print(f"vfa-sitl: session {session.session_id}; logger writing {logger.log_path}", file=sys.stderr,
+                  flush=True)
         with pair:
             pair.start_with_scenario_commands()
             if progress:
                 print("vfa-sitl: flight software ready, commands queued, simulator started", file=sys.stderr,
                       flush=True)
-            codes = pair.wait(RUN_TIMEOUT_FACTOR_S * scenario.duration_s + 60.0)
+            deadline = time.monotonic() + RUN_TIMEOUT_FACTOR_S * scenario.duration_s + 60.0
+            codes = pair.wait(0.0)
+            while time.monotonic() < deadline and not logger.exited:
+                codes = pair.wait(min(0.5, max(0.0, deadline - time.monotonic())))
+                if all(code is not None for code in codes) or any(code not in (None, 0) for code in codes):
+                    break
+            if logger.exited:
+                raise LaunchError(f"the logger stopped during the run (exit {logger.process.returncode}): the "
+                                  f"log is incomplete, no summary is computed\n{logger._stderr()[-2000:]}")
             if codes != (0, 0):
-                raise LaunchError(f"run did not finish cleanly: exit codes (sim, fsw) = {codes}\n"
+                raise LaunchError(f"the run failed: {process_failure(codes)}\n"
                                   f"simulator: {pair.stderr('sim')[-2000:]}\nflight software: "
                                   f"{pair.stderr('fsw')[-2000:]}")
             sim_summary, fsw_summary = pair.summaries()
     finally:
         logger_code = logger.stop()
+        session_summary = session.describe()
+        session.stop()
     if logger_code not in (0, -signal.SIGINT, 130):
         raise LaunchError(f"the logger exited with {logger_code}: {logger._stderr()[-2000:]}")
+    log_summary_path = logger.log_path.with_suffix(".summary.json")
+    if not log_summary_path.exists():
+        raise LaunchError(f"the logger wrote no summary beside {logger.log_path}: the log may be incomplete")
+    log_summary = json.loads(log_summary_path.read_text())
+    problems = log_completeness(log_summary, sim_summary, fsw_summary)
+    if problems:
+        raise LaunchError(f"the log {logger.log_path} is incomplete, no summary is computed: " + "; ".join(problems))
     wall = time.perf_counter() - wall0
     trace = read_run_log(logger.log_path)
     eta_trim = math.radians(scenario.eta0_deg)
@@ -171,8 +250,6 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
     metrics = tracking_summary(trace["time_s"], trace["az"], trace["az_cmd"], trace["eta"], trace["eta_cmd"],
                                scenario.evaluation_start_s)
     sim_time = float(sim_summary.get("sim_time_s", trace["time_s"][-1]))
-    log_summary_path = logger.log_path.with_suffix(".summary.json")
-    log_summary = json.loads(log_summary_path.read_text()) if log_summary_path.exists() else {}
     summary = {
         "mode": "processes", "scenario": scenario.name, "controller": mode,
         "actuator_tau_s": float(actuator_tau_s if actuator_tau_s is not None else scenario.actuator_tau_s[0]),
@@ -183,13 +260,17 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
         "fsw": {k: fsw_summary.get(k) for k in ("steps", "overruns", "failsafe_entries", "commands_applied",
                                                  "dropped", "step_time_us")},
         "sim": {k: sim_summary.get(k) for k in ("end_reason", "samples_sent", "resends", "duplicates",
-                                                 "speed_factor")},
+                                                 "speed_factor", "non_finite_controls")},
+        "session": session_summary,
+        "signing": bool(sim_summary.get("signing")) and bool(fsw_summary.get("signing")),
+        "link_counters": {"sim": sim_summary.get("link_counters"), "fsw": fsw_summary.get("link_counters")},
         "actuator_model": scenario.actuator_model, "uncertainty_scale": scenario.uncertainty_scale,
         # the fsw process runs the default adaptation configuration (fsw/control/laws.py)
         "assumptions": check_assumptions(scenario, float(actuator_tau_s if actuator_tau_s is not None
                                                          else scenario.actuator_tau_s[0]), AdaptationConfig()),
     }
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    summary = json_safe(summary)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str, allow_nan=False))
     if plot:
         from ground.plots import plot_adaptation, plot_tracking
 
@@ -201,23 +282,20 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
 
 
 def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: str | None, duration_s: float | None,
-           out_dir: Path, play_commands: bool = False) -> dict:
-    """`vfa-sitl up`: the same processes in real time on the default Zenoh ports (flight software
-    tcp/127.0.0.1:7447, simulator 7448, logger 7449: what `vfa-ground` connects to without flags), for
-    interactive use with the ground CLI. Ends after ``duration_s`` wall seconds, at the end of the
-    scenario, or on Ctrl-C / SIGTERM, stopping every process cleanly and closing the log."""
-    from proto.zenoh_session import default_settings
-
+           out_dir: Path, play_commands: bool = False, insecure: bool = False) -> dict:
+    """`vfa-sitl up`: the same processes in real time, in a session of their own (free ports, its
+    namespace, per-role credentials: ``sitl.session``), for interactive use with the ground CLI:
+    ``DIR/ground.env`` holds what ``vfa-ground --env DIR/ground.env ...`` needs (mode 0600). Ends
+    after ``duration_s`` wall seconds, at the end of the scenario, when a process fails or the plant
+    leaves the envelope, or on Ctrl-C / SIGTERM, stopping every process and closing the log."""
     mode = controller or scenario.controller
     out_dir = out_dir.resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
-    ports = {role: int(default_settings(role).listen[0].rsplit(":", 1)[1]) for role in ("fsw", "sim", "logger")}
-    logger = LoggerProcess(out_dir)
-    logger.zenoh_port = ports["logger"]
+    session = SitlSession(out_dir, insecure=insecure)
+    logger = LoggerProcess(out_dir, session)
     pair = ProcessPair(Path(scenario_path), Path(gains_path), out_dir / "processes", lockstep=False,
                        fsw_args=["--controller", mode, "--eta-cmd", f"{scenario.eta0_deg!r}", "--az-cmd", "0"],
-                       extra_zenoh_connect=[loopback_endpoint(ports["logger"])], connect_timeout_s=60.0,
-                       sim_zenoh_port=ports["sim"], fsw_zenoh_port=ports["fsw"])
+                       connect_timeout_s=60.0, insecure=insecure, session=session)
     stop = {"signal": None}
 
     def on_signal(signum, _frame):
@@ -226,20 +304,31 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     t0 = time.monotonic()
     ended_by = "scenario end"
+    codes: tuple[int | None, int | None] = (None, None)
+    ground_env = out_dir / "ground.env"
     try:
+        try:
+            session.start()
+        except SessionError as error:
+            raise LaunchError(str(error)) from None
+        session.write_ground_env(ground_env)
         logger.start()
         with pair:
             if play_commands:
                 pair.start_with_scenario_commands()
             else:
                 pair.start()
-            print(f"vfa-sitl up: running in real time; log {logger.log_path}; try `vfa-ground status` and "
-                  f"`vfa-ground step az -1`; Ctrl-C stops", file=sys.stderr, flush=True)
+            print(f"vfa-sitl up: session {session.session_id} running in real time; log {logger.log_path}; "
+                  f"ground credentials {ground_env}: try `vfa-ground status --env {ground_env}` and "
+                  f"`vfa-ground step az -1 --env {ground_env}`; Ctrl-C stops", file=sys.stderr, flush=True)
             while True:
                 codes = (pair.sim.poll(), pair.fsw.poll())
                 if all(c is not None for c in codes) or any(c not in (None, 0) for c in codes):
                     if any(c not in (None, 0) for c in codes):
-                        ended_by = f"a process failed: exit codes (sim, fsw) = {codes}"
+                        ended_by = f"a process failed: {process_failure(codes)}"
+                    break
+                if logger.exited:
+                    ended_by = f"the logger stopped during the run (exit {logger.process.returncode})"
                     break
                 if stop["signal"] is not None:
                     ended_by = f"signal {signal.Signals(stop['signal']).name}"
@@ -252,7 +341,14 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
             codes = (pair.sim.returncode, pair.fsw.returncode)
     finally:
         logger.stop()
+        session_summary = session.describe()
+        session.stop()
         for s, handler in previous.items():
             signal.signal(s, handler)
-    return {"mode": "up", "ended_by": ended_by, "wall_time_s": time.monotonic() - t0, "exit_codes": list(codes),
-            "log": str(logger.log_path), "out": str(out_dir)}
+    if ended_by == "scenario end" and pair.sim_summary_path.exists():
+        sim_summary = json.loads(pair.sim_summary_path.read_text())
+        if not sim_summary.get("completed", False):   # e.g. the plant left the envelope
+            ended_by = f"the simulator ended the run: {sim_summary.get('end_reason')}"
+    return json_safe({"mode": "up", "ended_by": ended_by, "wall_time_s": time.monotonic() - t0,
+                      "exit_codes": list(codes), "log": str(logger.log_path), "out": str(out_dir),
+                      "ground_env": str(ground_env), "session": session_summary})

@@ -81,22 +81,29 @@ def test_up_serves_the_ground_cli_live(tmp_path: Path, small_gain_table_path: Pa
     up = subprocess.Popen([sys.executable, "-m", "sitl.cli", "up", "--gains", str(small_gain_table_path),
                            "--duration", "20", "--out", str(tmp_path / "up")], stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True)
+    ground_env = tmp_path / "up" / "ground.env"
     try:
         deadline = time.monotonic() + 40
         status = None
         while time.monotonic() < deadline:
-            status = subprocess.run([sys.executable, "-m", "ground.cli", "status", "--json", "--timeout", "2"],
-                                    capture_output=True, text=True, timeout=20)
+            if not ground_env.exists():
+                time.sleep(0.2)
+                continue
+            status = subprocess.run([sys.executable, "-m", "ground.cli", "status", "--json", "--timeout", "2",
+                                     "--env", str(ground_env)], capture_output=True, text=True, timeout=20)
             if status.returncode == 0 and json.loads(status.stdout).get("link_up"):
                 break
             time.sleep(0.5)
         assert status is not None and status.returncode == 0, status.stderr if status else "no status"
-        step = subprocess.run([sys.executable, "-m", "ground.cli", "step", "az", "-1", "--json"],
+        assert ground_env.stat().st_mode & 0o777 == 0o600
+        step = subprocess.run([sys.executable, "-m", "ground.cli", "step", "az", "-1", "--json", "--env",
+                               str(ground_env)],
                               capture_output=True, text=True, timeout=20)
         assert step.returncode == 0, step.stdout + step.stderr
         ack = json.loads(step.stdout)
         assert ack["accepted"] is True and ack["effective_sim_time_us"] > 0
-        bad = subprocess.run([sys.executable, "-m", "ground.cli", "step", "az", "nan", "--json"],
+        bad = subprocess.run([sys.executable, "-m", "ground.cli", "step", "az", "nan", "--json", "--env",
+                              str(ground_env)],
                              capture_output=True, text=True, timeout=20)
         assert bad.returncode != 0 and json.loads(bad.stdout)["accepted"] is False
     finally:
@@ -104,4 +111,5 @@ def test_up_serves_the_ground_cli_live(tmp_path: Path, small_gain_table_path: Pa
     assert up.returncode == 0, err
     result = json.loads(out.strip().splitlines()[-1])
     assert result["ended_by"].startswith("duration") and result["exit_codes"] == [0, 0]
+    assert result["session"]["zenoh_authentication"] and result["session"]["signing"]
     assert Path(result["log"]).stat().st_size > 0
