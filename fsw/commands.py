@@ -23,16 +23,26 @@ Use from the flight software::
 The queryable callbacks run on Zenoh threads. The two callbacks the flight software gives
 (``next_step_sim_time_us`` and ``status``) are called there: they must be quick and thread-safe
 (read values the control loop publishes, e.g. an int or a prebuilt message, do not take locks
-the control step holds for long). Accepted commands reach the control loop through a bounded
-queue: when it is full the command is rejected, the query thread never waits for the loop and
-the loop never waits for a query.
+the control step holds for long).
+
+Bounds (project issue 10; docs/sitl-contracts.md section 3): at most ``max_pending`` accepted
+commands wait for their step, future ones included (default ``DEFAULT_MAX_PENDING``), and a
+command may ask for a time at most ``schedule_horizon_us`` after the next control step (default
+``DEFAULT_SCHEDULE_HORIZON_US``). A command over either bound is rejected as a whole (reason
+``queue: ...`` or ``apply_at_sim_time_us: ...``) and counted; nothing of it is queued. Pending
+commands sit in a heap ordered by (effective time, command id): ``take_due`` costs one look at
+the heap's head when nothing is due and O(log n) per due command, however many are pending. The
+query threads and the control loop share one lock, held only for a heap push or pop and the
+counters (microseconds): the query thread never waits for the loop's work, nor the loop for a
+query's validation.
 """
 
 from __future__ import annotations
 
+import heapq
 import math
-import queue
 import threading
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -53,8 +63,21 @@ from proto.generated import vfa_pb2
 from proto.topics import COMMAND_ACK_KEY, COMMAND_KEY, STATUS_KEY, TOPIC_BY_KEY
 from proto.zenoh_session import TopicPublisher, encoding_for
 
-DEFAULT_MAX_PENDING = 64
+#: Default bound on the commands accepted and not yet handed to the control loop, future ones
+#: included. A scenario's whole command list must fit: ``vfa-ground play`` and
+#: ``sitl.bench_processes`` (``start_with_scenario_commands``) queue all of it before the run starts.
+#: The largest shipped scenario (scenarios/*.toml) has 10 commands; 256 leaves room for scenarios
+#: 25 times longer plus interactive commands, and caps what a flood can hold (memory, and the
+#: commands one control step may have to apply at once).
+DEFAULT_MAX_PENDING = 256
+#: Default horizon (us): the latest ``apply_at_sim_time_us`` accepted, counted from the next control
+#: step. 86,400 s is the longest ``scenario.duration_s`` the scenario loader accepts
+#: (``proto.scenario.parse_scenario``), so every loadable scenario, the shipped ones (450-560 s)
+#: included, can be queued whole at t = 0; a time beyond it (a unit slip, a garbage uint64) would
+#: only hold a slot of the bounded queue for the rest of the run.
+DEFAULT_SCHEDULE_HORIZON_US = 86_400 * 1_000_000
 FSW_PROCESS_NAME = "vfa-fsw"
+UINT64_MAX = 2**64 - 1
 
 
 @dataclass(frozen=True)
@@ -185,51 +208,78 @@ def _check_own_field(command: vfa_pb2.Command, spec: CommandChannel,
 
 
 class CommandServer:
-    """Answers ``vfa/fsw/cmd`` and ``vfa/fsw/status`` queries and queues accepted commands.
+    """Answers ``vfa/fsw/cmd`` and ``vfa/fsw/status`` queries and holds accepted commands for the loop.
 
-    :param session: an open Zenoh session (the server declares queryables and a publisher on it).
+    Contract: docs/sitl-contracts.md section 3, "Server side for ``vfa-fsw run``".
+
+    :param session: an open Zenoh session (the server declares queryables and a publisher on it);
+        None: no Zenoh at all, commands come in through ``handle_command_payload`` only (in-process
+        drivers, benchmarks, tests).
     :param next_step_sim_time_us: returns the simulation time (us) of the next control step; a
         command takes effect at ``max(requested time, next step)``. Called on a Zenoh thread.
     :param status: returns the current ``vfa.Status`` (a snapshot); the server fills in
         ``process`` when empty and its own command counters. None: status queries get an error
         reply. Called on a Zenoh thread.
-    :param limits: command limits (``proto.topics.CommandLimits``).
+    :param limits: command limits (``proto.channels.CommandLimits``).
     :param extra_check: optional state-dependent check: returns a rejection reason (naming the
         field and value) or None to accept; called on a Zenoh thread after the limits passed.
-    :param max_pending: capacity of the queue to the control loop; a command arriving when it is
-        full is rejected.
+    :param max_pending: the most accepted commands not yet handed to the control loop, those
+        scheduled for a later step included (``DEFAULT_MAX_PENDING``: why that number); a command
+        arriving when that many are pending is rejected (``queue: ...``).
     :param publish_acks: also publish every acknowledgement on ``vfa/fsw/command_ack``.
+    :param schedule_horizon_us: the furthest ``apply_at_sim_time_us`` may lie after the next
+        control step (``DEFAULT_SCHEDULE_HORIZON_US``: why that number); later is rejected
+        (``apply_at_sim_time_us: ...``).
+
+    Counters (read them from any thread; ``counters()`` gives a consistent snapshot):
+    ``accepted_count``, ``rejected_count`` (every rejection), and among the rejections
+    ``rejected_queue_full_count`` (``max_pending`` reached), ``rejected_beyond_horizon_count``
+    (``schedule_horizon_us`` exceeded) and ``rejected_by_field`` (how many rejections named each
+    field: ``value``, ``channel``, ``payload``, ``queue``, ``apply_at_sim_time_us``, ...);
+    ``peak_pending`` is the most commands that were pending at once.
     """
 
     def __init__(
         self,
-        session: zenoh.Session,
+        session: zenoh.Session | None,
         next_step_sim_time_us: Callable[[], int],
         status: Callable[[], vfa_pb2.Status] | None = None,
         limits: CommandLimits = DEFAULT_COMMAND_LIMITS,
         extra_check: Callable[[AcceptedCommand], str | None] | None = None,
         max_pending: int = DEFAULT_MAX_PENDING,
         publish_acks: bool = True,
+        schedule_horizon_us: int = DEFAULT_SCHEDULE_HORIZON_US,
     ) -> None:
-        if max_pending < 1:
-            raise ValueError(f"max_pending: expected at least 1, got {max_pending}")
+        if isinstance(max_pending, bool) or not isinstance(max_pending, int) or max_pending < 1:
+            raise ValueError(f"max_pending: expected an integer of at least 1, got {max_pending!r}")
+        if isinstance(schedule_horizon_us, bool) or not isinstance(schedule_horizon_us, int) \
+                or schedule_horizon_us < 0:
+            raise ValueError(f"schedule_horizon_us: expected an integer of at least 0, got {schedule_horizon_us!r}")
         self.limits = limits
+        self.max_pending = max_pending
+        self.schedule_horizon_us = schedule_horizon_us
         self._next_step_sim_time_us = next_step_sim_time_us
         self._status = status
         self._extra_check = extra_check
-        self._max_pending = max_pending
-        self._queue: queue.Queue[AcceptedCommand] = queue.Queue(maxsize=max_pending)
-        self._scheduled: list[AcceptedCommand] = []  # owned by the control-loop thread
-        self._lock = threading.Lock()
+        # heap of (effective_sim_time_us, command_id, command): ids are unique, so commands are never compared
+        self._pending: list[tuple[int, int, AcceptedCommand]] = []
+        self._lock = threading.Lock()   # guards _pending, the ids, the sequence numbers and the counters
         self._next_command_id = 1
         self._ack_seq = 0
         self._status_seq = 0
         self.accepted_count = 0
         self.rejected_count = 0
-        self._ack_publisher = TopicPublisher(session, TOPIC_BY_KEY[COMMAND_ACK_KEY]) if publish_acks else None
-        self._command_queryable = session.declare_queryable(COMMAND_KEY, self._on_command_query)
-        self._status_queryable = session.declare_queryable(STATUS_KEY, self._on_status_query)
+        self.rejected_queue_full_count = 0
+        self.rejected_beyond_horizon_count = 0
+        self.rejected_by_field: Counter[str] = Counter()
+        self.peak_pending = 0
         self._closed = False
+        self._ack_publisher: TopicPublisher | None = None
+        self._command_queryable = self._status_queryable = None
+        if session is not None:
+            self._ack_publisher = TopicPublisher(session, TOPIC_BY_KEY[COMMAND_ACK_KEY]) if publish_acks else None
+            self._command_queryable = session.declare_queryable(COMMAND_KEY, self._on_command_query)
+            self._status_queryable = session.declare_queryable(STATUS_KEY, self._on_status_query)
 
     # --- query side (Zenoh threads) ------------------------------------------------------------
 
@@ -237,7 +287,17 @@ class CommandServer:
         """Validate, accept or reject one command payload; the acknowledgement to answer with.
 
         The same path the queryable uses; callable directly (e.g. by an in-process launcher).
+        Never raises: an unexpected error is a rejection (``server: internal error ...``). The
+        checks, in order: the payload (``validate_command``), the horizon, ``extra_check``, the
+        pending bound. Only a command that passed all of them is queued, in the same locked step
+        that numbers and counts its acknowledgement.
         """
+        try:
+            return self._handle_command_payload(payload)
+        except Exception as error:  # a bug or a failing extra_check: refuse, never half-apply
+            return self._finish_ack(rejection(f"server: internal error ({type(error).__name__}: {error})"), 0)
+
+    def _handle_command_payload(self, payload: bytes | bytearray | memoryview) -> vfa_pb2.CommandAck:
         try:
             next_step_us = int(self._next_step_sim_time_us())
         except Exception as error:  # the fsw's callback failed: refuse rather than guess a time
@@ -246,49 +306,88 @@ class CommandServer:
         outcome = validate_command(payload, self.limits)
         if isinstance(outcome, vfa_pb2.CommandAck):
             return self._finish_ack(outcome, next_step_us)
+        echo = _command_message(outcome)
+        beyond = self._beyond_horizon_reason(outcome.requested_sim_time_us, next_step_us)
+        if beyond is not None:
+            return self._finish_ack(rejection(beyond, echo), next_step_us, beyond_horizon=True)
         if self._extra_check is not None:
             reason = self._extra_check(outcome)
             if reason:
-                return self._finish_ack(rejection(reason, _command_message(outcome)), next_step_us)
+                return self._finish_ack(rejection(reason, echo), next_step_us)
+        effective_us = max(outcome.requested_sim_time_us, next_step_us)
         with self._lock:
-            command_id = self._next_command_id
-            accepted = replace(
-                outcome,
-                command_id=command_id,
-                effective_sim_time_us=max(outcome.requested_sim_time_us, next_step_us),
-            )
-            try:
-                self._queue.put_nowait(accepted)
-            except queue.Full:
+            if len(self._pending) >= self.max_pending:
                 ack = rejection(
-                    f"queue: {self._max_pending} commands already pending for the control loop, try again",
-                    _command_message(outcome),
+                    f"queue: {self.max_pending} commands already pending (the limit, future ones included), "
+                    f"try again once some have taken effect",
+                    echo,
                 )
-            else:
-                self._next_command_id += 1
-                ack = vfa_pb2.CommandAck(
-                    accepted=True, effective_sim_time_us=accepted.effective_sim_time_us, command_id=command_id
-                )
-                ack.command.CopyFrom(_command_message(outcome))
-        return self._finish_ack(ack, next_step_us)
-
-    def _finish_ack(self, ack: vfa_pb2.CommandAck, next_step_us: int) -> vfa_pb2.CommandAck:
-        with self._lock:
-            ack.sim_time_us = next_step_us
-            ack.seq = self._ack_seq
-            self._ack_seq = (self._ack_seq + 1) % 2**32
-            if ack.accepted:
-                self.accepted_count += 1
-            else:
-                self.rejected_count += 1
+                self._number_and_count(ack, next_step_us, queue_full=True)
+                return ack
+            command_id = self._next_command_id
+            accepted = replace(outcome, command_id=command_id, effective_sim_time_us=effective_us)
+            ack = vfa_pb2.CommandAck(accepted=True, effective_sim_time_us=effective_us, command_id=command_id)
+            ack.command.CopyFrom(echo)
+            # everything that can fail is done: queue, number and count in one step
+            heapq.heappush(self._pending, (effective_us, command_id, accepted))
+            self._next_command_id += 1
+            self.peak_pending = max(self.peak_pending, len(self._pending))
+            self._number_and_count(ack, next_step_us)
         return ack
+
+    def _beyond_horizon_reason(self, requested_us: int, next_step_us: int) -> str | None:
+        """The rejection reason when ``requested_us`` is more than the horizon after the next step."""
+        if requested_us - next_step_us <= self.schedule_horizon_us:
+            return None
+        return (f"apply_at_sim_time_us: {requested_us} us ({requested_us / 1e6:.6g} s) is more than the horizon of "
+                f"{self.schedule_horizon_us / 1e6:g} s after the next control step at {next_step_us} us "
+                f"({next_step_us / 1e6:.6g} s)")
+
+    def _finish_ack(self, ack: vfa_pb2.CommandAck, next_step_us: int, *,
+                    beyond_horizon: bool = False) -> vfa_pb2.CommandAck:
+        with self._lock:
+            self._number_and_count(ack, next_step_us, beyond_horizon=beyond_horizon)
+        return ack
+
+    def _number_and_count(self, ack: vfa_pb2.CommandAck, next_step_us: int, *, queue_full: bool = False,
+                          beyond_horizon: bool = False) -> None:
+        """Stamp and number ``ack`` and count it (cannot fail); the caller holds ``_lock``."""
+        ack.sim_time_us = min(max(0, next_step_us), UINT64_MAX)
+        ack.seq = self._ack_seq
+        self._ack_seq = (self._ack_seq + 1) % 2**32
+        if ack.accepted:
+            self.accepted_count += 1
+            return
+        self.rejected_count += 1
+        self.rejected_queue_full_count += queue_full
+        self.rejected_beyond_horizon_count += beyond_horizon
+        self.rejected_by_field[ack.reason.partition(":")[0]] += 1
+
+    def counters(self) -> dict[str, int | dict[str, int]]:
+        """A consistent snapshot of the command counters and the pending count (for summaries, benches)."""
+        with self._lock:
+            return {
+                "accepted": self.accepted_count,
+                "rejected": self.rejected_count,
+                "rejected_queue_full": self.rejected_queue_full_count,
+                "rejected_beyond_horizon": self.rejected_beyond_horizon_count,
+                "rejected_by_field": dict(self.rejected_by_field),
+                "pending": len(self._pending),
+                "peak_pending": self.peak_pending,
+            }
+
+    @property
+    def pending_count(self) -> int:
+        """Accepted commands not handed to the control loop yet (at most ``max_pending``)."""
+        return len(self._pending)
 
     def _on_command_query(self, query: zenoh.Query) -> None:
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            ack = self.handle_command_payload(payload)
         except Exception as error:  # never let a bad query kill the Zenoh callback thread
-            ack = self._finish_ack(rejection(f"server: internal error ({type(error).__name__}: {error})"), 0)
+            ack = self._finish_ack(rejection(f"payload: unreadable ({type(error).__name__}: {error})"), 0)
+        else:
+            ack = self.handle_command_payload(payload)
         query.reply(COMMAND_KEY, ack.SerializeToString(), encoding=encoding_for(vfa_pb2.CommandAck))
         if self._ack_publisher is not None:
             published = vfa_pb2.CommandAck()
@@ -307,7 +406,7 @@ class CommandServer:
         with self._lock:
             status.commands_accepted = self.accepted_count
             status.commands_rejected = self.rejected_count
-            status.pending_commands = self._queue.qsize() + len(self._scheduled)
+            status.pending_commands = len(self._pending)
             status.seq = self._status_seq  # status replies are numbered by the server
             self._status_seq = (self._status_seq + 1) % 2**32
         return status
@@ -325,28 +424,25 @@ class CommandServer:
     def drain(self) -> list[AcceptedCommand]:
         """Every accepted command not handed out yet, in acceptance order, whatever its time.
 
-        Never blocks. Call from one thread only (the control loop).
+        Never blocks on a query's work. Call from one thread only (the control loop).
         """
-        drained = self._scheduled
-        self._scheduled = []
-        while True:
-            try:
-                drained.append(self._queue.get_nowait())
-            except queue.Empty:
-                break
-        drained.sort(key=lambda command: command.command_id)
-        return drained
+        with self._lock:
+            drained, self._pending = self._pending, []
+        return [command for _, _, command in sorted(drained, key=lambda entry: entry[1])]
 
     def take_due(self, sim_time_us: int) -> list[AcceptedCommand]:
-        """Accepted commands whose effective time is at or before ``sim_time_us``, oldest first.
+        """Accepted commands whose effective time is at or before ``sim_time_us``, in the order
+        (effective time, command id): earlier steps first, same step in acceptance order.
 
-        Commands scheduled later stay until their step. Never blocks. Call from one thread only
-        (the control loop), once per control step with the step's simulation time.
+        Commands scheduled later stay until their step. Cheap whatever is pending: one look at the
+        heap's head when nothing is due, O(log n) per due command. Never blocks on a query's work.
+        Call from one thread only (the control loop), once per control step with the step's time.
         """
-        pending = self.drain()
-        due = [command for command in pending if command.effective_sim_time_us <= sim_time_us]
-        self._scheduled = [command for command in pending if command.effective_sim_time_us > sim_time_us]
-        due.sort(key=lambda command: (command.effective_sim_time_us, command.command_id))
+        due: list[AcceptedCommand] = []
+        with self._lock:
+            pending = self._pending
+            while pending and pending[0][0] <= sim_time_us:
+                due.append(heapq.heappop(pending)[2])
         return due
 
     def close(self) -> None:
@@ -354,8 +450,9 @@ class CommandServer:
         if self._closed:
             return
         self._closed = True
-        self._command_queryable.undeclare()
-        self._status_queryable.undeclare()
+        for queryable in (self._command_queryable, self._status_queryable):
+            if queryable is not None:
+                queryable.undeclare()
         if self._ack_publisher is not None:
             self._ack_publisher.close()
 

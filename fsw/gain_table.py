@@ -255,14 +255,35 @@ def write_gain_table(table: GainTable, path: str | Path) -> str:
 
 # ---------------------------------------------------------------- loading and validation
 
+def _shown(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` cut to ``limit`` characters, for messages (an int too long to print is described)."""
+    try:
+        text = repr(value)
+    except ValueError:   # an int beyond sys.get_int_max_str_digits
+        return f"an integer of {value.bit_length()} bits"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _finite_number(value: Any) -> float | None:
+    """``value`` as a float when it is a finite JSON number (not a bool), else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:   # an integer beyond the float range
+        return None
+    return number if math.isfinite(number) else None
+
+
 def _decode(where: str, kind: str, shape: tuple[int, ...] | None, value: Any) -> Any:
     if kind == "scalar":
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise GainTableError(f"{where}: expected a finite number, got {value!r}")
-        return float(value)
+        number = _finite_number(value)
+        if number is None:
+            raise GainTableError(f"{where}: expected a finite number, got {_shown(value)}")
+        return number
     try:
         arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise GainTableError(f"{where}: not a numeric array ({exc})") from exc
     if kind == "complex":
         if arr.ndim != 2 or arr.shape[1] != 2:
@@ -307,13 +328,20 @@ def verify_kyp_matrix(a: np.ndarray, bbar: np.ndarray, c: np.ndarray, s: np.ndar
                       p_mat: np.ndarray, name: str) -> None:
     """Re-check a stored certificate of Lemma 1: P > 0, P Bbar = (S C)^T, P A_L + A_L^T P < 0 with
     A_L = A - L C (raises `GainTableError` naming ``name``)."""
-    a_l = a - l_gain @ c
-    cbar = s @ c
-    p_sym = 0.5 * (p_mat + p_mat.T)
-    p_min = float(np.min(np.linalg.eigvalsh(p_sym)))
-    lyap = p_sym @ a_l + a_l.T @ p_sym
-    lyap_max = float(np.max(np.linalg.eigvalsh(0.5 * (lyap + lyap.T))))
-    kyp_res = float(np.linalg.norm(p_sym @ bbar - cbar.T) / np.linalg.norm(cbar))
+    with np.errstate(all="ignore"):   # a huge (finite) stored entry overflows: refused below, not warned
+        a_l = a - l_gain @ c
+        cbar = s @ c
+        p_sym = 0.5 * (p_mat + p_mat.T)
+        lyap = p_sym @ a_l + a_l.T @ p_sym
+        if not all(np.all(np.isfinite(m)) for m in (a_l, cbar, p_sym, lyap)):
+            raise GainTableError(f"{name}: the stored design overflows (A - L C, S C or P A_L + A_L^T P is not "
+                                 f"finite); it cannot be a KYP certificate")
+        try:
+            p_min = float(np.min(np.linalg.eigvalsh(p_sym)))
+            lyap_max = float(np.max(np.linalg.eigvalsh(0.5 * (lyap + lyap.T))))
+        except np.linalg.LinAlgError as exc:
+            raise GainTableError(f"{name}: eigenvalues of the stored KYP matrix cannot be computed ({exc})") from exc
+        kyp_res = float(np.linalg.norm(p_sym @ bbar - cbar.T) / np.linalg.norm(cbar))
     if not p_min > 0:
         raise GainTableError(f"{name}: stored KYP matrix is not positive definite, lambda_min(P) = {p_min:.3g}")
     if not lyap_max < 0:
@@ -367,7 +395,7 @@ def validate_document(document: Any, source: str = "gain table", verify_certific
         raise GainTableError(f"{source}: top level must be a JSON object")
     version = _require(document, "format_version", source)
     if version != FORMAT_VERSION:
-        raise GainTableError(f"{source}.format_version: expected {FORMAT_VERSION!r}, got {version!r}")
+        raise GainTableError(f"{source}.format_version: expected {FORMAT_VERSION!r}, got {_shown(version)}")
     params = _require(document, "params", source)
     provenance = _require(document, "provenance", source)
     points_data = _require(document, "points", source)
@@ -380,7 +408,7 @@ def validate_document(document: Any, source: str = "gain table", verify_certific
         raise GainTableError(f"{source}: cannot serialize for hashing ({exc})") from exc
     if stored_hash != actual_hash:
         raise GainTableError(
-            f"{source}.provenance.content_sha256: stored {stored_hash!r} does not match the content "
+            f"{source}.provenance.content_sha256: stored {_shown(stored_hash)} does not match the content "
             f"({actual_hash!r}); the file was modified or corrupted"
         )
     if not isinstance(points_data, list) or not points_data:
@@ -390,23 +418,30 @@ def validate_document(document: Any, source: str = "gain table", verify_certific
     if any(b <= a for a, b in zip(etas, etas[1:], strict=False)):
         raise GainTableError(f"{source}.points: eta_deg must be strictly increasing, got {etas}")
     grid = _require(params, "eta_grid_deg", f"{source}.params")
-    if not isinstance(grid, list) or [float(g) for g in grid] != etas:
-        raise GainTableError(f"{source}.params.eta_grid_deg: {grid} does not match the points' eta_deg {etas}")
+    if not isinstance(grid, list) or [_finite_number(g) for g in grid] != etas:
+        raise GainTableError(f"{source}.params.eta_grid_deg: {_shown(grid)} does not match the points' eta_deg "
+                             f"{etas}")
     variant = _require(params, "bs1_variant", f"{source}.params")
     if variant not in BS1_VARIANTS:
-        raise GainTableError(f"{source}.params.bs1_variant: expected one of {BS1_VARIANTS}, got {variant!r}")
+        raise GainTableError(f"{source}.params.bs1_variant: expected one of {BS1_VARIANTS}, got {_shown(variant)}")
     design_variant = provenance["design_params"].get("bs1_variant", variant) \
         if isinstance(provenance["design_params"], dict) else variant
     if design_variant != variant:
-        raise GainTableError(f"{source}.provenance.design_params.bs1_variant {design_variant!r} differs from "
-                             f"params.bs1_variant {variant!r}")
+        raise GainTableError(f"{source}.provenance.design_params.bs1_variant {_shown(design_variant)} differs from "
+                             f"params.bs1_variant {_shown(variant)}")
     for i, p in enumerate(points):
-        _check_bs1_variant(p.rd2, variant, f"{source}.points[{i}]")
+        try:
+            with np.errstate(all="ignore"):   # overflowing products fail the checks below, not warn
+                _check_bs1_variant(p.rd2, variant, f"{source}.points[{i}]")
+        except np.linalg.LinAlgError as exc:
+            raise GainTableError(f"{source}.points[{i}].Bs1: the relative degrees of [B2, Bs1] cannot be computed "
+                                 f"({exc})") from exc
     for key in ("a1_1", "a1_0"):
         value = _require(params, key, f"{source}.params")
         for i, p in enumerate(points):
             if getattr(p.rd2, key) != value:
-                raise GainTableError(f"{source}.points[{i}].{key}: {getattr(p.rd2, key)} differs from params {value}")
+                raise GainTableError(f"{source}.points[{i}].{key}: {getattr(p.rd2, key)} differs from params "
+                                     f"{_shown(value)}")
     if verify_certificates:
         for i, p in enumerate(points):
             r2, r1 = p.rd2, p.rd1
@@ -425,8 +460,10 @@ def load_gain_table(path: str | Path, verify_certificates: bool = True) -> GainT
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise GainTableError(f"gain table {path}: cannot read ({exc})") from exc
+    except UnicodeDecodeError as exc:
+        raise GainTableError(f"gain table {path}: not valid JSON: not UTF-8 text ({exc})") from exc
     try:
         document = json.loads(text)
-    except json.JSONDecodeError as exc:
+    except ValueError as exc:   # JSONDecodeError, and an integer literal beyond Python's digit limit
         raise GainTableError(f"gain table {path}: not valid JSON ({exc})") from exc
     return validate_document(document, source=str(path), verify_certificates=verify_certificates)

@@ -224,7 +224,8 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
     rate = _num(sim, "control_rate_hz", "simulation", 100.0, lo=10.0, hi=2000.0)
     internal = _num(sim, "internal_step_s", "simulation", 1.0 / rate, positive=True, hi=0.05)
     period = 1.0 / rate
-    if abs(round(period / internal) * internal - period) > 1e-9:
+    steps_per_period = period / internal   # inf for a subnormal internal_step_s: not a divisor either
+    if not math.isfinite(steps_per_period) or abs(round(steps_per_period) * internal - period) > 1e-9:
         raise ScenarioError(f"simulation.internal_step_s ({internal}) must divide the control period ({period} s)")
     if abs(round(latency * rate) - latency * rate) > 1e-6:
         raise ScenarioError(f"sensors.latency_s ({latency}) must be a whole number of control periods ({period} s)")
@@ -304,4 +305,6 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"scenario file {path} does not exist") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario file {path} is not valid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:   # tomllib decodes the bytes itself: not a TOMLDecodeError
+        raise ScenarioError(f"scenario file {path} is not valid TOML: not UTF-8 text ({exc})") from exc
     return parse_scenario(table, str(path))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import threading
 import time
 from collections.abc import Iterator
@@ -155,3 +156,168 @@ def test_every_acknowledgement_is_published_for_the_log(server_and_client) -> No
     assert [ack.accepted for ack in published] == [True, False]
     assert [ack.seq for ack in published] == [0, 1]
     assert all(ack.sim_time_us == 1_000_000 for ack in published)
+
+
+# --- bounds (project issue 10): total pending, horizon, order, counters; no Zenoh needed ------------
+
+
+def _offline_server(clock: _FakeClock | None = None, **options: object) -> CommandServer:
+    """A server without a Zenoh session: commands come in through ``handle_command_payload``."""
+    return CommandServer(None, next_step_sim_time_us=clock or _FakeClock(), **options)  # type: ignore[arg-type]
+
+
+def _payload(channel: str, value: float | None = None, **fields: object) -> bytes:
+    return _command(channel, value, **fields).SerializeToString()
+
+
+def test_the_bound_counts_future_commands_and_rejects_the_next_one_whole() -> None:
+    server = _offline_server(max_pending=4)
+    far = [server.handle_command_payload(_payload("az", 0.5, apply_at_sim_time_us=500_000_000 + i))
+           for i in range(4)]
+    assert all(ack.accepted for ack in far) and [ack.command_id for ack in far] == [1, 2, 3, 4]
+    assert server.take_due(1_000_000) == []          # the loop ran: they stay pending, still counted
+    refused = server.handle_command_payload(_payload("az", -1.0, apply_at_sim_time_us=600_000_000))
+    assert not refused.accepted and refused.command_id == 0
+    assert refused.reason.startswith("queue: 4 commands already pending (the limit, future ones included)")
+    assert refused.command.channel == "az" and refused.command.value == -1.0   # the echo names the command
+    assert server.pending_count == 4
+    counters = server.counters()
+    assert counters["accepted"] == 4 and counters["rejected"] == 1 and counters["rejected_queue_full"] == 1
+    assert counters["rejected_by_field"] == {"queue": 1} and counters["peak_pending"] == 4
+    assert all(command.value == 0.5 for command in server.drain())   # the refused one never got in
+    again = server.handle_command_payload(_payload("az", -1.0))
+    assert again.accepted and again.command_id == 5                  # a rejection uses no command id
+
+
+def test_a_time_beyond_the_horizon_is_rejected_naming_the_field_the_value_and_the_horizon() -> None:
+    clock = _FakeClock()   # next step at 1 s
+    server = _offline_server(clock, schedule_horizon_us=10_000_000)
+    at_horizon = server.handle_command_payload(_payload("az", 1.0, apply_at_sim_time_us=11_000_000))
+    assert at_horizon.accepted and at_horizon.effective_sim_time_us == 11_000_000
+    beyond = server.handle_command_payload(_payload("az", 1.0, apply_at_sim_time_us=11_000_001))
+    assert not beyond.accepted
+    assert beyond.reason == ("apply_at_sim_time_us: 11000001 us (11 s) is more than the horizon of 10 s after "
+                             "the next control step at 1000000 us (1 s)")
+    garbage = server.handle_command_payload(_payload("mode", mode="rd2", apply_at_sim_time_us=2**64 - 1))
+    assert not garbage.accepted and garbage.reason.startswith("apply_at_sim_time_us: 18446744073709551615 us")
+    assert server.pending_count == 1 and server.rejected_beyond_horizon_count == 2
+    assert server.rejected_by_field == {"apply_at_sim_time_us": 2} and server.rejected_queue_full_count == 0
+    clock.next_step_us = 2_000_000   # the horizon moves with the next step
+    assert server.handle_command_payload(_payload("az", 1.0, apply_at_sim_time_us=11_000_001)).accepted
+
+
+def test_due_commands_come_in_time_order_and_one_step_keeps_the_acceptance_order() -> None:
+    clock = _FakeClock()
+    server = _offline_server(clock)
+    sent = [("az", 1.0, 3_000_000), ("az", -1.0, 2_000_000), ("eta_rate", 0.01, 2_000_000),
+            ("az", 0.5, 0), ("az", 0.25, 500_000)]   # 0 and a past time: the next step (1 s)
+    acks = [server.handle_command_payload(_payload(channel, value, apply_at_sim_time_us=at))
+            for channel, value, at in sent]
+    assert [ack.effective_sim_time_us for ack in acks] == [3_000_000, 2_000_000, 2_000_000, 1_000_000, 1_000_000]
+    assert [c.command_id for c in server.take_due(1_000_000)] == [4, 5]
+    assert server.take_due(1_990_000) == []
+    assert [c.command_id for c in server.take_due(5_000_000)] == [2, 3, 1]   # 2 s (ids 2, 3), then 3 s
+    assert server.pending_count == 0 and server.take_due(10_000_000) == []
+
+
+def test_drain_hands_out_everything_in_acceptance_order() -> None:
+    server = _offline_server()
+    for at in (9_000_000, 2_000_000, 5_000_000):
+        assert server.handle_command_payload(_payload("az", 1.0, apply_at_sim_time_us=at)).accepted
+    assert [c.command_id for c in server.drain()] == [1, 2, 3]
+    assert server.pending_count == 0
+
+
+def test_every_shipped_scenario_fits_whole_when_queued_at_t0() -> None:
+    from pathlib import Path
+
+    from ground.play import scenario_commands
+    from proto.scenario import load_scenario
+
+    scenarios = sorted((Path(__file__).resolve().parents[1] / "scenarios").glob("*.toml"))
+    assert scenarios
+    clock = _FakeClock()
+    clock.next_step_us = 0   # before the run starts, as sitl.bench_processes.start_with_scenario_commands
+    server = _offline_server(clock)
+    for path in scenarios:
+        for command in scenario_commands(load_scenario(path), origin="test"):
+            ack = server.handle_command_payload(command.SerializeToString())
+            assert ack.accepted, f"{path.name}: {ack.reason}"
+    assert server.rejected_count == 0 and server.pending_count <= server.max_pending
+
+
+def test_the_default_horizon_admits_the_longest_scenario_the_loader_accepts() -> None:
+    from fsw.commands import DEFAULT_SCHEDULE_HORIZON_US
+    from proto.scenario import ScenarioError, parse_scenario
+
+    def scenario(duration_s: float) -> dict[str, object]:
+        return {"scenario": {"duration_s": duration_s}, "trim": {"eta_deg": 10.0},
+                "commands": [{"time_s": duration_s, "az": 1.0}]}
+
+    longest = parse_scenario(scenario(86_400.0))
+    with pytest.raises(ScenarioError, match="duration_s"):
+        parse_scenario(scenario(86_400.001))
+    assert longest.commands[-1].time_s * 1e6 <= DEFAULT_SCHEDULE_HORIZON_US
+    clock = _FakeClock()
+    clock.next_step_us = 0
+    ack = _offline_server(clock).handle_command_payload(
+        _payload("az", 1.0, apply_at_sim_time_us=int(longest.commands[-1].time_s * 1e6)))
+    assert ack.accepted, ack.reason
+
+
+def test_rejections_are_counted_by_the_field_they_name_and_never_queued() -> None:
+    server = _offline_server(extra_check=lambda c: "mode: rd1 not in this gain table" if c.value == "rd1" else None)
+    for payload in (_payload("az", float("nan")), _payload("pitch", 1.0), b"\xff\xff",
+                    _payload("mode", mode="rd1"), _payload("mode", mode="rd9")):
+        assert not server.handle_command_payload(payload).accepted
+    assert server.rejected_by_field == {"value": 1, "channel": 1, "payload": 1, "mode": 2}
+    assert server.rejected_count == 5 and server.accepted_count == 0 and server.pending_count == 0
+
+
+def test_a_failing_extra_check_or_clock_is_a_rejection_not_an_exception() -> None:
+    def broken_check(command: AcceptedCommand) -> str | None:
+        raise RuntimeError("gain table gone")
+
+    server = _offline_server(extra_check=broken_check)
+    ack = server.handle_command_payload(_payload("az", 1.0))
+    assert not ack.accepted and ack.reason == "server: internal error (RuntimeError: gain table gone)"
+
+    def no_clock() -> int:
+        raise ValueError("loop not started")
+
+    clockless = CommandServer(None, next_step_sim_time_us=no_clock)
+    ack = clockless.handle_command_payload(_payload("az", 1.0))
+    assert not ack.accepted and ack.reason.startswith("server: simulation time unavailable")
+    assert server.pending_count == clockless.pending_count == 0
+
+
+def test_status_reports_the_pending_future_commands() -> None:
+    server = _offline_server(status=lambda: vfa_pb2.Status(sim_time_us=1))
+    server.handle_command_payload(_payload("az", 1.0, apply_at_sim_time_us=60_000_000))
+    server.take_due(1_000_000)
+    status = server.status_snapshot()
+    assert status.pending_commands == 1 and status.commands_accepted == 1 and status.process == "vfa-fsw"
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"max_pending": 0}, "max_pending: expected an integer of at least 1, got 0"),
+        ({"max_pending": 2.5}, "max_pending: expected an integer of at least 1, got 2.5"),
+        ({"schedule_horizon_us": -1}, "schedule_horizon_us: expected an integer of at least 0, got -1"),
+    ],
+)
+def test_bad_bounds_are_refused_naming_the_argument(options: dict[str, object], message: str) -> None:
+    with pytest.raises(ValueError, match=re.escape(message)):
+        _offline_server(**options)
+
+
+def test_the_flood_benchmark_runs_small_and_counts_the_flood() -> None:
+    from sitl.bench_commands import main, run_benchmark
+
+    result = run_benchmark(commands=1_000, steps=200, max_pending=64)
+    assert result["accepted"] == 64 and result["rejected"] == 936
+    assert result["rejected_beyond_horizon"] == 250 and result["rejected_queue_full"] == 686
+    assert result["pending_after_flood"] == 64 and result["all_due_at_once"]["commands"] == 64
+    assert result["take_due_us"]["queue_full"]["samples"] == 200
+    assert main(["--commands", "0"]) == 2
