@@ -3,13 +3,14 @@
 #
 #   simulator (vfa-sim serve) <-- MAVLink 2, UDP 14560, signed --> flight-software (vfa-fsw run)
 #        \                                                            /
-#         `----- Zenoh (client mode) --> zenoh-router <-- Zenoh ------'
-#                                            |
+#         `----- Zenoh (client mode, user/password) --> zenoh-router <-'
+#                                            |   (auth + ACL, namespace sitl/compose)
 #                                        logger (vfa-ground log) --> volume vfa-logs (MCAP)
 #
-# The MAVLink signing key comes from the environment (or an .env file beside this file):
-#   export VFA_MAVLINK_KEY=$(python3 -c 'import secrets; print(secrets.token_hex(32))')
-# Ground commands from the host: `docker compose exec flight-software vfa-ground step az -1 --json`.
+# Credentials are Docker secrets, generated once (and again to rotate them) with
+#   vfa-sitl secrets ./secrets     (MAVLink key, one Zenoh password per role, router config + users)
+# Nothing is published on the host: the router listens inside the compose network only, without
+# its REST API (docs/security.md). Ground commands: `docker compose exec ground vfa-ground step az -1 --json`.
 # Logs: `docker compose cp logger:/logs ./logs`, then `vfa-ground plot logs/<file>.mcap -o fig.png`.
 
 name: vfa-sitl
@@ -18,24 +19,38 @@ x-zenoh-client: &zenoh-client
   VFA_ZENOH_MODE: client
   VFA_ZENOH_CONNECT: tcp/zenoh-router:7447
   VFA_ZENOH_CONNECT_TIMEOUT_MS: "30000"
+  VFA_ZENOH_NAMESPACE: sitl/compose
 
-# simulator, flight software and logger run the same image (Dockerfile); each says so, so that any
-# one of them can be built or started alone
+# simulator, flight software, logger and ground run the same image (Dockerfile); each says so, so
+# that any one of them can be built or started alone
 x-vfa-image: &vfa-image
   build: .
   image: vfa-sitl:local
 
+secrets:
+  mavlink_key:
+    file: ./secrets/mavlink.key
+  zenoh_router_config:
+    file: ./secrets/zenoh-router.json5
+  zenoh_users:
+    file: ./secrets/zenoh-users.txt
+  zenoh_fsw_password:
+    file: ./secrets/zenoh-fsw.password
+  zenoh_sim_password:
+    file: ./secrets/zenoh-sim.password
+  zenoh_ground_password:
+    file: ./secrets/zenoh-ground.password
+  zenoh_logger_password:
+    file: ./secrets/zenoh-logger.password
+
 services:
   zenoh-router:
     image: eclipse/zenoh:${VFA_ZENOH_ROUTER_VERSION:-1.10.1}
-    command: ["-l", "tcp/0.0.0.0:7447", "--no-multicast-scouting", "--rest-http-port", "8000"]
+    # the config (vfa-sitl secrets) listens on tcp/0.0.0.0:7447 of the compose network, with
+    # user/password authentication, the ACL, no scouting and no REST API
+    command: ["-c", "/run/secrets/zenoh_router_config"]
+    secrets: [zenoh_router_config, zenoh_users]
     restart: unless-stopped
-    healthcheck:
-      test: ["CMD-SHELL", "wget -q -O /dev/null http://127.0.0.1:8000/@/*/router || exit 1"]
-      interval: 5s
-      timeout: 3s
-      retries: 10
-      start_period: 5s
 
   simulator:
     <<: *vfa-image
@@ -43,15 +58,19 @@ services:
               "--link", "udp:0.0.0.0:14560", "--realtime"]
     environment:
       <<: *zenoh-client
-      VFA_MAVLINK_KEY: ${VFA_MAVLINK_KEY:?set VFA_MAVLINK_KEY to 64 hexadecimal digits (MAVLink 2 signing key)}
+      VFA_ZENOH_USER: sim
+      VFA_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_sim_password
+      VFA_MAVLINK_KEY_FILE: /run/secrets/mavlink_key
+    secrets: [mavlink_key, zenoh_sim_password]
     depends_on:
       zenoh-router:
-        condition: service_healthy
+        condition: service_started
       # the seed's A_z steps are queued (timed by simulation time) before the run starts
       commander:
         condition: service_completed_successfully
     healthcheck:
-      test: ["CMD", "vfa-ground", "echo", "vfa/sim/truth", "--count", "1", "--timeout", "5"]
+      # reading telemetry needs the ground role (the ground service's health check does); this is a process check
+      test: ["CMD-SHELL", "test -d /proc/1"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -63,13 +82,17 @@ services:
               "--link", "udp:simulator:14560", "--rate", "100"]
     environment:
       <<: *zenoh-client
-      VFA_MAVLINK_KEY: ${VFA_MAVLINK_KEY:?set VFA_MAVLINK_KEY to 64 hexadecimal digits (MAVLink 2 signing key)}
+      VFA_ZENOH_USER: fsw
+      VFA_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_fsw_password
+      VFA_MAVLINK_KEY_FILE: /run/secrets/mavlink_key
+    secrets: [mavlink_key, zenoh_fsw_password]
     restart: on-failure
     depends_on:
       zenoh-router:
-        condition: service_healthy
+        condition: service_started
     healthcheck:
-      test: ["CMD", "vfa-ground", "status", "--timeout", "3"]
+      # a status query needs the ground role; the health check is a process check
+      test: ["CMD-SHELL", "test -d /proc/1"]
       interval: 10s
       timeout: 8s
       retries: 3
@@ -82,16 +105,42 @@ services:
     command: ["vfa-ground", "play", "/opt/vfa/scenarios/seed-fig1.toml", "--timeout", "120"]
     environment:
       <<: *zenoh-client
+      VFA_ZENOH_USER: ground
+      VFA_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_ground_password
+    secrets: [zenoh_ground_password]
     restart: "no"
     depends_on:
       flight-software:
         condition: service_healthy
+
+  # the ground station: prints the events of both processes (`docker compose logs -f ground`);
+  # commands: `docker compose exec ground vfa-ground status` / `vfa-ground step az -1 --json`
+  ground:
+    <<: *vfa-image
+    command: ["vfa-ground", "echo", "vfa/*/event", "--count", "1000000000", "--timeout", "31536000"]
+    environment:
+      <<: *zenoh-client
+      VFA_ZENOH_USER: ground
+      VFA_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_ground_password
+    secrets: [zenoh_ground_password]
+    depends_on:
+      zenoh-router:
+        condition: service_started
+    healthcheck:
+      test: ["CMD", "vfa-ground", "status", "--timeout", "3"]
+      interval: 10s
+      timeout: 8s
+      retries: 3
+      start_period: 20s
 
   logger:
     <<: *vfa-image
     command: ["vfa-ground", "log", "--out", "/logs"]
     environment:
       <<: *zenoh-client
+      VFA_ZENOH_USER: logger
+      VFA_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_logger_password
+    secrets: [zenoh_logger_password]
     volumes:
       - vfa-logs:/logs
     restart: unless-stopped
@@ -99,7 +148,7 @@ services:
     stop_grace_period: 15s
     depends_on:
       zenoh-router:
-        condition: service_healthy
+        condition: service_started
     healthcheck:
       # the logger flushes its MCAP file at least every second while samples arrive
       test: ["CMD-SHELL", "find /logs -name '*.mcap' -mmin -1 | grep -q ."]

@@ -223,6 +223,17 @@ def cmd_up(args) -> int:
     return EXIT_OK if result["ended_by"].startswith(("signal", "duration", "scenario end")) else EXIT_FAILED
 
 
+def cmd_secrets(args) -> int:
+    """Fresh deployment credentials (docker compose: Docker secrets; docs/security.md)."""
+    from sitl.session import write_deployment_secrets
+
+    written = write_deployment_secrets(Path(args.out))
+    print(json.dumps({"secrets": [str(path) for path in written]}))
+    print(f"vfa-sitl secrets: wrote {len(written)} files (mode 0600) to {args.out}; `docker compose up` reads them",
+          file=sys.stderr)
+    return EXIT_OK
+
+
 def cmd_reference(args) -> int:
     """The fixed-step loop against its continuous-time reference on a whole scenario."""
     import numpy as np
@@ -304,6 +315,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--play-commands", action="store_true", help="also play the scenario's command sequence")
     p.add_argument("--insecure", action="store_true", help=INSECURE_HELP)
     p.set_defaults(func=cmd_up)
+    p = sub.add_parser("secrets", help="fresh MAVLink key, Zenoh passwords and router config for docker compose")
+    p.add_argument("out", nargs="?", default="secrets", help="directory (default: ./secrets, what compose reads)")
+    p.set_defaults(func=cmd_secrets)
     p = sub.add_parser("study", help="the seed's study: 3 controllers x tau in {1.5, 4} s")
     p.add_argument("--scenario", default="scenarios/seed-fig1.toml")
     p.add_argument("--gains", default=None)

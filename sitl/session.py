@@ -203,3 +203,35 @@ class SitlSession:
                 "zenoh_authentication": not self.insecure, "zenoh_acl": not self.insecure,
                 "signing": self.signing_key_hex is not None, "signing_key_given": self.signing_key_given,
                 "auth_refused": count_auth_refusals(self.router_log())}
+
+
+COMPOSE_NAMESPACE = f"{NAMESPACE_PREFIX}/compose"
+COMPOSE_SECRETS_IN_CONTAINER = "/run/secrets"
+
+
+def write_deployment_secrets(directory: Path, namespace: str = COMPOSE_NAMESPACE,
+                             listen: str = "tcp/0.0.0.0:7447") -> list[Path]:
+    """Fresh credentials for a deployment (``vfa-sitl secrets DIR``; compose reads them as Docker
+    secrets): the MAVLink key, one Zenoh password per role, the router's user dictionary and its
+    configuration (auth, ACL of ``proto.zenoh_access``, no scouting, no REST). The directory is mode
+    0700 (nobody else on the host gets in); the files are 0644 so that the containers' unprivileged
+    user can read the bind-mounted secrets. Existing files are replaced (key rotation: rerun, then
+    ``docker compose up`` again)."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    os.chmod(directory, 0o700)
+    passwords = zenoh_access.new_passwords()
+    files = {"mavlink.key": secrets.token_hex(mavlink_link.SIGNING_KEY_BYTES) + "\n",
+             "zenoh-users.txt": zenoh_access.dictionary_text(passwords),
+             **{f"zenoh-{role.value}.password": password + "\n" for role, password in passwords.items()}}
+    config = zenoh_access.router_config([listen], namespace, f"{COMPOSE_SECRETS_IN_CONTAINER}/zenoh_users", None)
+    files["zenoh-router.json5"] = zenoh_access.router_config_json(config)
+    written = []
+    for name, text in files.items():
+        path = directory / name
+        descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(descriptor, "w", encoding="utf-8") as stream:
+            stream.write(text)
+        os.chmod(path, 0o644)
+        written.append(path)
+    return written

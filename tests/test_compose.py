@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import re
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -27,7 +26,9 @@ ZENOH_IMAGE = "eclipse/zenoh"
 ZENOHD_FLAGS = {"-l", "--listen", "-e", "--connect", "--no-multicast-scouting", "--rest-http-port", "-c",
                 "--config", "--cfg", "--id", "--adminspace-permissions"}
 ONE_SHOT_SERVICE = "commander"   # plays the scenario's commands, then exits
-EXPECTED_SERVICES = {"zenoh-router", "simulator", "flight-software", "logger"}
+EXPECTED_SERVICES = {"zenoh-router", "simulator", "flight-software", "logger", "ground"}
+ROLE_OF_SERVICE = {"simulator": "sim", "flight-software": "fsw", "logger": "logger", "ground": "ground",
+                   "commander": "ground"}
 
 
 def _compose() -> dict[str, Any]:
@@ -79,7 +80,7 @@ def test_services_are_router_simulator_flight_software_and_logger_each_with_a_he
     services = _compose()["services"]
     assert set(services) == EXPECTED_SERVICES | {ONE_SHOT_SERVICE}
     for name, service in services.items():
-        if name == ONE_SHOT_SERVICE:
+        if name in (ONE_SHOT_SERVICE, "zenoh-router"):   # the upstream router image has no client to probe with
             continue
         assert "healthcheck" in service and service["healthcheck"]["test"][0] in ("CMD", "CMD-SHELL"), name
 
@@ -99,7 +100,9 @@ def test_router_runs_the_zenoh_image_with_zenohd_flags() -> None:
     assert router["image"].startswith(f"{ZENOH_IMAGE}:")
     flags = {argument for argument in router["command"] if argument.startswith("-")}
     assert flags <= ZENOHD_FLAGS, flags - ZENOHD_FLAGS
-    assert "tcp/0.0.0.0:7447" in router["command"]
+    assert router["command"] == ["-c", "/run/secrets/zenoh_router_config"]
+    assert "ports" not in router   # nothing is published on the host
+    assert "--rest-http-port" not in router["command"]
 
 
 @pytest.mark.parametrize("service_name", sorted(EXPECTED_SERVICES - {"zenoh-router"}))
@@ -124,14 +127,34 @@ def test_processes_reach_each_other_through_the_router_in_client_mode() -> None:
         environment = services[name]["environment"]
         assert environment["VFA_ZENOH_MODE"] == "client", name
         assert environment["VFA_ZENOH_CONNECT"] == "tcp/zenoh-router:7447", name
-        assert services[name]["depends_on"]["zenoh-router"]["condition"] == "service_healthy", name
+        assert environment["VFA_ZENOH_NAMESPACE"] == "sitl/compose", name
+        assert services[name]["depends_on"]["zenoh-router"]["condition"] == "service_started", name
 
 
-def test_mavlink_signing_key_comes_from_the_environment_and_is_required() -> None:
-    services = _compose()["services"]
+def test_credentials_are_docker_secrets_one_role_per_service(tmp_path: Path) -> None:
+    """Issue 10: the MAVLink key and the Zenoh passwords are Docker secrets (files under
+    /run/secrets), never plain environment values; each service authenticates as its own role."""
+    from sitl.session import write_deployment_secrets
+
+    compose = _compose()
+    services, declared = compose["services"], compose["secrets"]
+    written = {path.name for path in write_deployment_secrets(tmp_path / "secrets")}
+    for name, secret in declared.items():
+        assert secret["file"].startswith("./secrets/") and Path(secret["file"]).name in written, name
+    for name, role in ROLE_OF_SERVICE.items():
+        environment = services[name]["environment"]
+        assert environment["VFA_ZENOH_USER"] == role, name
+        assert environment["VFA_ZENOH_PASSWORD_FILE"] == f"/run/secrets/zenoh_{role}_password", name
+        assert f"zenoh_{role}_password" in services[name]["secrets"], name
+        assert "VFA_ZENOH_PASSWORD" not in environment and "VFA_MAVLINK_KEY" not in environment, name
     for name in ("simulator", "flight-software"):
-        value = services[name]["environment"]["VFA_MAVLINK_KEY"]
-        assert re.fullmatch(r"\$\{VFA_MAVLINK_KEY:\?[^}]+\}", value), f"{name}: key must be ${{VFA_MAVLINK_KEY:?...}}"
+        assert services[name]["environment"]["VFA_MAVLINK_KEY_FILE"] == "/run/secrets/mavlink_key"
+        assert "mavlink_key" in services[name]["secrets"]
+    router_config = json.loads((tmp_path / "secrets" / "zenoh-router.json5").read_text())
+    access = router_config["access_control"]
+    assert access["enabled"] and access["default_permission"] == "deny"
+    assert router_config["transport"]["auth"]["usrpwd"]["dictionary_file"] == "/run/secrets/zenoh_users"
+    assert "rest" not in json.dumps(router_config).lower()
 
 
 def test_logger_writes_to_a_declared_volume() -> None:

@@ -39,7 +39,8 @@ def command_server() -> Iterator[tuple[CommandServer, list[str]]]:
     status = vfa_pb2.Status(sim_time_us=4_550_000, mode=vfa_pb2.CONTROLLER_MODE_BASELINE, rate_hz=100.0,
                             link_up=True)
     server = CommandServer(session, next_step_sim_time_us=lambda: EFFECTIVE_SIM_TIME_US, status=lambda: status)
-    yield server, ["--zenoh-connect", loopback_endpoint(port), "--zenoh-listen="]
+    # unit test of the CLI against a bare peer: no router, so no credentials (--insecure)
+    yield server, ["--zenoh-connect", loopback_endpoint(port), "--zenoh-listen=", "--insecure"]
     server.close()
     session.close()
 
@@ -119,7 +120,7 @@ def test_status_exits_zero_when_the_flight_software_answers(command_server) -> N
 def test_status_fails_clearly_and_quickly_when_nothing_answers() -> None:
     silent_endpoint = loopback_endpoint(free_loopback_port())
     started = time.monotonic()
-    result = run_ground("status", "--timeout", "1", "--zenoh-connect", silent_endpoint, "--zenoh-listen=")
+    result = run_ground("status", "--timeout", "1", "--zenoh-connect", silent_endpoint, "--zenoh-listen=", "--insecure")
     elapsed = time.monotonic() - started
     assert result.returncode == 3
     assert "no answer on vfa/fsw/status within 1 s" in result.stderr
@@ -129,7 +130,7 @@ def test_status_fails_clearly_and_quickly_when_nothing_answers() -> None:
 def test_command_without_flight_software_reports_no_answer_in_json() -> None:
     silent_endpoint = loopback_endpoint(free_loopback_port())
     result = run_ground("step", "az", "1", "--json", "--timeout", "0.5", "--zenoh-connect", silent_endpoint,
-                        "--zenoh-listen=")
+                        "--zenoh-listen=", "--insecure")
     assert result.returncode == 3
     answer = json.loads(result.stdout)
     assert answer["accepted"] is False and answer["answered"] is False and "no answer" in answer["reason"]

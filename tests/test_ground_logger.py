@@ -44,7 +44,7 @@ class LoggerProcess:
             self.process = subprocess.Popen(
                 [sys.executable, "-m", "ground.cli", "log", "--out", str(out_dir), "--chunk-size", str(chunk_size),
                  "--flush-interval", str(flush_interval_s), "--zenoh-listen", loopback_endpoint(port),
-                 "--zenoh-connect="],
+                 "--zenoh-connect=", "--insecure"],  # a bare peer, no router: no credentials
                 cwd=REPO, env=environment, stdout=stdout, stderr=stderr)
 
     def stop(self, timeout_s: float = 10.0) -> int:

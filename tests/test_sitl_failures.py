@@ -32,7 +32,6 @@ from proto import mavlink_link
 from proto.generated import vfa_mavlink as mavlink
 from proto.generated import vfa_pb2
 from proto.topics import CONTROL_KEY, FSW_EVENT_KEY
-from proto.zenoh_session import open_session, peer_settings
 from sitl.bench_processes import ProcessPair
 
 pytestmark = pytest.mark.sitl
@@ -104,7 +103,7 @@ def test_sensor_loss_enters_failsafe_within_the_watchdog_periods_and_recovers(
                        speedup=2.0 if lockstep else None,
                        fsw_args=["--eta-cmd", "10", "--failsafe-periods", str(FAILSAFE_PERIODS)])
     control, events = _Recorder(vfa_pb2.ControlTelemetry), _Recorder(vfa_pb2.Event)
-    with pair, open_session(peer_settings(connect_ports=[pair.fsw_zenoh_port])) as session:
+    with pair, pair.observer() as session:
         subscribers = [session.declare_subscriber(CONTROL_KEY, control),
                        session.declare_subscriber(FSW_EVENT_KEY, events)]
         pair.start_fsw()
@@ -201,7 +200,7 @@ def test_malformed_truncated_replayed_and_foreign_datagrams_are_dropped_counted_
                        fsw_args=["--eta-cmd", "10"])
     to_sim = _frames(key, mavlink_link.FSW_COMPONENT_ID, mavlink_link.FSW_SIGNING_LINK_ID)
     to_fsw = _frames(key, mavlink_link.SIMULATOR_COMPONENT_ID, mavlink_link.SIMULATOR_SIGNING_LINK_ID)
-    with pair, open_session(peer_settings(connect_ports=[pair.fsw_zenoh_port])) as session, \
+    with pair, pair.observer() as session, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
         pair.start()
         _wait_link_up(session)

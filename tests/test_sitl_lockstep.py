@@ -26,7 +26,6 @@ from fsw.control.flight_controller import Commands, ControllerConfig, FlightCont
 from ground.command_client import query_status, send_command
 from proto.generated import vfa_pb2
 from proto.scenario import load_scenario
-from proto.zenoh_session import open_session, peer_settings
 from simulator.faults import FaultInjector
 from simulator.scenario_plant import build_plant
 from sitl.bench_processes import ProcessPair
@@ -107,7 +106,7 @@ def test_lockstep_processes_fly_the_inprocess_loop_bit_for_bit(tmp_path: Path, s
     with pair:
         pair.start_fsw()
         # Ground commands are timed by simulation time: queue them before the simulator starts.
-        with open_session(peer_settings(connect_ports=[pair.fsw_zenoh_port])) as session:
+        with pair.observer() as session:
             status = query_status(session, timeout_s=20.0)
             assert status.process == "vfa-fsw" and not status.link_up
             ack = send_command(session, vfa_pb2.Command(channel="az", value=-1.0, apply_at_sim_time_us=1_000_000,
@@ -233,7 +232,7 @@ def test_sigterm_ends_each_process_cleanly_with_its_summary(tmp_path: Path, smal
     scenario_path.write_text(SCENARIO.replace("duration_s = 4.0", "duration_s = 60.0"))
     pair = ProcessPair(scenario_path, small_gain_table_path, tmp_path / "run", speedup=1.0,
                        fsw_args=["--eta-cmd", "10"])
-    with pair, open_session(peer_settings(connect_ports=[pair.fsw_zenoh_port])) as session:
+    with pair, pair.observer() as session:
         pair.start()
         deadline = time.monotonic() + 20.0
         while not query_status(session, timeout_s=5.0).link_up and time.monotonic() < deadline:

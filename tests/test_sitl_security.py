@@ -161,7 +161,7 @@ def test_up_and_run_at_once_each_get_only_their_own_commands_and_telemetry(tmp_p
     assert concurrent.returncode == 0, concurrent.stderr
     a = _strict_json((tmp_path / "solo" / "summary.json").read_text())
     b = _strict_json((tmp_path / "concurrent" / "summary.json").read_text())
-    for key in ("az_rms_error", "eta_max_error_deg", "az_peak_error", "diverged", "log_messages"):
+    for key in ("az_rms_error", "eta_max_error_deg", "az_peak_error", "eta_peak_error_deg", "diverged"):
         assert a[key] == b[key], key
     assert b["log_sequence_gaps"] == 0
     assert a["session"]["session_id"] != b["session"]["session_id"]

@@ -50,8 +50,30 @@ def test_environment_and_flags_override_endpoints_in_that_order() -> None:
     parser = argparse.ArgumentParser()
     add_zenoh_arguments(parser)
     args = parser.parse_args(["--zenoh-listen=", "--zenoh-connect", "tcp/127.0.0.1:2000,tcp/127.0.0.1:2001"])
-    settings = settings_from_args(args, Role.SIM, environ)
+    with pytest.raises(ZenohSettingsError, match="VFA_ZENOH_USER"):   # authentication is on by default
+        settings_from_args(args, Role.SIM, environ)
+    settings = settings_from_args(args, Role.SIM, {**environ, "VFA_ZENOH_USER": "sim", "VFA_ZENOH_PASSWORD": "pw"})
     assert settings.listen == () and settings.connect == ("tcp/127.0.0.1:2000", "tcp/127.0.0.1:2001")
+    assert settings.authenticated and settings.user == "sim"
+    args.insecure = True   # the tool's --insecure: no credentials needed
+    assert not settings_from_args(args, Role.SIM, environ).authenticated
+
+
+def test_credentials_and_namespace_from_the_environment(tmp_path) -> None:
+    password_file = tmp_path / "pw"
+    password_file.write_text("secret\n")
+    settings = settings_from_env(Role.GROUND, {"VFA_ZENOH_USER": "ground",
+                                               "VFA_ZENOH_PASSWORD_FILE": str(password_file),
+                                               "VFA_ZENOH_NAMESPACE": "sitl/s0123abcd"})
+    assert (settings.user, settings.password, settings.namespace) == ("ground", "secret", "sitl/s0123abcd")
+    assert "secret" not in repr(settings) and "secret" not in settings.describe()
+    settings.to_config()
+    for environ, named in (({"VFA_ZENOH_USER": "ground"}, "password"),
+                           ({"VFA_ZENOH_PASSWORD": "x"}, "VFA_ZENOH_USER"),
+                           ({"VFA_ZENOH_USER": "g", "VFA_ZENOH_PASSWORD_FILE": str(tmp_path / "missing")}, "missing"),
+                           ({"VFA_ZENOH_NAMESPACE": "bad ns/*"}, "VFA_ZENOH_NAMESPACE")):
+        with pytest.raises(ZenohSettingsError, match=named):
+            settings_from_env(Role.GROUND, environ)
 
 
 @pytest.mark.parametrize(
