@@ -198,9 +198,10 @@ class ZenohMcapLogger:
 
     def __init__(self, session: zenoh.Session, out_dir: Path, key_expr: str = ALL_KEYS,
                  chunk_size: int = DEFAULT_CHUNK_SIZE, flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
-                 report: TextIO = sys.stderr) -> None:
+                 report: TextIO = sys.stderr, namespace: str | None = None) -> None:
         out_dir.mkdir(parents=True, exist_ok=True)
         self.key_expr = key_expr
+        self.namespace = namespace
         self.log_file = McapLogFile(new_log_path(out_dir), chunk_size, flush_interval_s)
         self.channels: dict[str, ChannelRecord] = {}
         self.unknown_keys: dict[str, int] = {}
@@ -216,6 +217,8 @@ class ZenohMcapLogger:
             "publish_time": "logger receive wall-clock time in ns since the Unix epoch",
             "sequence": "seq from the payload",
             "started_utc": self._started_utc,
+            # the session's Zenoh key namespace (keys on the wire are NAMESPACE/vfa/...; topics here are vfa/...)
+            "namespace": namespace or "",
         })
         self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
 
@@ -297,6 +300,7 @@ class ZenohMcapLogger:
         return {
             "file": str(self.path),
             "key_expr": self.key_expr,
+            "namespace": self.namespace,
             "started_utc": self._started_utc,
             "wall_time_s": round(time.monotonic() - self._started, 3),
             "stopped_by": stopped_by,

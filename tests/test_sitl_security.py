@@ -131,6 +131,9 @@ def test_forged_telemetry_from_the_ground_never_reaches_the_mcap(tmp_path: Path,
             value = message.az_cmd if channel.topic == CONTROL_KEY else message.az
             forged += int(value == FORGED_AZ_CMD)
     assert forged == 0
+    with logger.log_path.open("rb") as stream:   # the log names its session
+        metadata = {record.name: record.metadata for record in make_reader(stream).iter_metadata()}
+    assert metadata["vfa.log"]["namespace"] == session.namespace == f"sitl/{session.session_id}"
     sim_summary, fsw_summary = pair.summaries()
     log_summary = json.loads(logger.log_path.with_suffix(".summary.json").read_text())
     assert log_completeness(log_summary, sim_summary, fsw_summary) == []
