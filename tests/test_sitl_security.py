@@ -215,6 +215,51 @@ def test_a_logger_stopped_mid_run_fails_the_run(tmp_path: Path, small_gain_table
     assert not (out / "summary.json").exists()
 
 
+def test_a_killed_flight_software_fails_the_run_naming_it(tmp_path: Path, small_gain_table_path: Path):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SHORT.replace("duration_s = 20.0", "duration_s = 120.0"))
+    out = tmp_path / "run"
+    run = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", str(scenario), "--gains",
+                            str(small_gain_table_path), "--out", str(out), "--json"], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (out / "processes" / "sim.stderr").exists():
+            time.sleep(0.1)
+        time.sleep(2.0)
+        flight_software = _pids_of(f"fsw.cli run --gains {small_gain_table_path}")
+        assert flight_software, "the flight-software process was not found"
+        for pid in flight_software:
+            os.kill(pid, signal.SIGKILL)
+        _, err = run.communicate(timeout=240)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 1, err
+    assert "the flight software died: killed by SIGKILL" in err, err
+    assert not (out / "summary.json").exists()
+
+
+def test_run_failures_and_log_gaps_are_named() -> None:
+    from sitl.launcher import describe_exit, process_failure
+
+    assert process_failure((4, -9)) == ("the flight software died: killed by SIGKILL; "
+                                        "the simulator lost its peer (exit 4)")
+    assert describe_exit("sim", None).startswith("the simulator was still running")
+    sim = {"control_period_us": 10_000, "sim_time_s": 1.0}
+    fsw = {"steps": 101}
+    whole = {"channels": {TRUTH_KEY: {"first_seq": 0, "messages": 101, "missing": 0},
+                          CONTROL_KEY: {"first_seq": 0, "messages": 101, "missing": 0}}}
+    assert log_completeness(whole, sim, fsw) == []
+    cut = {"channels": {TRUTH_KEY: {"first_seq": 0, "messages": 25, "missing": 0},
+                        CONTROL_KEY: {"first_seq": 0, "messages": 90, "missing": 11, "gaps": [{}]}}}
+    problems = log_completeness(cut, sim, fsw)
+    assert any("vfa/sim/truth: 25 messages logged, 101 published" in p for p in problems)
+    assert any("vfa/fsw/control: 11 messages missing in 1 gaps" in p for p in problems)
+    assert log_completeness({"channels": {}}, sim, fsw) == ["vfa/sim/truth: no message in the log",
+                                                            "vfa/fsw/control: no message in the log"]
+
+
 @pytest.mark.parametrize("argv, path", [
     (["sitl.cli", "run", "scenarios", "--inprocess"], "scenarios"),
     (["sitl.cli", "run", "scenarios/seed-fig1.toml", "--inprocess", "--out", "README.md/out"], "README.md/out"),
