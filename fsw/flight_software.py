@@ -10,8 +10,12 @@ back in HIL_ACTUATOR_CONTROLS answering the sample's time, then telemetry is pub
 Clock: ``--lockstep`` steps once per new sample or lockstep tick; ``--realtime`` runs a fixed-step
 ticker on the wall clock (``fsw.scheduler``) and uses the newest sample; the default follows the
 simulator's VFA_SIM_CONFIG (a mismatched clock or period is refused, exit 2). Rate groups: control at
-``--rate``, telemetry at 20 Hz, health at 1 Hz. Ends at the simulator's END_OF_RUN or POWEROFF, at
-``--duration``, on SIGTERM/SIGINT, or when the link is lost (``--link-timeout``).
+``--rate``, telemetry at 20 Hz, health at 1 Hz. Ends at the simulator's END_OF_RUN or POWEROFF
+(unsigned: POWEROFF followed by silence), at ``--duration``, on SIGTERM/SIGINT, or when the peer is
+lost: once heard, nothing accepted from the simulator for ``--peer-timeout`` (docs/sitl-processes.md,
+"Signing and liveness"): the failsafe is entered first (in lockstep by running control periods
+without a sample until the watchdog starts it), then the run ends with ``link.peer_lost``, summary
+``peer_lost`` and exit ``EXIT_PEER_LOST``.
 """
 
 from __future__ import annotations
@@ -56,6 +60,7 @@ class FlightSoftwareProcess:
         self.link = FswLink(endpoint, options, self.period_us, self._control_cycle, self._event)
         self.next_step_time_us = 0
         self.end_reason, self.end_requested, self.stop_requested = "", False, False
+        self.peer_lost = False
         self._compute_time_us, self._step_time_us = RunSamples(), RunSamples()
         self.started_s = time.monotonic()
         self.first_step_s: float | None = None
@@ -73,6 +78,8 @@ class FlightSoftwareProcess:
                         f"{'lockstep' if self.link.lockstep else 'real time'}, {self.options.rate_hz:g} Hz, "
                         f"controller {self.core.controller.mode}")
             self._run_lockstep() if self.link.lockstep else self._run_realtime()
+        if self.peer_lost:
+            self._failsafe_for_lost_peer()
         self._finish()
         return self.summary()
 
@@ -184,7 +191,7 @@ class FlightSoftwareProcess:
         return status(self.core, sim_time_us=state.last_step_us or 0, version=VERSION,
                       clock=clock_mode(self.link.lockstep), rate_hz=self.options.rate_hz, link_up=self.link.up(),
                       last_sensor_seq=state.last_seq or 0, gain_table_id=self.gain_table_id,
-                      uptime_s=time.monotonic() - self.started_s)
+                      uptime_s=time.monotonic() - self.started_s, session=self.options.zenoh_namespace or "")
 
     def _poweroff(self) -> bool:
         if self.link.poweroff_heard and not self.end_requested:
@@ -196,10 +203,30 @@ class FlightSoftwareProcess:
         if self.stop_requested:
             self.end_reason = self.end_reason or "stopped by signal"
             return True
-        if not self._poweroff() and self.link.silent_for(self.options.link_timeout_s):
-            self.end_reason = f"link lost: nothing heard from the simulator for {self.options.link_timeout_s:g} s"
+        timeout_s = self.options.peer_timeout_s
+        if not self._poweroff() and self.link.silent_for(timeout_s):
+            if self.link.last_was_poweroff:   # unsigned: a POWEROFF that silence confirms
+                self.end_reason = self.end_reason or f"{END_SIM} (HEARTBEAT POWEROFF, then silent for {timeout_s:g} s)"
+            else:
+                self.peer_lost = True
+                self.end_reason = (f"peer lost: nothing accepted from the simulator on {self.endpoint.describe()} "
+                                   f"for {timeout_s:g} s")
             return True
         return self.end_requested
+
+    def _failsafe_for_lost_peer(self) -> None:
+        """The simulator is gone: enter the failsafe before ending. In real time the watchdog has
+        already seen the missed periods; in lockstep no sample or tick will come, so control periods
+        without a sample run (each answered, as a missed period is) until the watchdog starts the
+        failsafe (``--failsafe-periods``). Then the ``link.peer_lost`` event."""
+        state = self.link.state
+        if state.last_step_us is not None:
+            for _ in range(self.options.failsafe_periods + 1):
+                if self.core.failsafe:
+                    break
+                self._control_cycle(state.last_step_us + self.period_us, None, bool(self.link.lockstep))
+        self._event("ERROR", "link.peer_lost",
+                    f"{self.end_reason}; {'failsafe on' if self.core.failsafe else 'never flew'}, ending the run")
 
     def _finish(self) -> None:
         self.link.heartbeat_if_due(self.core.failsafe, mavlink.MAV_STATE_POWEROFF)
@@ -215,9 +242,9 @@ class FlightSoftwareProcess:
             self.telemetry.session.close()
 
     @property
-    def lost_link(self) -> bool:
-        """Whether the run ended because the simulator went silent (exit 1)."""
-        return self.end_reason.startswith(("link lost", "no simulator"))
+    def never_heard(self) -> bool:
+        """Whether the run ended because no simulator was heard within ``--connect-timeout`` (exit 1)."""
+        return self.end_reason.startswith("no simulator")
 
     def summary(self) -> dict[str, Any]:
         """The end-of-run record (``--summary-json``)."""
@@ -227,5 +254,6 @@ class FlightSoftwareProcess:
             "clock": None if lockstep is None else ("lockstep" if lockstep else "realtime"),
             "rate_hz": self.options.rate_hz, "controller": self.options.controller,
             "gain_table_sha256": self.gain_table_id, "scenario": sim_config.scenario if sim_config else None,
-            "end_reason": self.end_reason, "sim_time_s": (self.link.state.last_step_us or 0) / 1e6,
+            "end_reason": self.end_reason, "peer_lost": self.peer_lost,
+            "sim_time_s": (self.link.state.last_step_us or 0) / 1e6,
             "wall_time_s": wall}, asdict(self.link.counters), self._compute_time_us.values, self._step_time_us.values)

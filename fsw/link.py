@@ -1,7 +1,15 @@
 """The flight software's side of the MAVLink link (spec sitl.md, "MAVLink link"; the lockstep rules
-are ``proto.lockstep``): what arrives (samples, clock ticks, the simulator's config and heartbeats),
-what leaves (answers, re-sends, heartbeats), and the link counters. No control logic: a new sample
-or tick becomes a call of ``on_step(step_us, sample, lockstep_flag)``."""
+are ``proto.lockstep``; docs/sitl-processes.md, "Lockstep protocol", "Signing and liveness"): what
+arrives (samples, clock ticks, the simulator's config and heartbeats), what leaves (answers,
+re-sends, heartbeats), and the link counters. No control logic: a new sample or tick becomes a call
+of ``on_step(step_us, sample, lockstep_flag)``.
+
+What a single packet cannot do, signed or not (``--insecure``): change the run's configuration
+once the first VFA_SIM_CONFIG is adopted (a changed one is ignored and counted), move the lockstep
+or real-time clock outside the window of ``proto.lockstep`` (counted ``out_of_window``), or, when
+unsigned, end the run: a HEARTBEAT POWEROFF then ends it only if the simulator goes silent after
+it (``poweroff_then_silent``), the end on the END_OF_RUN sample is unchanged.
+"""
 
 from __future__ import annotations
 
@@ -13,7 +21,7 @@ from typing import Any
 from fsw.run_config import RunOptions, SimulatorConfig, check_simulator_config
 from proto import mavlink_link
 from proto.generated import vfa_mavlink as mavlink
-from proto.lockstep import HEARTBEAT_INTERVAL_S, FswLockstep, FswVerdict
+from proto.lockstep import ANSWER_HISTORY, HEARTBEAT_INTERVAL_S, FswLockstep, FswVerdict, heartbeat_interval_s
 from proto.mavlink_endpoint import MavlinkEndpoint
 
 FLAG_LOCKSTEP, FLAG_END_OF_RUN = mavlink.VFA_SENSOR_FLAGS_LOCKSTEP, mavlink.VFA_SENSOR_FLAGS_END_OF_RUN
@@ -28,6 +36,9 @@ class LinkCounters:
     resent_answers: int = 0         # re-sends of the last answer (the simulator re-sent its sample)
     samples_superseded: int = 0     # real time: samples replaced by a newer one before they were used
     samples_before_config: int = 0  # samples before the simulator's VFA_SIM_CONFIG (dropped)
+    out_of_window: int = 0          # samples or ticks outside the window of proto.lockstep (dropped)
+    config_changes_ignored: int = 0  # VFA_SIM_CONFIG differing from the adopted one (ignored)
+    poweroff_ignored: int = 0       # unsigned: HEARTBEAT POWEROFF not taken as the end by itself
     ignored_messages: int = 0       # other message types
 
 
@@ -42,13 +53,17 @@ class FswLink:
         self.counters = LinkCounters()
         self.newest_sample: mavlink.MAVLink_vfa_sensors_message | None = None  # real time: not yet used
         self.last_answer: mavlink.MAVLink_hil_actuator_controls_message | None = None
+        self._answers: dict[int, mavlink.MAVLink_hil_actuator_controls_message] = {}  # by time_usec, newest last
         self.last_sample_time_us = 0
         self.final_step_done = False
-        self.poweroff_heard = False
+        self.poweroff_heard = False          # signed: the simulator's POWEROFF ends the run
+        self.last_was_poweroff = False       # the newest packet accepted was a POWEROFF heartbeat
         self._next_heartbeat_s = 0.0
+        self._heartbeat_interval_s = heartbeat_interval_s(options.peer_timeout_s)
 
     def receive(self, message: mavlink.MAVLink_message) -> None:
         kind = message.get_type()
+        self.last_was_poweroff = False
         if kind == "VFA_SENSORS" and self.sim_config is None:
             self.counters.samples_before_config += 1
         elif kind == "VFA_SENSORS" and self.lockstep:
@@ -57,41 +72,65 @@ class FswLink:
             if verdict is FswVerdict.STEP and message.flags & FLAG_END_OF_RUN:
                 self.final_step_done = True
         elif kind == "VFA_SENSORS":
-            newest = self.newest_sample
-            if not self.state.is_newer_sample(int(message.seq), None if newest is None else int(newest.seq)):
-                self.counters.duplicates += 1
-            else:
-                self.counters.samples_superseded += int(newest is not None)
-                self.newest_sample = message
+            self._realtime_sample(message)
         elif kind == "SYSTEM_TIME":
             if self.sim_config is not None and self.lockstep:
                 verdict, step_us = self.state.on_tick(int(message.time_boot_ms))
                 self._lockstep_verdict(verdict, step_us, None)
         elif kind == "HEARTBEAT":
-            if message.system_status == mavlink.MAV_STATE_POWEROFF and self.sim_config is not None:
-                self.poweroff_heard = True
+            self._heartbeat(message)
         elif kind == "VFA_SIM_CONFIG":
             self._adopt_config(message)
         else:
             self.counters.ignored_messages += 1
 
+    def _realtime_sample(self, message: mavlink.MAVLink_vfa_sensors_message) -> None:
+        speedup = self.sim_config.speedup if self.sim_config is not None and self.sim_config.speedup > 0 else 1.0
+        verdict = self.state.on_realtime_sample(int(message.seq), int(message.sim_time_us), time.monotonic(), speedup)
+        if verdict is FswVerdict.STEP:
+            self.counters.samples_superseded += int(self.newest_sample is not None)
+            self.newest_sample = message
+        elif verdict is FswVerdict.OUT_OF_WINDOW:
+            self.counters.out_of_window += 1
+        else:
+            self.counters.duplicates += 1
+
+    def _heartbeat(self, message: mavlink.MAVLink_heartbeat_message) -> None:
+        if message.system_status != mavlink.MAV_STATE_POWEROFF or self.sim_config is None:
+            return
+        self.last_was_poweroff = True
+        if self.endpoint.signing:
+            self.poweroff_heard = True
+        else:
+            self.counters.poweroff_ignored += 1
+
     def _lockstep_verdict(self, verdict: FswVerdict, step_us: int, sample: Any) -> None:
         if verdict is FswVerdict.STEP:
             self.on_step(step_us, sample, sample is None or bool(sample.flags & FLAG_LOCKSTEP))
-        elif verdict is FswVerdict.RESEND and self.last_answer is not None:
-            self.endpoint.link.send(self.last_answer)  # packed again: new sequence number and signature
+        elif verdict is FswVerdict.RESEND and step_us in self._answers:
+            self.endpoint.link.send(self._answers[step_us])  # packed again: new sequence number and signature
             self.counters.resent_answers += 1
         elif verdict is FswVerdict.DUPLICATE:
             self.counters.duplicates += 1
+        elif verdict is FswVerdict.OUT_OF_WINDOW:
+            self.counters.out_of_window += 1
 
     def _adopt_config(self, message: mavlink.MAVLink_vfa_sim_config_message) -> None:
+        """The first VFA_SIM_CONFIG is checked (``RunConfigError`` on a mismatch: exit 2) and adopted;
+        a different one later is ignored and counted (the simulator never changes it)."""
         config = SimulatorConfig(int(message.sample_period_us), float(message.speedup), bool(message.lockstep),
                                  str(message.scenario))
         if config == self.sim_config:
             return
+        if self.sim_config is not None:
+            self.counters.config_changes_ignored += 1
+            if self.counters.config_changes_ignored == 1:
+                self.on_event("WARNING", "link.config_change_ignored",
+                              f"VFA_SIM_CONFIG changed to {config.scenario!r}: {config.describe()} during the run; "
+                              f"ignored (keeping {self.sim_config.describe()})")
+            return
         check_simulator_config(config, self.options, self.period_us)
-        if self.sim_config is None:
-            self.on_event("INFO", "link.connected", f"simulator scenario {config.scenario!r}: {config.describe()}")
+        self.on_event("INFO", "link.connected", f"simulator scenario {config.scenario!r}: {config.describe()}")
         self.sim_config, self.lockstep = config, config.lockstep
 
     def answer(self, step_us: int, sample: Any, surfaces: Any, lockstep_flag: bool) -> None:
@@ -106,18 +145,22 @@ class FswLink:
             mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep_flag else 0)
         self.endpoint.link.send(self.last_answer)
         self.state.answered(answered_us)
+        self._answers.pop(answered_us, None)
+        self._answers[answered_us] = self.last_answer
+        if len(self._answers) > ANSWER_HISTORY:
+            del self._answers[next(iter(self._answers))]
 
     def take_newest_sample(self) -> Any:
         sample, self.newest_sample = self.newest_sample, None
         return sample
 
     def heartbeat_if_due(self, failsafe: bool, system_state: int | None = None) -> None:
-        """HEARTBEAT at 1 Hz once a peer is there (TCP: as soon as connected); ``system_state`` given:
-        now (POWEROFF at the end)."""
+        """HEARTBEAT every ``proto.lockstep.heartbeat_interval_s(--peer-timeout)`` (1 Hz by default) once
+        a peer is there (TCP: as soon as connected); ``system_state`` given: now (POWEROFF at the end)."""
         now = time.monotonic()
         if system_state is None and (now < self._next_heartbeat_s or not self.endpoint.has_peer):
             return
-        self._next_heartbeat_s = now + HEARTBEAT_INTERVAL_S
+        self._next_heartbeat_s = now + self._heartbeat_interval_s
         if system_state is None:
             system_state = mavlink.MAV_STATE_CRITICAL if failsafe else mavlink.MAV_STATE_ACTIVE
         self.endpoint.link.heartbeat_send(mavlink_link.FSW_MAV_TYPE, mavlink_link.FSW_AUTOPILOT,
@@ -128,5 +171,6 @@ class FswLink:
         return last is not None and time.monotonic() - last < 2 * HEARTBEAT_INTERVAL_S
 
     def silent_for(self, timeout_s: float | None) -> bool:
+        """Whether the simulator, once heard, has sent nothing accepted for ``timeout_s``."""
         last = self.endpoint.last_accepted_s
         return timeout_s is not None and last is not None and time.monotonic() - last > timeout_s

@@ -6,15 +6,17 @@ process contract docs/sitl-processes.md). The loop itself is ``fsw.flight_softwa
 definitions (argparse, the Zenoh flags, the run defaults), so that the other ``vfa-fsw``
 subcommands do not load MAVLink, the controller or the process.
 
-Exit codes: 0 the run ended (the simulator ended it, ``--duration``, SIGTERM/SIGINT); 1 the
-simulator was never heard (``--connect-timeout``) or fell silent (``--link-timeout``); 2 bad input:
-gain table (the loader's message, naming the field), flags, signing key, Zenoh settings, or a
-simulator with another control rate or clock.
+Exit codes (``proto.exit_codes``): 0 the run ended (the simulator ended it, ``--duration``,
+SIGTERM/SIGINT); 1 the simulator was never heard (``--connect-timeout``); 2 bad input: gain table
+(the loader's message, naming the field), flags, signing key (none given without ``--insecure``),
+Zenoh settings, or a simulator with another control rate or clock; 4 (``EXIT_PEER_LOST``) the
+simulator, once heard, fell silent for ``--peer-timeout`` (docs/sitl-processes.md).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import signal
@@ -23,7 +25,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fsw.run_config import DEFAULT_FAILSAFE_PERIODS, DEFAULT_RATE_HZ
-from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_PEER_LOST, EXIT_USAGE
+from proto.lockstep import DEFAULT_PEER_TIMEOUT_S
 from proto.zenoh_session import add_zenoh_arguments
 
 RUN_HELP = "fly the controller against the simulator (SITL flight-software process)"
@@ -80,8 +83,15 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="initial dihedral command (deg, default: the first measured eta)")
     parser.add_argument("--connect-timeout", type=_number("--connect-timeout"), default=None, metavar="S",
                         help="exit 1 if no simulator is heard within S s (default: wait)")
-    parser.add_argument("--link-timeout", type=_number("--link-timeout"), default=None, metavar="S",
-                        help="exit 1 if the simulator falls silent for S s (default: keep waiting)")
+    parser.add_argument("--peer-timeout", dest="peer_timeout", type=_number("--peer-timeout"),
+                        default=DEFAULT_PEER_TIMEOUT_S, metavar="S",
+                        help="once heard, the simulator silent for S s: failsafe, then exit 4 "
+                             f"(default {DEFAULT_PEER_TIMEOUT_S:g})")
+    parser.add_argument("--link-timeout", dest="peer_timeout", type=_number("--link-timeout"),
+                        metavar="S", help="deprecated alias of --peer-timeout")
+    parser.add_argument("--insecure", action="store_true",
+                        help="permit an unsigned MAVLink link when no VFA_MAVLINK_KEY / VFA_MAVLINK_KEY_FILE is "
+                             "given (warns; default: refuse to start) and an unauthenticated Zenoh session")
     parser.add_argument("--summary-json", default=None, metavar="FILE", help="write the end-of-run counters here")
     add_zenoh_arguments(parser)
 
@@ -130,12 +140,15 @@ def run_command(args: argparse.Namespace) -> int:
                              duration_s=args.duration, failsafe_periods=args.failsafe_periods,
                              az_cmd_ft_s2=args.az_cmd,
                              eta_cmd_rad=None if args.eta_cmd is None else math.radians(args.eta_cmd),
-                             connect_timeout_s=args.connect_timeout, link_timeout_s=args.link_timeout,
+                             connect_timeout_s=args.connect_timeout, peer_timeout_s=args.peer_timeout,
                              summary_json=args.summary_json)
-        signing_key = mavlink_link.signing_key_from_env()
+        signing_key = mavlink_link.signing_key_for_run(args.insecure)
         zenoh_settings = settings_from_args(args, Role.FSW)
+        options = dataclasses.replace(options, zenoh_namespace=zenoh_settings.namespace)
     except (LinkAddressError, RunConfigError, mavlink_link.SigningKeyError, ZenohSettingsError) as error:
         return _error(str(error))
+    if signing_key is None:   # --insecure without a key
+        print(f"vfa-fsw run: {mavlink_link.INSECURE_WARNING}", file=sys.stderr)
     try:
         endpoint = MavlinkEndpoint(link, serve=False, own_component_id=mavlink_link.FSW_COMPONENT_ID,
                                    peer_component_id=mavlink_link.SIMULATOR_COMPONENT_ID, signing_key=signing_key,
@@ -168,7 +181,10 @@ def run_command(args: argparse.Namespace) -> int:
         return _error(str(refused))
     if options.summary_json:
         Path(options.summary_json).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    if process.lost_link:
+    if process.never_heard:
         print(f"vfa-fsw run: {summary['end_reason']}", file=sys.stderr)
         return EXIT_FAILED
+    if process.peer_lost:
+        print(f"vfa-fsw run: {summary['end_reason']}", file=sys.stderr)
+        return EXIT_PEER_LOST
     return EXIT_OK

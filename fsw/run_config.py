@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from proto.lockstep import ControlPeriodError
+from proto.lockstep import DEFAULT_PEER_TIMEOUT_S, ControlPeriodError
 from proto.lockstep import control_period_us as _whole_period_us
 from proto.mavlink_endpoint import LinkAddress
 
@@ -33,8 +33,9 @@ class RunOptions:
     az_cmd_ft_s2: float = 0.0
     eta_cmd_rad: float | None = None           # None: the first measured eta
     connect_timeout_s: float | None = None
-    link_timeout_s: float | None = None
+    peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S  # once heard, the simulator silent this long: peer lost
     summary_json: str | None = None
+    zenoh_namespace: str | None = None         # the session's key namespace, announced in vfa.Status
 
 
 def control_period_us(rate_hz: float) -> int:

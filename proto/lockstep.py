@@ -19,6 +19,26 @@ software keeps answering its re-sends for ``END_LINGER_S`` or until the simulato
 MAV_STATE_POWEROFF (sent ``POWEROFF_HEARTBEATS`` times); the simulator waits ``end_timeout`` for the
 final answer.
 
+Window (a forged or corrupted sample must not stall the run for good): the simulator advances
+``seq`` by one per sample sent (a tick does not advance it) and simulation time by one period per
+answered sample or tick. So in lockstep the flight software steps on a sample only for the next
+period (``sim_time_us`` == last step + one period) with ``seq`` == the last sample's + 1, and on a
+tick only for the next period's millisecond; a sample for the next period with another seq is
+refused once and taken when the same (seq, time) comes again (the simulator re-sends an unanswered
+sample; a forged sample cannot shift the seq count for good). Anything for a time already answered
+(one of the last ``ANSWER_HISTORY`` answers) is answered again. In real time the newest sample
+wins, but only up to ``REALTIME_WINDOW_PERIODS`` periods of simulation time ahead of the newest
+accepted one (plus what the wall time since explains), with ``seq`` advancing at most one per
+period; after that many periods of wall time without an accepted sample the next one is taken
+whatever it says (the window re-synchronises). Anything else is ``OUT_OF_WINDOW``: counted, not
+stepped on.
+
+Liveness: both processes send HEARTBEAT at least every ``heartbeat_interval_s(peer_timeout_s)``
+(``HEARTBEAT_INTERVAL_S``, shorter for a ``--peer-timeout`` under two intervals) whatever they wait
+for, so a slow but alive peer is never silent for a timeout; a peer that has been heard and then
+sends nothing accepted for ``--peer-timeout`` (default ``DEFAULT_PEER_TIMEOUT_S``) is gone (exit
+``EXIT_PEER_LOST``). Give both processes the same ``--peer-timeout``.
+
 The constants both processes share (heartbeat interval, poll period, timeouts) are defined here;
 the exit codes are ``proto.exit_codes``.
 """
@@ -26,7 +46,8 @@ the exit codes are ``proto.exit_codes``.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 
 HEARTBEAT_INTERVAL_S = 1.0   # both processes send HEARTBEAT at 1 Hz; the link is "up" within 2 intervals
 MAX_POLL_S = 0.05            # longest a wait blocks before looking at the stop flag and the timers
@@ -35,6 +56,9 @@ DEFAULT_END_TIMEOUT_S = 2.0  # simulator: how long to wait for the answer to the
 END_LINGER_S = 0.5           # flight software: after the final sample, answer re-sends this long
 POWEROFF_HEARTBEATS = 3      # the simulator's end-of-run HEARTBEATs (UDP may lose one)
 MICROSECONDS_PER_TICK_MS = 1000
+DEFAULT_PEER_TIMEOUT_S = 2.0  # both processes: nothing accepted from the peer this long -> peer lost, exit 4
+REALTIME_WINDOW_PERIODS = 1000  # real time: how far ahead of the newest accepted sample a sample may be
+ANSWER_HISTORY = 16          # flight software: answers kept to answer a re-sent sample or tick again
 
 
 class ControlPeriodError(ValueError):
@@ -49,6 +73,12 @@ def control_period_us(rate_hz: float, field: str) -> int:
         raise ControlPeriodError(f"{field}: {rate_hz:g} Hz gives a control period of {period_us:.4f} us, "
                                  "not a whole number of microseconds (sample times are integers in us)")
     return int(round(period_us))
+
+
+def heartbeat_interval_s(peer_timeout_s: float) -> float:
+    """How often a process with ``--peer-timeout`` sends HEARTBEAT: ``HEARTBEAT_INTERVAL_S``, or half
+    the timeout if that is shorter (so the peer hears something at least twice per timeout)."""
+    return min(HEARTBEAT_INTERVAL_S, 0.5 * peer_timeout_s)
 
 
 def tick_time_ms(sim_time_us: int) -> int:
@@ -68,6 +98,7 @@ class FswVerdict(enum.Enum):
     RESEND = "resend"          # a re-send of what was last answered: send the last answer again
     DUPLICATE = "duplicate"    # older than what was stepped on: count it, do nothing
     IGNORE = "ignore"          # a tick for a period already answered with nothing to resend
+    OUT_OF_WINDOW = "out_of_window"  # not the next period / too far ahead: count it, do nothing
 
 
 @dataclass
@@ -78,33 +109,67 @@ class FswLockstep:
     last_seq: int | None = None             # seq of the last sample stepped on
     last_step_us: int | None = None         # simulation time of the last control step
     last_answer_time_us: int | None = None  # time_usec of the last answer sent
+    recent_answer_times_us: deque[int] = field(default_factory=lambda: deque(maxlen=ANSWER_HISTORY))
+    refused_next: tuple[int, int] | None = None  # lockstep: (seq, time) refused for the next period
+    newest_seq: int | None = None           # real time: the newest sample accepted (held or used)
+    newest_time_us: int | None = None
+    newest_accepted_s: float = 0.0          # real time: the caller's clock when it was accepted
 
     def on_sample(self, seq: int, sim_time_us: int) -> FswVerdict:
-        """A lockstep VFA_SENSORS sample: step on it, re-answer it, or drop it."""
-        if self.last_seq is not None and seq <= self.last_seq:
-            if seq == self.last_seq and sim_time_us == self.last_answer_time_us:
-                return FswVerdict.RESEND
-            return FswVerdict.DUPLICATE
-        if self.last_step_us is not None and sim_time_us <= self.last_step_us:
-            return FswVerdict.DUPLICATE
-        return FswVerdict.STEP
+        """A lockstep VFA_SENSORS sample: step on it, answer it again (``RESEND``: the answer for
+        ``sim_time_us``), drop it as old, or refuse it as out of window (module docstring,
+        "Window"). The first sample is taken whatever it says."""
+        if self.last_step_us is None:
+            return FswVerdict.STEP
+        if sim_time_us <= self.last_step_us:
+            return FswVerdict.RESEND if sim_time_us in self.recent_answer_times_us else FswVerdict.DUPLICATE
+        if sim_time_us != self.last_step_us + self.period_us:
+            return FswVerdict.OUT_OF_WINDOW
+        if self.last_seq is None or seq == self.last_seq + 1 or self.refused_next == (seq, sim_time_us):
+            return FswVerdict.STEP
+        self.refused_next = (seq, sim_time_us)
+        return FswVerdict.OUT_OF_WINDOW
 
     def on_tick(self, time_boot_ms: int) -> tuple[FswVerdict, int]:
         """A lockstep SYSTEM_TIME tick (the simulator advanced a period without a sample): the verdict
         and the step's simulation time (the next period after the last step; the tick's own time at
-        the start, since a tick carries only milliseconds)."""
-        tick_us = int(time_boot_ms) * MICROSECONDS_PER_TICK_MS
+        the start, since a tick carries only milliseconds), or for ``RESEND`` the time of the answer
+        to send again. A tick for a later period than the next is out of window."""
+        time_boot_ms = int(time_boot_ms)
+        tick_us = time_boot_ms * MICROSECONDS_PER_TICK_MS
         if self.last_step_us is None:
             return FswVerdict.STEP, tick_us
         if tick_us <= self.last_step_us:
-            resend = self.last_answer_time_us == self.last_step_us
-            return (FswVerdict.RESEND if resend else FswVerdict.IGNORE), self.last_step_us
-        return FswVerdict.STEP, self.last_step_us + self.period_us
+            for answer_us in reversed(self.recent_answer_times_us):
+                if tick_time_ms(answer_us) == time_boot_ms:
+                    return FswVerdict.RESEND, answer_us
+            return FswVerdict.IGNORE, self.last_step_us
+        next_step_us = self.last_step_us + self.period_us
+        if time_boot_ms != tick_time_ms(next_step_us):
+            return FswVerdict.OUT_OF_WINDOW, self.last_step_us
+        return FswVerdict.STEP, next_step_us
 
-    def is_newer_sample(self, seq: int, newest_pending_seq: int | None) -> bool:
-        """Real time: whether a sample is newer than the newest one held (or stepped on)."""
-        reference = newest_pending_seq if newest_pending_seq is not None else self.last_seq
-        return reference is None or seq > reference
+    def on_realtime_sample(self, seq: int, sim_time_us: int, now_s: float, speedup: float) -> FswVerdict:
+        """Real time: whether a VFA_SENSORS sample becomes the newest one (``STEP``: hold it for the
+        next control tick), is not newer (``DUPLICATE``) or is out of window (module docstring;
+        ``now_s`` is the caller's monotonic clock, ``speedup`` simulation seconds per wall second)."""
+        if self.newest_seq is None or self.newest_time_us is None:
+            return self._take_newest(seq, sim_time_us, now_s)
+        elapsed_us = max(0.0, now_s - self.newest_accepted_s) * speedup * 1e6
+        window_us = REALTIME_WINDOW_PERIODS * self.period_us
+        if elapsed_us > window_us:   # nothing accepted for a whole window: re-synchronise
+            return self._take_newest(seq, sim_time_us, now_s)
+        seq_ahead, time_ahead_us = seq - self.newest_seq, sim_time_us - self.newest_time_us
+        if seq_ahead <= 0 and time_ahead_us <= 0:
+            return FswVerdict.DUPLICATE
+        if (seq_ahead <= 0 or time_ahead_us <= 0 or time_ahead_us > window_us + elapsed_us
+                or seq_ahead * self.period_us > time_ahead_us):
+            return FswVerdict.OUT_OF_WINDOW
+        return self._take_newest(seq, sim_time_us, now_s)
+
+    def _take_newest(self, seq: int, sim_time_us: int, now_s: float) -> FswVerdict:
+        self.newest_seq, self.newest_time_us, self.newest_accepted_s = seq, sim_time_us, now_s
+        return FswVerdict.STEP
 
     def stepped(self, step_us: int, seq: int | None) -> None:
         self.last_step_us = step_us
@@ -113,6 +178,8 @@ class FswLockstep:
 
     def answered(self, time_us: int) -> None:
         self.last_answer_time_us = time_us
+        if not self.recent_answer_times_us or self.recent_answer_times_us[-1] != time_us:
+            self.recent_answer_times_us.append(time_us)
 
 
 # -- the simulator's side -----------------------------------------------------------------------------

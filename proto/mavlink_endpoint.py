@@ -1,18 +1,28 @@
 """One end of the simulator <-> flight-software MAVLink link: transport, acceptance filter, counters
-(spec sitl.md, "MAVLink link"; contract docs/sitl-contracts.md section 1, processes docs/sitl-processes.md).
+(spec sitl.md, "MAVLink link"; contract docs/sitl-contracts.md section 1, processes docs/sitl-processes.md,
+"Link acceptance").
 
 Both processes use this module, so that the two ends accept and count packets the same way:
 
 - transport: UDP (default) or TCP, given as ``udp:HOST:PORT`` / ``tcp:HOST:PORT``. The simulator
   is the server (binds/listens on the address), the flight software the client (sends/connects to
-  it), the PX4 and ArduPilot SITL convention. A UDP server answers the source address of the last
-  *accepted* packet, so a foreign or forged datagram can never redirect the link.
+  it), the PX4 and ArduPilot SITL convention.
+- source lock (UDP): the client accepts datagrams only from the server's address. The server
+  answers the source of the first accepted packet; unsigned it keeps it for good (datagrams from
+  any other source are dropped unparsed), signed it follows the newest *authenticated* source (a
+  restarted client reconnects). A forged datagram therefore never redirects the link. TCP unsigned:
+  while a connection is open, the server refuses others; signed, the newest replaces it.
 - acceptance, per packet, in this order; a refused packet is dropped and counted by reason, never
-  raised: ``malformed`` (not a MAVLink 2 frame: bad prefix, bad CRC, bad length, truncated, unknown
-  message id, MAVLink 1), ``foreign`` (system/component id not the expected peer), and with a
-  signing key: ``unsigned``, ``bad_signature`` (SHA-256 signature does not match the key),
-  ``replayed`` (signature timestamp not newer than the last accepted one of the same
-  (link id, system, component) stream, or a new stream more than a minute old).
+  raised: ``foreign`` (UDP: a datagram from a source other than the locked one, counted once per
+  datagram; or a system/component id not the expected peer), ``malformed`` (not MAVLink 2 frames:
+  bad prefix, bad CRC, bad length, truncated, unknown message id, MAVLink 1; a datagram's garbage
+  counts once, however pymavlink fragments it), and with a signing key: ``unsigned``,
+  ``bad_signature`` (SHA-256 signature does not match the key), ``replayed`` (signature timestamp
+  not newer than the last accepted one of the same (link id, system, component) stream, or the
+  first frame of a stream signed before this end started: senders sign with the wall clock,
+  ``proto.mavlink_link.WallClockSigningMAVLink``).
+- ``rx_datagrams`` counts UDP datagrams received: for datagrams of one frame each,
+  ``rx_datagrams == rx_packets + sum(dropped)``.
 - The signature is verified *before* the stream's timestamp is advanced (pymavlink's own check
   advances it first, so one forged packet with a future timestamp would make every genuine one
   afterwards look replayed); pymavlink is used for framing and CRC only.
@@ -40,7 +50,6 @@ TCP_RECEIVE_CHUNK_BYTES = 65_536
 TCP_RECONNECT_INTERVAL_S = 0.25
 TCP_SEND_TIMEOUT_S = 2.0
 _SIGNATURE_BLOCK_BYTES = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN  # link id (1) + timestamp (6) + signature (6)
-_NEW_STREAM_MAX_AGE_TICKS = 60 * 100_000  # 60 s in signing ticks (10 us), as pymavlink
 
 
 class LinkAddressError(ValueError):
@@ -88,39 +97,54 @@ class DropReason(StrEnum):
 class LinkCounters:
     """Packet counters of one endpoint (``vfa.LinkStats`` carries them)."""
 
+    rx_datagrams: int = 0            # UDP datagrams received (TCP: 0)
     rx_packets: int = 0              # accepted packets
     tx_packets: int = 0              # packets handed to the transport
     tx_failed: int = 0               # packets that could not be sent (no peer yet, socket error)
     dropped: dict[str, int] = field(default_factory=lambda: {reason.value: 0 for reason in DropReason})
 
     def drop(self, reason: DropReason) -> None:
-        """Count one refused packet."""
+        """Count one refused packet (or datagram)."""
         self.dropped[reason.value] += 1
 
     def to_dict(self) -> dict[str, object]:
         """JSON-ready copy."""
-        return {"rx_packets": self.rx_packets, "tx_packets": self.tx_packets, "tx_failed": self.tx_failed,
-                "dropped": dict(self.dropped)}
+        return {"rx_datagrams": self.rx_datagrams, "rx_packets": self.rx_packets, "tx_packets": self.tx_packets,
+                "tx_failed": self.tx_failed, "dropped": dict(self.dropped)}
 
 
 class PacketFilter:
-    """Accepts MAVLink 2 packets from one peer (system, component), signed with the key if there is one."""
+    """Accepts MAVLink 2 packets from one peer (system, component), signed with the key if there is one.
+
+    ``started_timestamp``: the signing timestamp (wall clock) when the filter was made; the first
+    frame of a stream signed before it is a replay (senders sign with the wall clock).
+    """
 
     def __init__(self, peer_component_id: int, signing_key: bytes | None, counters: LinkCounters) -> None:
         self.peer = (mavlink_link.VEHICLE_SYSTEM_ID, peer_component_id)
         self.signing_key = signing_key
         self.counters = counters
+        self.started_timestamp = mavlink_link.signing_timestamp_now()
         self._stream_timestamps: dict[tuple[int, int, int], int] = {}
+
+    @staticmethod
+    def is_malformed(message: mavlink.MAVLink_message) -> bool:
+        """Not a MAVLink 2 frame of a known message (bad data, unknown message id, MAVLink 1)."""
+        if isinstance(message, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
+            return True
+        frame = message.get_msgbuf()
+        return not frame or frame[0] != mavlink.PROTOCOL_MARKER_V2
 
     def accept(self, message: mavlink.MAVLink_message) -> bool:
         """Whether ``message`` (as framed by pymavlink) is accepted; refusals are counted."""
-        if isinstance(message, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
+        if self.is_malformed(message):
             self.counters.drop(DropReason.MALFORMED)
             return False
+        return self.accept_frame(message)
+
+    def accept_frame(self, message: mavlink.MAVLink_message) -> bool:
+        """:meth:`accept` of a well-formed frame (``is_malformed`` false)."""
         frame = message.get_msgbuf()
-        if not frame or frame[0] != mavlink.PROTOCOL_MARKER_V2:
-            self.counters.drop(DropReason.MALFORMED)
-            return False
         if (message.get_srcSystem(), message.get_srcComponent()) != self.peer:
             self.counters.drop(DropReason.FOREIGN)
             return False
@@ -142,10 +166,9 @@ class PacketFilter:
         timestamp = int.from_bytes(frame[-12:-6], "little")
         stream = (link_id, system_id, component_id)
         last = self._stream_timestamps.get(stream)
-        if last is not None:
-            if timestamp <= last:
-                return DropReason.REPLAYED
-        elif timestamp + _NEW_STREAM_MAX_AGE_TICKS < mavlink_link.signing_timestamp_now():
+        if last is not None and timestamp <= last:
+            return DropReason.REPLAYED
+        if last is None and timestamp < self.started_timestamp:   # a new stream signed before we started
             return DropReason.REPLAYED
         self._stream_timestamps[stream] = timestamp
         return None
@@ -301,16 +324,36 @@ class MavlinkEndpoint:
                 if error.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
                     continue
                 return
-            # One datagram holds whole frames: what is left over is a truncated frame.
-            messages = self._parser.feed(data)
-            if self._parser.pending_bytes:
-                self.counters.drop(DropReason.MALFORMED)
-                self._parser.reset()
-            for message in messages:
-                if self.filter.accept(message):
-                    if self.serve:
-                        self._peer = source
-                    yield message
+            self.counters.rx_datagrams += 1
+            if not self._source_allowed(source):
+                self.counters.drop(DropReason.FOREIGN)
+                continue
+            yield from self._accepted_frames(data, source)
+
+    def _source_allowed(self, source: tuple[str, int]) -> bool:
+        """The UDP source lock: a client hears only its server; an unsigned server only its first peer."""
+        if not self.serve:
+            return self._peer is not None and source[:2] == self._peer
+        return self.signing or self._peer is None or source[:2] == self._peer
+
+    def _accepted_frames(self, data: bytes, source: tuple[str, int]) -> Iterator[mavlink.MAVLink_message]:
+        """The accepted packets of one datagram; its garbage (anything that is not whole frames) is one
+        ``malformed``, however many fragments pymavlink makes of it."""
+        if not data or data[0] != mavlink.PROTOCOL_MARKER_V2:   # a datagram starts with a frame
+            self.counters.drop(DropReason.MALFORMED)
+            return
+        messages = self._parser.feed(data)
+        garbage = self._parser.pending_bytes > 0   # what is left over is a truncated frame
+        self._parser.reset()
+        for message in messages:
+            if self.filter.is_malformed(message):
+                garbage = True
+            elif self.filter.accept_frame(message):
+                if self.serve:
+                    self._peer = source[:2]
+                yield message
+        if garbage:
+            self.counters.drop(DropReason.MALFORMED)
 
     def _receive_stream(self) -> Iterator[mavlink.MAVLink_message]:
         stream = self._stream
@@ -327,9 +370,14 @@ class MavlinkEndpoint:
                 self.counters.drop(DropReason.MALFORMED)
             self._close_stream()
             return
+        garbage = False
         for message in self._parser.feed(data):
-            if self.filter.accept(message):
+            if self.filter.is_malformed(message):
+                garbage = True   # one ``malformed`` per received chunk, not per pymavlink fragment
+            elif self.filter.accept_frame(message):
                 yield message
+        if garbage:
+            self.counters.drop(DropReason.MALFORMED)
 
     # -- TCP connection management -----------------------------------------------------------
     def _accept_connection(self) -> None:
@@ -337,7 +385,11 @@ class MavlinkEndpoint:
             connection, _ = self._listener.accept()  # type: ignore[union-attr]
         except (BlockingIOError, InterruptedError):
             return
-        self._close_stream()  # the newest connection replaces the previous one (a restarted peer)
+        if self._stream is not None and not self.signing:   # unsigned: the first peer keeps the link
+            self.counters.drop(DropReason.FOREIGN)
+            connection.close()
+            return
+        self._close_stream()  # signed: the newest connection replaces the previous one (a restarted peer)
         self._use_stream(connection)
 
     def _maintain_tcp(self) -> None:

@@ -25,6 +25,14 @@ The run ends at the scenario duration: the last sample carries END_OF_RUN, then 
 MAV_STATE_POWEROFF is sent (also on SIGTERM/SIGINT). Plant truth goes to ``vfa/sim/truth`` every
 period, fault and run events to ``vfa/sim/event``, link counters to ``vfa/sim/link`` at 1 Hz.
 Nothing is written to stdout; ``--summary-json FILE`` writes the end-of-run record.
+
+Liveness and hostile answers (docs/sitl-processes.md, "Signing and liveness"): once the flight
+software has been heard, nothing accepted from it for ``--peer-timeout`` ends the run, lockstep and
+real time, with ``link.peer_lost``, summary ``peer_lost`` and exit ``EXIT_PEER_LOST`` (a flight
+software whose last packet was its POWEROFF heartbeat ended the run itself: exit 0). A
+HIL_ACTUATOR_CONTROLS with a non-finite value is refused (``non_finite_controls``, event
+``link.non_finite_controls``): the plant holds the last good command, and in lockstep the pending
+sample counts as answered with it, so the run neither stalls nor aborts.
 """
 
 from __future__ import annotations
@@ -43,6 +51,7 @@ from proto.generated import vfa_mavlink as mavlink
 from proto.generated import vfa_pb2
 from proto.lockstep import (
     DEFAULT_END_TIMEOUT_S,
+    DEFAULT_PEER_TIMEOUT_S,
     DEFAULT_RESEND_TIMEOUT_S,
     HEARTBEAT_INTERVAL_S,
     MAX_POLL_S,
@@ -50,6 +59,7 @@ from proto.lockstep import (
     AnswerVerdict,
     ControlPeriodError,
     ResendTimer,
+    heartbeat_interval_s,
     lockstep_answer_verdict,
     realtime_answer_verdict,
     tick_time_ms,
@@ -66,6 +76,9 @@ from simulator.scenario_plant import build_plant
 
 PROCESS_NAME = "vfa-sim"
 LINK_STATS_INTERVAL_S = 1.0
+NON_FINITE_EVENT_INTERVAL_S = 1.0   # at most one link.non_finite_controls event per second
+PEER_LOST_PREFIX = "peer lost"
+FSW_ENDED = "the flight software ended the run"
 
 
 class ServeConfigError(ValueError):
@@ -83,6 +96,7 @@ class ServeOptions:
     resend_timeout_s: float = DEFAULT_RESEND_TIMEOUT_S
     connect_timeout_s: float | None = None  # None: wait for the flight software forever
     end_timeout_s: float = DEFAULT_END_TIMEOUT_S
+    peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S   # once heard, the flight software silent this long: peer lost
     summary_json: str | None = None
 
     @property
@@ -123,6 +137,7 @@ class SimulatorCounters:
     duplicates: int = 0             # answers for an earlier sample (already applied, or superseded)
     unexpected_answers: int = 0     # answers for a time not sampled yet
     late_periods: int = 0           # real time: periods started more than one period late
+    non_finite_controls: int = 0    # answers with a NaN or infinite control (refused, command held)
     fsw_heartbeats: int = 0
 
 
@@ -184,11 +199,15 @@ class SimulatorProcess:
         self.active_kinds: tuple[str, ...] = ()
         self.state = mavlink.MAV_STATE_STANDBY
         self.end_reason = ""
+        self.peer_lost = False
         self.final_answer_received = False
         self.fsw_connected = False
+        self._fsw_last_was_poweroff = False   # the newest packet accepted was the fsw's POWEROFF heartbeat
+        self._next_non_finite_event_s = 0.0
         self.run_started_s: float | None = None
         self.run_ended_s: float | None = None
         self._next_heartbeat_s = 0.0
+        self._heartbeat_interval_s = heartbeat_interval_s(options.peer_timeout_s)
         self._next_link_stats_s = 0.0
         self._newest_controls = self.plant.last_command   # real time: the command held next period
         self._newest_answer_us = 0
@@ -240,6 +259,8 @@ class SimulatorProcess:
         for k in range(self.n_steps + 1):
             if pacing is not None:
                 self._pump_until(self.run_started_s + k * self.period_s / pacing, None)
+                if self.peer_gone:
+                    return
             started = time.monotonic()
             pending = self._sample(k)
             self._send_pending(pending, resend=False)
@@ -274,6 +295,8 @@ class SimulatorProcess:
                 if pending.final:
                     self.final_answer_received = True
                 return True
+            if self._peer_went_silent():
+                return False
             now = time.monotonic()
             if timer.gave_up(now):
                 self.end_reason = (f"scenario duration reached (no answer to the final sample within "
@@ -296,6 +319,8 @@ class SimulatorProcess:
             if self.stop_requested:
                 self.end_reason = "stopped by signal"
                 return
+            if self.peer_gone:
+                return
             if time.monotonic() - deadline > period_wall_s:
                 self.counters.late_periods += 1
             if k > 0:
@@ -308,12 +333,14 @@ class SimulatorProcess:
             self._publish_truth(pending)
         if pending is not None and pending.measurement is not None:
             self._pump_until(time.monotonic() + min(self.options.end_timeout_s, 10 * period_wall_s), pending,
-                             until_answered=True)
+                             until_answered=True, watch_peer=False)
             self.final_answer_received = pending.answered
         self.end_reason = "scenario duration reached"
 
-    def _pump_until(self, deadline_s: float, pending: _PendingSample | None, until_answered: bool = False) -> None:
-        """Receive and handle packets until the wall-clock ``deadline_s`` (or the answer, if asked)."""
+    def _pump_until(self, deadline_s: float, pending: _PendingSample | None, until_answered: bool = False,
+                    watch_peer: bool = True) -> None:
+        """Receive and handle packets until the wall-clock ``deadline_s`` (or the answer, if asked; or,
+        with ``watch_peer``, until the flight software is gone: ``peer_gone``)."""
         while not self.stop_requested:
             self._periodic()
             remaining = deadline_s - time.monotonic()
@@ -323,6 +350,32 @@ class SimulatorProcess:
                 self._handle(message, pending)
             if until_answered and pending is not None and pending.answered:
                 return
+            if watch_peer and self._peer_went_silent():
+                return
+
+    @property
+    def peer_gone(self) -> bool:
+        """Whether the run ends because the flight software is gone (lost, or ended by its POWEROFF)."""
+        return self.peer_lost or self.end_reason.startswith(FSW_ENDED)
+
+    def _peer_went_silent(self) -> bool:
+        """Once heard, nothing accepted from the flight software for ``--peer-timeout``: the run ends,
+        "peer lost" (``link.peer_lost``, exit 4), or, when its last packet was its POWEROFF heartbeat,
+        ended by the flight software (exit 0). True if so (``end_reason`` set)."""
+        if self.peer_gone:
+            return True
+        last = self.endpoint.last_accepted_s
+        timeout_s = self.options.peer_timeout_s
+        if not self.fsw_connected or last is None or time.monotonic() - last <= timeout_s:
+            return False
+        if self._fsw_last_was_poweroff:
+            self.end_reason = f"{FSW_ENDED} (HEARTBEAT POWEROFF, then silent for {timeout_s:g} s)"
+            return True
+        self.peer_lost = True
+        self.end_reason = (f"{PEER_LOST_PREFIX}: nothing accepted from the flight software on "
+                           f"{self.endpoint.describe()} for {timeout_s:g} s at t = {self.sim_time_us / 1e6:g} s")
+        self._event(vfa_pb2.SEVERITY_ERROR, "link.peer_lost", self.end_reason)
+        return True
 
     # -- one period --------------------------------------------------------------------------
     def _sample(self, k: int) -> _PendingSample:
@@ -380,6 +433,7 @@ class SimulatorProcess:
     # -- incoming packets --------------------------------------------------------------------
     def _handle(self, message: mavlink.MAVLink_message, pending: _PendingSample | None) -> None:
         kind = message.get_type()
+        self._fsw_last_was_poweroff = kind == "HEARTBEAT" and message.system_status == mavlink.MAV_STATE_POWEROFF
         if kind == "HIL_ACTUATOR_CONTROLS":
             self._handle_answer(message, pending)
         elif kind == "HEARTBEAT":
@@ -392,15 +446,21 @@ class SimulatorProcess:
 
     def _handle_answer(self, message: mavlink.MAVLink_message, pending: _PendingSample | None) -> None:
         """The answer rules of proto.lockstep (lockstep: only the pending sample's answer is applied;
-        real time: the newest answer wins)."""
+        real time: the newest answer wins). A non-finite command is never applied: the plant holds
+        the last good one (``plant.last_command``), and in lockstep it answers the pending sample."""
         self.fsw_connected = True
         time_us = int(message.time_usec)
+        controls = mavlink_link.plant_inputs(message.controls)
+        finite = all(math.isfinite(value) for value in controls)
+        if not finite:
+            self._non_finite_controls(controls, time_us)
         if not self.options.lockstep:
             verdict = realtime_answer_verdict(time_us, self.sim_time_us, self._newest_answer_us)
             if verdict is AnswerVerdict.ANSWER:
-                self._newest_answer_us = time_us
-                self._newest_controls = mavlink_link.plant_inputs(message.controls)
-                self.counters.answers += 1
+                if finite:
+                    self._newest_answer_us = time_us
+                    self._newest_controls = controls
+                    self.counters.answers += 1
                 if pending is not None and time_us == pending.sim_time_us:
                     pending.answered = True
         else:
@@ -409,19 +469,29 @@ class SimulatorProcess:
                                               pending is not None and pending.answered)
             if verdict is AnswerVerdict.ANSWER:
                 pending.answered = True
-                pending.controls = mavlink_link.plant_inputs(message.controls)
-                self.answered_sample_us = pending.sim_time_us
-                self.counters.answers += 1
+                pending.controls = controls if finite else self.plant.last_command
+                if finite:
+                    self.answered_sample_us = pending.sim_time_us
+                    self.counters.answers += 1
         if verdict is AnswerVerdict.DUPLICATE:
             self.counters.duplicates += 1
         elif verdict is AnswerVerdict.UNEXPECTED:
             self.counters.unexpected_answers += 1
 
+    def _non_finite_controls(self, controls: tuple[float, ...], time_us: int) -> None:
+        self.counters.non_finite_controls += 1
+        now = time.monotonic()
+        if now >= self._next_non_finite_event_s:
+            self._next_non_finite_event_s = now + NON_FINITE_EVENT_INTERVAL_S
+            self._event(vfa_pb2.SEVERITY_WARNING, "link.non_finite_controls",
+                        f"HIL_ACTUATOR_CONTROLS time_usec {time_us}: non-finite controls {controls!r} refused, "
+                        f"holding the last good command ({self.counters.non_finite_controls} so far)")
+
     # -- periodic, on the wall clock ---------------------------------------------------------
     def _periodic(self) -> None:
         now = time.monotonic()
         if now >= self._next_heartbeat_s:
-            self._next_heartbeat_s = now + HEARTBEAT_INTERVAL_S
+            self._next_heartbeat_s = now + self._heartbeat_interval_s
             if self.endpoint.has_peer:
                 self._send_heartbeat()
                 self._send_config()
@@ -518,6 +588,7 @@ class SimulatorProcess:
             "link": self.endpoint.describe(),
             "signing": self.endpoint.signing,
             "end_reason": self.end_reason,
+            "peer_lost": self.peer_lost,
             "completed": self.end_reason.startswith("scenario duration reached"),
             "final_answer_received": self.final_answer_received,
             "control_period_us": self.period_us,

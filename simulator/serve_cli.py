@@ -5,8 +5,10 @@ process contract docs/sitl-processes.md). The process itself is ``simulator.serv
 time this module loads only the flag definitions (argparse, the Zenoh flags), so that the other
 ``vfa-sim`` subcommands do not load MAVLink, the plant or the process.
 
-Exit codes (``proto.exit_codes``): 0 the run ended (duration reached or stopped by a signal), 1 no
-flight software within --connect-timeout, 2 bad input.
+Exit codes (``proto.exit_codes``): 0 the run ended (duration reached, stopped by a signal, or the
+flight software ended it: its POWEROFF heartbeat, then silence), 1 no flight software within
+--connect-timeout, 2 bad input (including no signing key without --insecure), 4
+(``EXIT_PEER_LOST``) the flight software, once heard, fell silent for --peer-timeout.
 """
 
 from __future__ import annotations
@@ -19,8 +21,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
-from proto.lockstep import DEFAULT_END_TIMEOUT_S, DEFAULT_RESEND_TIMEOUT_S
+from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_PEER_LOST, EXIT_USAGE
+from proto.lockstep import DEFAULT_END_TIMEOUT_S, DEFAULT_PEER_TIMEOUT_S, DEFAULT_RESEND_TIMEOUT_S
 from proto.mavlink_link import DEFAULT_SIMULATOR_UDP_PORT
 from proto.zenoh_session import add_zenoh_arguments
 
@@ -64,6 +66,12 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--end-timeout", type=_positive("--end-timeout"), default=DEFAULT_END_TIMEOUT_S,
                         metavar="S", help="how long to wait for the answer to the final sample "
                                           f"(default {DEFAULT_END_TIMEOUT_S:g})")
+    parser.add_argument("--peer-timeout", type=_positive("--peer-timeout"), default=DEFAULT_PEER_TIMEOUT_S,
+                        metavar="S", help="once heard, the flight software silent for S s ends the run, exit 4 "
+                                          f"(default {DEFAULT_PEER_TIMEOUT_S:g})")
+    parser.add_argument("--insecure", action="store_true",
+                        help="permit an unsigned MAVLink link when no VFA_MAVLINK_KEY / VFA_MAVLINK_KEY_FILE is "
+                             "given (warns; default: refuse to start) and an unauthenticated Zenoh session")
     parser.add_argument("--summary-json", default=None, metavar="FILE", help="write the end-of-run record here")
     add_zenoh_arguments(parser)
 
@@ -94,16 +102,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
         options = ServeOptions(link=link, lockstep=args.lockstep, speedup=args.speedup,
                                actuator_tau_s=args.actuator_tau, resend_timeout_s=args.resend_timeout,
                                connect_timeout_s=args.connect_timeout, end_timeout_s=args.end_timeout,
-                               summary_json=args.summary_json)
+                               peer_timeout_s=args.peer_timeout, summary_json=args.summary_json)
         if options.lockstep:
             check_lockstep_faults(scenario, control_period_us(scenario))
         else:
             control_period_us(scenario)
-        signing_key = mavlink_link.signing_key_from_env()
+        signing_key = mavlink_link.signing_key_for_run(args.insecure)
         zenoh_settings = settings_from_args(args, Role.SIM)
     except (ScenarioError, LinkAddressError, ServeConfigError, mavlink_link.SigningKeyError,
             ZenohSettingsError) as error:
         return _error(str(error))
+    if signing_key is None:   # --insecure without a key
+        print(f"vfa-sim serve: {mavlink_link.INSECURE_WARNING}", file=sys.stderr)
     try:
         endpoint = MavlinkEndpoint(link, serve=True, own_component_id=mavlink_link.SIMULATOR_COMPONENT_ID,
                                    peer_component_id=mavlink_link.FSW_COMPONENT_ID, signing_key=signing_key,
@@ -135,4 +145,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if summary["end_reason"].startswith("no flight software"):
         print(f"vfa-sim serve: {summary['end_reason']}", file=sys.stderr)
         return EXIT_FAILED
+    if summary["peer_lost"]:
+        print(f"vfa-sim serve: {summary['end_reason']}", file=sys.stderr)
+        return EXIT_PEER_LOST
     return EXIT_OK

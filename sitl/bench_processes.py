@@ -100,7 +100,9 @@ class ProcessPair:
 
     def _environment(self, role: AccessRole) -> dict[str, str]:
         environment = self.session.environment(role)
-        if self.signing_key_hex and not self.insecure:
+        if self.insecure:
+            environment.pop("VFA_MAVLINK_KEY", None)
+        elif self.signing_key_hex:
             environment["VFA_MAVLINK_KEY"] = self.signing_key_hex
         return environment
 

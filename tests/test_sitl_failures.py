@@ -172,7 +172,8 @@ def _frames(key: bytes, own_component: int, stream_link_id: int) -> dict[str, li
     foreign = mavlink.MAVLink(Capture(), srcSystem=42, srcComponent=own_component)
     mavlink_link.configure_signing(foreign, key, stream_link_id)
     old = mavlink_link.new_link(Capture(), own_component, key, stream_link_id)
-    old.signing.timestamp = 1_000  # a signed packet from 2015: not newer than the stream's last one
+    # signed now, before the receiver starts: the first frame of a stream older than the receiver is
+    # replayed (timestamps follow the wall clock, so setting an old one here would not stick)
     return {
         "malformed": [b"\x00" * 20 + b"not mavlink", genuine[: len(genuine) // 2], bytes(bad_crc)],
         "foreign": [heartbeat(foreign)],
@@ -212,9 +213,12 @@ def test_malformed_truncated_replayed_and_foreign_datagrams_are_dropped_counted_
     assert codes == (0, 0), f"exit codes {codes}\n{pair.stderr('sim')}\n{pair.stderr('fsw')}"
     sim, fsw = pair.summaries()
     assert sim["completed"] and sim["final_answer_received"], sim["end_reason"]
-    for receiver, frames in ((sim["link_counters"]["dropped"], to_sim), (fsw["dropped"], to_fsw)):
-        for reason, datagrams in frames.items():
-            assert receiver[reason] == len(datagrams), (reason, receiver)
+    sim_dropped, fsw_dropped = sim["link_counters"]["dropped"], fsw["dropped"]
+    for reason, datagrams in to_sim.items():
+        assert sim_dropped[reason] == len(datagrams), (reason, sim_dropped)
+    # the flight software hears its server's address only: everything from the attacker is foreign
+    assert fsw_dropped["foreign"] == sum(len(datagrams) for datagrams in to_fsw.values()), fsw_dropped
+    assert [fsw_dropped[reason] for reason in ("malformed", "unsigned", "bad_signature", "replayed")] == [0] * 4
     assert sim["trajectory_sha256"] == clean_sim["trajectory_sha256"]
 
 
@@ -223,8 +227,9 @@ def test_a_simulator_with_signing_drops_an_unsigned_flight_software(tmp_path: Pa
     scenario = _scenario(tmp_path, "unsigned", 1.0)
     pair = ProcessPair(scenario, small_gain_table_path, tmp_path / "run", connect_timeout_s=3.0)
     with pair:
-        pair.start_fsw()  # no key: unsigned
-        pair.signing_key_hex = secrets.token_hex(32)
+        pair.insecure = True   # the flight software unsigned (--insecure, no key) ...
+        pair.start_fsw()
+        pair.insecure = False  # ... the simulator signed
         pair.start_sim()
         codes = pair.wait(REFUSAL_TIMEOUT_S, stop_on_failure=False)
     assert codes == (1, 1), f"{codes}\n{pair.stderr('sim')}\n{pair.stderr('fsw')}"
