@@ -73,7 +73,8 @@ def test_without_the_right_credentials_nobody_commands_or_reads(tmp_path: Path, 
     with pair:
         pair.start_fsw()
         with pair.observer() as ground:
-            assert query_status(ground, timeout_s=20.0).process == "vfa-fsw"   # the right role is answered
+            status = query_status(ground, timeout_s=20.0)   # the right role is answered
+            assert status.process == "vfa-fsw" and status.session == session.namespace
         # no credentials at all: the router refuses the connection
         anonymous = session.settings(AccessRole.GROUND)
         anonymous = type(anonymous)(mode="client", connect=anonymous.connect, namespace=session.namespace,

@@ -315,7 +315,7 @@ class CommandAck(_message.Message):
     def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., accepted: _Optional[bool] = ..., reason: _Optional[str] = ..., effective_sim_time_us: _Optional[int] = ..., command_id: _Optional[int] = ..., command: _Optional[_Union[Command, _Mapping]] = ...) -> None: ...
 
 class Status(_message.Message):
-    __slots__ = ("sim_time_us", "seq", "process", "version", "mode", "failsafe", "adaptation_frozen", "az_cmd", "eta_cmd", "clock", "rate_hz", "link_up", "last_sensor_seq", "gain_table_id", "commands_accepted", "commands_rejected", "pending_commands", "uptime_s")
+    __slots__ = ("sim_time_us", "seq", "process", "version", "mode", "failsafe", "adaptation_frozen", "az_cmd", "eta_cmd", "clock", "rate_hz", "link_up", "last_sensor_seq", "gain_table_id", "commands_accepted", "commands_rejected", "pending_commands", "uptime_s", "session")
     SIM_TIME_US_FIELD_NUMBER: _ClassVar[int]
     SEQ_FIELD_NUMBER: _ClassVar[int]
     PROCESS_FIELD_NUMBER: _ClassVar[int]
@@ -334,6 +334,7 @@ class Status(_message.Message):
     COMMANDS_REJECTED_FIELD_NUMBER: _ClassVar[int]
     PENDING_COMMANDS_FIELD_NUMBER: _ClassVar[int]
     UPTIME_S_FIELD_NUMBER: _ClassVar[int]
+    SESSION_FIELD_NUMBER: _ClassVar[int]
     sim_time_us: int
     seq: int
     process: str
@@ -352,4 +353,5 @@ class Status(_message.Message):
     commands_rejected: int
     pending_commands: int
     uptime_s: float
-    def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., process: _Optional[str] = ..., version: _Optional[str] = ..., mode: _Optional[_Union[ControllerMode, str]] = ..., failsafe: _Optional[bool] = ..., adaptation_frozen: _Optional[bool] = ..., az_cmd: _Optional[float] = ..., eta_cmd: _Optional[float] = ..., clock: _Optional[_Union[ClockMode, str]] = ..., rate_hz: _Optional[float] = ..., link_up: _Optional[bool] = ..., last_sensor_seq: _Optional[int] = ..., gain_table_id: _Optional[str] = ..., commands_accepted: _Optional[int] = ..., commands_rejected: _Optional[int] = ..., pending_commands: _Optional[int] = ..., uptime_s: _Optional[float] = ...) -> None: ...
+    session: str
+    def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., process: _Optional[str] = ..., version: _Optional[str] = ..., mode: _Optional[_Union[ControllerMode, str]] = ..., failsafe: _Optional[bool] = ..., adaptation_frozen: _Optional[bool] = ..., az_cmd: _Optional[float] = ..., eta_cmd: _Optional[float] = ..., clock: _Optional[_Union[ClockMode, str]] = ..., rate_hz: _Optional[float] = ..., link_up: _Optional[bool] = ..., last_sensor_seq: _Optional[int] = ..., gain_table_id: _Optional[str] = ..., commands_accepted: _Optional[int] = ..., commands_rejected: _Optional[int] = ..., pending_commands: _Optional[int] = ..., uptime_s: _Optional[float] = ..., session: _Optional[str] = ...) -> None: ...
