@@ -145,8 +145,12 @@ def test_sensor_loss_enters_failsafe_within_the_watchdog_periods_and_recovers(
         assert message.adaptation_frozen and message.failsafe_reason.startswith("no sensor sample")
         assert message.missed_samples >= FAILSAFE_PERIODS
         assert list(message.u_cmd) == [0.0, 0.0]  # trim surfaces
-    after = sorted((m for m in telemetry if m.sim_time_us >= leave[0].sim_time_us), key=lambda m: m.sim_time_us)
-    assert after and not after[0].failsafe  # recovered when data returned
+    # recovered when data returned; in real time the flight software's own clock may also step at the
+    # sample's time without it (two messages at leave time, the first still in failsafe): order by seq
+    after = sorted((m for m in telemetry if m.sim_time_us >= leave[0].sim_time_us), key=lambda m: m.seq)
+    recovered = [m for m in after if not m.failsafe]
+    assert recovered and recovered[0].sim_time_us <= leave[0].sim_time_us + period_us
+    assert after and not after[-1].failsafe
     if lockstep:
         assert not any(m.failsafe for m in after)
 
