@@ -53,6 +53,15 @@ class SessionError(RuntimeError):
     """The session's router could not be started; the message says why."""
 
 
+def write_file(path: Path, text: str, mode: int) -> None:
+    """Write ``text`` to ``path`` created as 0600 (never readable by others while it is written),
+    then set ``mode``."""
+    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(descriptor, "w", encoding="utf-8") as stream:
+        stream.write(text)
+    os.chmod(path, mode)
+
+
 def new_session_id() -> str:
     """``s`` + 8 random hexadecimal digits."""
     return "s" + secrets.token_hex(4)
@@ -93,10 +102,7 @@ class SitlSession:
         return loopback_endpoint(self.router_port)
 
     def _write_private(self, path: Path, text: str) -> None:
-        descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(descriptor, "w", encoding="utf-8") as stream:
-            stream.write(text)
-        os.chmod(path, 0o600)
+        write_file(path, text, 0o600)
 
     # -- router ------------------------------------------------------------------------------
     def start(self) -> SitlSession:
@@ -229,9 +235,6 @@ def write_deployment_secrets(directory: Path, namespace: str = COMPOSE_NAMESPACE
     written = []
     for name, text in files.items():
         path = directory / name
-        descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(descriptor, "w", encoding="utf-8") as stream:
-            stream.write(text)
-        os.chmod(path, 0o644)
+        write_file(path, text, 0o644)
         written.append(path)
     return written

@@ -191,52 +191,42 @@ def _pids_of(fragment: str) -> list[int]:
     return pids
 
 
-def test_a_logger_stopped_mid_run_fails_the_run(tmp_path: Path, small_gain_table_path: Path):
+def _run_and_kill(tmp_path: Path, gains: Path, process_fragment: str, signal_number: int) -> tuple[int, str, Path]:
+    """``vfa-sitl run`` of a 120 s scenario; 2 s into the flight, ``signal_number`` to the run's own
+    process whose command line holds ``process_fragment`` (``{out}`` is the run directory). Returns
+    the launcher's exit code, its stderr and the run directory."""
     scenario = tmp_path / "short.toml"
     scenario.write_text(SHORT.replace("duration_s = 20.0", "duration_s = 120.0"))
     out = tmp_path / "run"
-    run = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", str(scenario), "--gains",
-                            str(small_gain_table_path), "--out", str(out), "--json"], stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True, cwd=REPO)
+    run = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", str(scenario), "--gains", str(gains), "--out",
+                            str(out), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and not (out / "processes" / "sim.stderr").exists():
             time.sleep(0.1)
         time.sleep(2.0)
-        loggers = _pids_of(f"ground.cli log --out {out}")
-        assert loggers, "the logger process was not found"
-        for pid in loggers:
-            os.kill(pid, signal.SIGTERM)
+        victims = _pids_of(process_fragment.format(out=out))
+        assert victims, f"no process matching {process_fragment!r}"
+        for pid in victims:
+            os.kill(pid, signal_number)
         _, err = run.communicate(timeout=240)
     finally:
         if run.poll() is None:
             run.kill()
-    assert run.returncode == 1, err
+    return run.returncode, err, out
+
+
+def test_a_logger_stopped_mid_run_fails_the_run(tmp_path: Path, small_gain_table_path: Path):
+    code, err, out = _run_and_kill(tmp_path, small_gain_table_path, "ground.cli log --out {out}", signal.SIGTERM)
+    assert code == 1, err
     assert "logger" in err and ("incomplete" in err or "stopped during the run" in err), err
     assert not (out / "summary.json").exists()
 
 
 def test_a_killed_flight_software_fails_the_run_naming_it(tmp_path: Path, small_gain_table_path: Path):
-    scenario = tmp_path / "short.toml"
-    scenario.write_text(SHORT.replace("duration_s = 20.0", "duration_s = 120.0"))
-    out = tmp_path / "run"
-    run = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", str(scenario), "--gains",
-                            str(small_gain_table_path), "--out", str(out), "--json"], stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True, cwd=REPO)
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not (out / "processes" / "sim.stderr").exists():
-            time.sleep(0.1)
-        time.sleep(2.0)
-        flight_software = _pids_of(f"fsw.cli run --gains {small_gain_table_path}")
-        assert flight_software, "the flight-software process was not found"
-        for pid in flight_software:
-            os.kill(pid, signal.SIGKILL)
-        _, err = run.communicate(timeout=240)
-    finally:
-        if run.poll() is None:
-            run.kill()
-    assert run.returncode == 1, err
+    code, err, out = _run_and_kill(tmp_path, small_gain_table_path, "--summary-json {out}/processes/fsw-summary.json",
+                                   signal.SIGKILL)
+    assert code == 1, err
     assert "the flight software died: killed by SIGKILL" in err, err
     assert not (out / "summary.json").exists()
 
