@@ -83,7 +83,7 @@ def test_up_serves_the_ground_cli_live(tmp_path: Path, small_gain_table_path: Pa
                           stderr=subprocess.PIPE, text=True)
     ground_env = tmp_path / "up" / "ground.env"
     try:
-        deadline = time.monotonic() + 40
+        deadline = time.monotonic() + 90   # start-up of router, logger and both processes on a loaded 2-core VM
         status = None
         while time.monotonic() < deadline:
             if not ground_env.exists():

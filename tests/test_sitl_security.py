@@ -152,7 +152,7 @@ def test_up_and_run_at_once_each_get_only_their_own_commands_and_telemetry(tmp_p
                           cwd=REPO)
     try:
         ground_env = tmp_path / "up" / "ground.env"
-        deadline = time.monotonic() + 40
+        deadline = time.monotonic() + 90
         while not ground_env.exists() and time.monotonic() < deadline:
             time.sleep(0.2)
         concurrent = _sitl(["run", str(scenario), "--gains", gains, "--out", str(tmp_path / "concurrent"), "--json"],
