@@ -27,7 +27,7 @@ from pathlib import Path
 from fsw.run_config import DEFAULT_FAILSAFE_PERIODS, DEFAULT_RATE_HZ
 from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_PEER_LOST, EXIT_USAGE
 from proto.lockstep import DEFAULT_PEER_TIMEOUT_S
-from proto.zenoh_session import add_zenoh_arguments
+from proto.zenoh_session import UNAUTHENTICATED_WARNING, add_zenoh_arguments
 
 RUN_HELP = "fly the controller against the simulator (SITL flight-software process)"
 
@@ -149,6 +149,8 @@ def run_command(args: argparse.Namespace) -> int:
         return _error(str(error))
     if signing_key is None:   # --insecure without a key
         print(f"vfa-fsw run: {mavlink_link.INSECURE_WARNING}", file=sys.stderr)
+    if not zenoh_settings.authenticated:   # --insecure without Zenoh credentials
+        print(f"vfa-fsw run: {UNAUTHENTICATED_WARNING}", file=sys.stderr)
     try:
         endpoint = MavlinkEndpoint(link, serve=False, own_component_id=mavlink_link.FSW_COMPONENT_ID,
                                    peer_component_id=mavlink_link.SIMULATOR_COMPONENT_ID, signing_key=signing_key,

@@ -51,7 +51,7 @@ from proto.exit_codes import EXIT_FAILED, EXIT_NO_ANSWER, EXIT_OK, EXIT_USAGE, p
 from proto.generated import vfa_pb2
 from proto.topics import ALL_KEYS, CONTROLLER_MODE_NAME_BY_VALUE, topic_for_key
 from proto.zenoh_session import (
-    INSECURE_WARNING,
+    UNAUTHENTICATED_WARNING,
     Role,
     ZenohSessionError,
     ZenohSettings,
@@ -174,8 +174,8 @@ def _with_session(args: argparse.Namespace, role: Role, action: Callable[[Any, Z
     except (ZenohSettingsError, EnvFileError) as error:
         print(f"vfa-ground: {error}", file=sys.stderr)
         return EXIT_USAGE
-    if getattr(args, "insecure", False):
-        print(f"vfa-ground: {INSECURE_WARNING}", file=sys.stderr)
+    if not settings.authenticated:   # only possible with --insecure
+        print(f"vfa-ground: {UNAUTHENTICATED_WARNING}", file=sys.stderr)
     try:
         session = open_session(settings)
     except ZenohSessionError as error:

@@ -280,8 +280,8 @@ def settings_from_args(
     return settings
 
 
-INSECURE_WARNING = ("warning: --insecure: Zenoh without authentication and MAVLink without signing; any local "
-                    "process can read, forge and command (docs/security.md)")
+UNAUTHENTICATED_WARNING = ("warning: --insecure: the Zenoh session is unauthenticated; any process that reaches "
+                           "its endpoints can read, forge telemetry and command (docs/security.md)")
 
 
 def require_authentication(settings: ZenohSettings, insecure: bool) -> None:

@@ -24,7 +24,7 @@ from pathlib import Path
 from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_PEER_LOST, EXIT_USAGE
 from proto.lockstep import DEFAULT_END_TIMEOUT_S, DEFAULT_PEER_TIMEOUT_S, DEFAULT_RESEND_TIMEOUT_S
 from proto.mavlink_link import DEFAULT_SIMULATOR_UDP_PORT
-from proto.zenoh_session import add_zenoh_arguments
+from proto.zenoh_session import UNAUTHENTICATED_WARNING, add_zenoh_arguments
 
 DEFAULT_LINK = f"udp:127.0.0.1:{DEFAULT_SIMULATOR_UDP_PORT}"
 SERVE_HELP = "run a scenario as the MAVLink server of the SITL"
@@ -114,6 +114,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         return _error(str(error))
     if signing_key is None:   # --insecure without a key
         print(f"vfa-sim serve: {mavlink_link.INSECURE_WARNING}", file=sys.stderr)
+    if not zenoh_settings.authenticated:   # --insecure without Zenoh credentials
+        print(f"vfa-sim serve: {UNAUTHENTICATED_WARNING}", file=sys.stderr)
     try:
         endpoint = MavlinkEndpoint(link, serve=True, own_component_id=mavlink_link.SIMULATOR_COMPONENT_ID,
                                    peer_component_id=mavlink_link.FSW_COMPONENT_ID, signing_key=signing_key,

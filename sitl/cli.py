@@ -19,7 +19,6 @@ from fsw.gain_table import GainTable, GainTableError, load_gain_table
 from proto.channels import CHANNEL_AZ
 from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE, path_error
 from proto.scenario import ScenarioError, load_scenario
-from proto.zenoh_session import INSECURE_WARNING
 from sitl.metrics import json_safe
 
 
@@ -285,6 +284,8 @@ def cmd_reference(args) -> int:
     return EXIT_OK
 
 
+INSECURE_WARNING = ("warning: --insecure: Zenoh without authentication and MAVLink without signing; any local "
+                    "process can read, forge and command (docs/security.md)")
 INSECURE_HELP = ("no MAVLink signing and no Zenoh authentication/ACL (warns; the session still has its own ports "
                  "and namespace; docs/security.md)")
 

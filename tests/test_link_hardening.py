@@ -475,4 +475,6 @@ def test_insecure_warns_in_one_line_that_the_link_is_unsigned(tmp_path: Path) ->
                        "--insecure", "--connect-timeout", "0.3", "--zenoh-listen", "", "--zenoh-connect", ""])
     lines = [line for line in result.stderr.splitlines() if "unsigned" in line]
     assert len(lines) == 1 and lines[0].startswith("vfa-sim serve: warning: --insecure"), result.stderr
+    # no Zenoh credentials either: that is said too, in its own line
+    assert "vfa-sim serve: warning: --insecure: the Zenoh session is unauthenticated" in result.stderr, result.stderr
     assert result.returncode == 1, result.stderr   # then: no flight software within --connect-timeout
