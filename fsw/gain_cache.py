@@ -42,9 +42,8 @@ from typing import Any
 from fsw.design.gain_table import build_gain_table, default_airframe
 from fsw.design.parameters import DesignParams
 from fsw.gain_table import FORMAT_VERSION, GainTable, GainTableError, canonical_json, load_gain_table, write_gain_table
+from proto.cache_dirs import CACHE_DIR_ENV, cache_root, platform_cache_home  # noqa: F401  (re-exported)
 
-#: Environment variable overriding the vfa-sitl cache directory (gain tables go to its gain-tables/).
-CACHE_DIR_ENV = "VFA_CACHE_DIR"
 #: Version of the key recipe below: bump it when `cache_key` changes meaning.
 CACHE_KEY_VERSION = 1
 #: Entries kept (most recently used first); older ones are removed after a build.
@@ -57,24 +56,6 @@ _RUNTIME_CONTRACT = "fsw.gain_table"
 _SIMULATOR_PACKAGE = "simulator"
 _ENTRY_PREFIX = "gain-table-"
 _TEMPORARY_PREFIX = ".gain-table-"
-
-
-def platform_cache_home() -> Path:
-    """The user's cache directory: %LOCALAPPDATA% (Windows), ~/Library/Caches (macOS), else
-    $XDG_CACHE_HOME if it is an absolute path, else ~/.cache (XDG Base Directory Specification)."""
-    if sys.platform == "win32":
-        local = os.environ.get("LOCALAPPDATA")
-        return Path(local) if local else Path.home() / "AppData" / "Local"
-    if sys.platform == "darwin":
-        return Path.home() / "Library" / "Caches"
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return Path(xdg) if xdg and Path(xdg).is_absolute() else Path.home() / ".cache"
-
-
-def cache_root() -> Path:
-    """The vfa-sitl cache directory: $VFA_CACHE_DIR, else <platform cache directory>/vfa-sitl."""
-    override = os.environ.get(CACHE_DIR_ENV)
-    return Path(override).expanduser() if override else platform_cache_home() / "vfa-sitl"
 
 
 def gain_table_cache_dir() -> Path:

@@ -16,7 +16,9 @@ fixed-step classical RK4 at ``internal_step_s``.
 - d_ac, d_eo and T are passed through at their commanded values;
 - sensors: q, eta and A_z with optional bias and white noise from a seeded RNG.
 
-The hot path works on Python floats (no per-step allocation of arrays).
+The hot path works on Python floats (no per-step allocation of arrays). ``engine="compiled"`` runs
+:meth:`Plant.advance` and the A_z output through the numba kernels of ``simulator.kernels`` (the same
+equations in the same order; this Python code stays the reference they are tested against).
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ class PlantConfigError(ValueError):
 
 
 ACTUATOR_MODELS = ("seed", "unity-dc")
+PLANT_ENGINES = ("python", "compiled")
 
 
 @dataclass(frozen=True)
@@ -127,7 +130,11 @@ WindFunction = Callable[[float], tuple[float, float, float, float]]
 class Plant:
     """Fixed-step RK4 integration of the truth model about a trim."""
 
-    def __init__(self, trim: TrimPoint, config: PlantConfig | None = None, wind: WindFunction | None = None):
+    def __init__(self, trim: TrimPoint, config: PlantConfig | None = None, wind: WindFunction | None = None,
+                 engine: str = "python"):
+        if engine not in PLANT_ENGINES:
+            raise PlantConfigError(f"engine must be one of {PLANT_ENGINES}, got {engine!r}")
+        self.engine = engine
         self.config = (config or PlantConfig()).validate()
         self.trim = trim
         self.constants = ModelConstants.from_params(trim.params)
@@ -146,6 +153,18 @@ class Plant:
         self._seed_actuator = act.model == "seed"
         self._seed_input_gain = 1.0 / act.nominal_time_constant_s
         self._rng = random.Random(self.config.sensors.seed)
+        self._kernels = None
+        if engine == "compiled":
+            from simulator import kernels
+
+            self._kernels = kernels
+            self._kernel_parameters = kernels.plant_parameters(self)
+            self._kernel_work = np.empty((8, 9))
+            # Load (or compile) the kernels now, on scratch copies, not at the first period of a run.
+            scratch = np.array(list(self._trim_state) + [0.0, 0.0])
+            trim_input = np.array(self._trim_input)
+            kernels.advance(self._kernel_parameters, scratch, trim_input, 0.01, 0.01, 0.0, self._kernel_work)
+            kernels.vertical_acceleration(self._kernel_parameters, scratch, trim_input, 0.0)
         self.reset()
 
     # -- state -------------------------------------------------------------------------------
@@ -164,6 +183,8 @@ class Plant:
         eff = (float(effectiveness[0]), float(effectiveness[1]))
         self.config = replace(self.config, actuator=replace(self.config.actuator, effectiveness=eff)).validate()
         self._outputs_cache = None
+        if self._kernels is not None:
+            self._kernel_parameters = self._kernels.plant_parameters(self)
 
     @property
     def aircraft_state(self) -> tuple[float, ...]:
@@ -241,6 +262,13 @@ class Plant:
         if len(command) != 5:
             raise ValueError(f"command must have 5 entries [d_ac, d_ao, d_ec, d_eo, T], got {len(command)}")
         self.set_command(command)
+        if self._kernels is not None:
+            state = np.array(self.state)
+            self.time_s = self._kernels.advance(self._kernel_parameters, state, np.array(self.last_command),
+                                                float(duration_s), self.config.internal_step_s, self.time_s,
+                                                self._kernel_work)
+            self.state = state.tolist()
+            return
         n_steps = max(1, round(duration_s / self.config.internal_step_s))
         h = duration_s / n_steps
         y = self.state
@@ -262,6 +290,9 @@ class Plant:
     # -- outputs -----------------------------------------------------------------------------
     def vertical_acceleration(self) -> float:
         """True A_z (frozen-speed normal acceleration, vfa-model.md)."""
+        if self._kernels is not None:
+            return self._kernels.vertical_acceleration(self._kernel_parameters, np.array(self.state),
+                                                       np.array(self.last_command), self.time_s)
         U = self.effective_input(self.state)
         wind = self.wind(self.time_s) if self.wind is not None else NO_WIND
         return vertical_acceleration(self.constants, self.state[:7], U, self._trim_speed, self._trim_thrust,
@@ -272,6 +303,26 @@ class Plant:
         if self._outputs_cache is None or self._outputs_cache[0] is not self.state:
             self._outputs_cache = (self.state, (self.state[4], self.state[5], self.vertical_acceleration()))
         return self._outputs_cache[1]
+
+    @property
+    def ideal_sensors(self) -> bool:
+        """No bias, no noise, no latency: :meth:`sensors` returns the truth."""
+        cfg = self.config.sensors
+        return cfg.latency_samples == 0 and cfg.noise_std == (0.0, 0.0, 0.0) and cfg.bias == (0.0, 0.0, 0.0)
+
+    def draw_sensor_noise(self, count: int) -> np.ndarray:
+        """The noise :meth:`sensors` would add over its next ``count`` calls, drawn now from the same
+        seeded RNG in the same order ((count, 3), [q, eta, A_z]; 0 where a channel has no noise). For a
+        caller that samples the sensors itself (the compiled loop, ``sitl.compiled_loop``)."""
+        noise = np.zeros((count, 3))
+        stds = self.config.sensors.noise_std
+        if any(s > 0.0 for s in stds):
+            gauss = self._rng.gauss
+            for row in noise:
+                for i, s in enumerate(stds):
+                    if s > 0.0:
+                        row[i] = gauss(0.0, s)
+        return noise
 
     def sensors(self) -> tuple[float, float, float]:
         """Measured (q, eta, A_z): truth + bias + seeded white noise, delayed by ``latency_samples``
@@ -299,9 +350,12 @@ class LinearPlant(Plant):
     B (U_eff - U0), A_z = C_az (X - X0) + D_az (U_eff - U0). An analysis plant: it separates what
     the controller's discretization does from what the nonlinearity does (gusts are not modelled)."""
 
-    def __init__(self, trim: TrimPoint, config: PlantConfig | None = None, wind: WindFunction | None = None):
+    def __init__(self, trim: TrimPoint, config: PlantConfig | None = None, wind: WindFunction | None = None,
+                 engine: str = "python"):
         from simulator.trim import linearize
 
+        if engine != "python":
+            raise PlantConfigError("the linear plant has no compiled engine; use engine 'python'")
         if wind is not None:
             raise PlantConfigError("the linear plant does not model gusts; remove [gust] or use the nonlinear plant")
         lin = linearize(trim)

@@ -9,9 +9,8 @@ the sensor errors of ``[sensors]``, the internal step of ``[simulation]`` and th
 
 from __future__ import annotations
 
-import math
-
 from proto.scenario import Scenario
+from simulator.gust import OneMinusCosineGust
 from simulator.plant import (
     ActuatorConfig,
     LinearPlant,
@@ -25,27 +24,18 @@ from simulator.trim import trim
 
 
 def gust_function(scenario: Scenario) -> WindFunction | None:
-    """The scenario's 1 - cos vertical gust on all panels (inertial Z, positive down), or None.
-
-    w(t) = A/2 (1 - cos(2 pi (t - t0) / T)) for t0 <= t <= t0 + T, else 0; returned as the
-    panel winds [w2X, w2Z, w3X, w3Z] = [0, w, 0, w] (ft/s) that ``simulator.model`` expects.
-    """
+    """The scenario's gust (:class:`OneMinusCosineGust`), or None."""
     gust = scenario.gust
     if gust is None:
         return None
-
-    def wind(t: float) -> tuple[float, float, float, float]:
-        if gust.start_s <= t <= gust.start_s + gust.duration_s:
-            w = 0.5 * gust.amplitude_ft_s * (1.0 - math.cos(2.0 * math.pi * (t - gust.start_s) / gust.duration_s))
-            return (0.0, w, 0.0, w)
-        return (0.0, 0.0, 0.0, 0.0)
-
-    return wind
+    return OneMinusCosineGust(gust.start_s, gust.duration_s, gust.amplitude_ft_s)
 
 
-def build_plant(scenario: Scenario, actuator_tau_s: float | None = None, linear: bool = False) -> Plant:
+def build_plant(scenario: Scenario, actuator_tau_s: float | None = None, linear: bool = False,
+                engine: str = "python") -> Plant:
     """The scenario's plant at its trim; ``actuator_tau_s`` overrides both true time constants;
-    ``linear`` flies the linearized aircraft (:class:`simulator.plant.LinearPlant`, analysis only)."""
+    ``linear`` flies the linearized aircraft (:class:`simulator.plant.LinearPlant`, analysis only);
+    ``engine`` "compiled" integrates through ``simulator.kernels`` (the same numbers)."""
     trim_point = trim(scenario.eta0_deg, scenario.speed_ft_s, scenario.altitude_ft, scenario.alpha_deg)
     taus = scenario.actuator_tau_s if actuator_tau_s is None else (actuator_tau_s, actuator_tau_s)
     config = PlantConfig(
@@ -57,4 +47,4 @@ def build_plant(scenario: Scenario, actuator_tau_s: float | None = None, linear:
         sensors=SensorConfig(scenario.noise_std, scenario.bias, scenario.noise_seed,
                              int(round(scenario.sensor_latency_s * scenario.control_rate_hz))),
     )
-    return (LinearPlant if linear else Plant)(trim_point, config, gust_function(scenario))
+    return (LinearPlant if linear else Plant)(trim_point, config, gust_function(scenario), engine=engine)

@@ -19,7 +19,11 @@ def private_gain_table_cache(tmp_path_factory) -> Iterator[Path]:
     """Hermetic tests: the gain-table cache (fsw/gain_cache.py) of this session is a fresh temporary
     directory, set in os.environ so the subprocesses the tests start use it too."""
     from fsw.gain_cache import CACHE_DIR_ENV
+    from proto.cache_dirs import JIT_CACHE_DIR_ENV, cache_root
 
+    # The compiled kernels' cache is content-addressed (proto.cache_dirs.jit_source_key): the tests
+    # share the user's, so that a session does not compile them again.
+    os.environ.setdefault(JIT_CACHE_DIR_ENV, str(cache_root() / "jit"))
     previous = os.environ.get(CACHE_DIR_ENV)
     directory = tmp_path_factory.mktemp("vfa-cache")
     os.environ[CACHE_DIR_ENV] = str(directory)
