@@ -62,6 +62,9 @@ if TYPE_CHECKING:
     from fsw.gain_table import GainPoint
 
 MODES = ("baseline", "rd1", "rd2")
+# How the step is computed (the numbers are the same): "python", the reference; "compiled", the numba
+# kernel of fsw.control.kernels for the rd2 and baseline modes (rd1 and the failsafe step stay Python).
+ENGINES = ("python", "compiled")
 
 # Indices into the plant state of a trim point (vfa-model.md: [V, alpha, h, theta, q, eta, eta_dot]).
 TRIM_PITCH_RATE = 4
@@ -93,8 +96,11 @@ class ControllerConfig:
     # point, lambda_max the fastest eigenvalue of the law's linear part (CRM, filters).
     law_substeps: int | None = None
     substep_h_lambda: float = 1.0
+    engine: str = "python"                                   # ENGINES
 
     def validate(self) -> ControllerConfig:
+        if self.engine not in ENGINES:
+            raise ValueError(f"controller.engine must be one of {ENGINES}, got {self.engine!r}")
         if not (math.isfinite(self.rate_hz) and 10.0 <= self.rate_hz <= 2000.0):
             raise ValueError(f"controller.rate_hz must be in [10, 2000], got {self.rate_hz!r}")
         if self.mode not in MODES:
@@ -304,6 +310,9 @@ class FlightController:
         self._rd2_gains = Rd2Stacked(v.rd2_out_map, v.rd2_error_map, v.rd2_xi_matrix, v.rd2_xi_input,
                                      chi_selection(self.n, self.m, self.p), self.a1_1, self.a1_0)
         self._rd1_gains = Rd1Gains(v.rd1_A, v.rd1_B, v.rd1_Bz, v.rd1_C, v.rd1_K, v.rd1_L, v.rd1_S_m)
+        self._kernel: _KernelArrays | None = None
+        if self.config.engine == "compiled":
+            self._kernel = _KernelArrays(self)
         self.reset()
 
     # -- state ---------------------------------------------------------------------------------
@@ -365,6 +374,8 @@ class FlightController:
              with_internals: bool = True) -> ControlOutput:
         """One control period. ``with_internals`` adds the adaptive-parameter norms and e_y to the
         telemetry (the flight software asks for them at its telemetry rate only)."""
+        if self._kernel is not None and not failsafe and self.mode != "rd1":
+            return self._kernel.step(self, meas, cmd, with_internals)
         sched = self.schedule.at(meas.eta)              # gains on the measured eta
         trim_state, trim_input = self._trim_point(cmd.eta_cmd)
         if failsafe:
@@ -488,3 +499,149 @@ class FlightController:
             saturated = saturated or c0 != u0 or c1 != u1
             u0, u1 = c0, c1
         return np.array((u0, u1)), saturated
+
+
+class _KernelArrays:
+    """The arrays of the compiled step (``fsw.control.kernels.rd2_step``) for one controller: the
+    stacked gain and trim tables, the configuration vector and scratch. The controller's state stays
+    in the controller (its arrays are passed in place; its scalars are packed per call, or once per
+    stretch by ``sitl.compiled_loop``)."""
+
+    def __init__(self, fc: FlightController) -> None:
+        from fsw.control import kernels
+
+        self.kernels = kernels
+        sched, trim = fc.schedule, fc.trim_schedule
+        # The rd2 fields of the schedule's stacked table, in kernels.O_* order, each matrix transposed
+        # (the kernel's column loops); interpolation is per element, so the values are the schedule's.
+        order = ("y_scale", "rd2_out_map", "rd2_error_map", "rd2_xi_matrix", "rd2_xi_input", "rd2_phi", "rd2_gamma",
+                 "rd2_phi_sub", "rd2_gamma_sub")
+        blocks, starts, offset = [], [], 0
+        for name in order:
+            values = sched._table[:, sched._slices[name]].reshape((-1, *sched._shapes[name]))
+            if values.ndim == 3:
+                values = values.transpose(0, 2, 1)
+            blocks.append(values.reshape(values.shape[0], -1))
+            starts.append(offset)
+            offset += blocks[-1].shape[1]
+        self.gain_table = np.ascontiguousarray(np.hstack(blocks))
+        self.gain_slopes = np.diff(self.gain_table, axis=0) if self.gain_table.shape[0] > 1 else \
+            np.zeros((0, offset))
+        self.gain_etas = sched.etas_rad
+        self.gain_buffer = np.empty(offset)
+        self.offsets = np.array([*starts, offset], dtype=np.int64)
+        self.trim_table, self.trim_slopes, self.trim_etas = trim._table, trim._slopes, trim.etas_rad
+        self.trim_buffer = np.empty(trim._table.shape[1])
+        self.gamma_rows = fc._gamma_rows
+        self.weights = fc._rd2_weights
+        self.norms2 = np.zeros(4)
+        self.scalars = np.zeros(kernels.S_SIZE)
+        self.surfaces = np.empty(5)
+        self.u = np.empty(2)
+        self.telemetry = np.zeros(kernels.T_SIZE)
+        self._config_of: ControllerConfig | None = None
+        self.config = np.empty(kernels.C_SIZE)
+        self.leak_gains = np.empty(0)
+        self._warm_up(fc)
+
+    def _warm_up(self, fc: FlightController) -> None:
+        """Load (or compile) the kernel now, on copies of the controller's state, not at the first period."""
+        self.configure(fc)
+        self.scalars[:] = 0.0
+        self.scalars[self.kernels.S_TRIM_REF_ETA] = math.nan
+        arguments = list(self.arguments(fc, Rd2State.nominal(fc.n, fc.m, fc.p)))
+        arguments[-1] = fc._rd2_points.copy()
+        eta = float(self.gain_etas[0])
+        self.kernels.rd2_step(*arguments, 0.0, eta, 0.0, 0.0, eta, True, True, True, self.surfaces, self.u,
+                              self.telemetry)
+
+    def configure(self, fc: FlightController) -> None:
+        """The configuration vector of ``fc.config`` (rebuilt when the config object changes)."""
+        cfg = fc.config
+        if cfg is self._config_of:
+            return
+        k, a = self.kernels, cfg.adaptation
+        c = self.config
+        c[k.C_STEP_S] = cfg.step_s
+        c[k.C_TRIM_RATE] = cfg.trim_reference_rate_rad_s
+        c[k.C_SHAPE_ETA] = 1.0 if cfg.shape_eta_command else 0.0
+        c[k.C_FREEZE_SATURATED] = 1.0 if cfg.freeze_adaptation_when_saturated else 0.0
+        c[k.C_SURFACE_LIMIT] = math.nan if cfg.surface_limit_rad is None else cfg.surface_limit_rad
+        c[k.C_SURFACE_RATE_LIMIT] = math.nan if cfg.surface_rate_limit_rad_s is None else cfg.surface_rate_limit_rad_s
+        c[k.C_GAMMA_M] = a.gamma_m
+        c[k.C_LAMBDA_MAX] = a.lambda_max
+        c[k.C_PSI_MAX] = a.psi_max
+        c[k.C_MODIFICATION] = k.MODIFICATION_CODES[a.modification]
+        c[k.C_SIGMA] = a.sigma
+        c[k.C_DEAD_ZONE] = a.dead_zone
+        c[k.C_A11], c[k.C_A10] = fc.a1_1, fc.a1_0
+        # The projection edges of rd2_rates, evaluated as there.
+        c[k.C_LAMBDA_EDGE2] = (a.lambda_max * (1 - 1e-6)) ** 2
+        c[k.C_PSI_EDGE2] = (a.psi_max * (1 - 1e-6)) ** 2
+        c[k.C_WEIGHT_SUM] = float(self.weights.sum())
+        self.leak_gains = a.leakage_gains(self.gamma_rows, fc.m)
+        self._config_of = cfg
+
+    def pack(self, fc: FlightController) -> None:
+        """The controller's scalars (and the rd2 block norms) into the kernel's vectors."""
+        k, s = self.kernels, self.scalars
+        s[k.S_W_ETA], s[k.S_W_AZ] = fc.w_eta, fc.w_az
+        last = fc._last_tracking_error
+        s[k.S_HAS_LAST_ERR] = 0.0 if last is None else 1.0
+        s[k.S_LAST_ERR_ETA], s[k.S_LAST_ERR_AZ] = last if last is not None else (0.0, 0.0)
+        s[k.S_SATURATED] = 1.0 if fc._saturated else 0.0
+        s[k.S_TRIM_REF_ETA] = math.nan if fc.trim_reference_eta is None else fc.trim_reference_eta
+        s[k.S_LAST_U0], s[k.S_LAST_U1] = fc._last_u[0], fc._last_u[1]
+        s[k.S_STEPS] = fc.steps
+        norms2 = fc.rd2_state.block_norms2
+        s[k.S_HAS_NORMS2] = 0.0 if norms2 is None else 1.0
+        if norms2 is not None:
+            self.norms2[:] = norms2
+
+    def unpack(self, fc: FlightController) -> None:
+        """The kernel's vectors back into the controller's attributes."""
+        k, s = self.kernels, self.scalars
+        fc.w_eta, fc.w_az = float(s[k.S_W_ETA]), float(s[k.S_W_AZ])
+        fc._last_tracking_error = ((float(s[k.S_LAST_ERR_ETA]), float(s[k.S_LAST_ERR_AZ]))
+                                   if s[k.S_HAS_LAST_ERR] else None)
+        fc._saturated = bool(s[k.S_SATURATED])
+        fc.trim_reference_eta = None if math.isnan(s[k.S_TRIM_REF_ETA]) else float(s[k.S_TRIM_REF_ETA])
+        fc._last_u = np.array((s[k.S_LAST_U0], s[k.S_LAST_U1]))
+        fc.steps = int(s[k.S_STEPS])
+        fc.rd2_state.block_norms2 = [float(v) for v in self.norms2] if s[k.S_HAS_NORMS2] else None
+        fc.schedule._last_eta = None           # the Python schedule's buffer was not refreshed
+        fc.trim_schedule._last_eta = None
+
+    def arguments(self, fc: FlightController, state: Rd2State | None = None) -> tuple:
+        """The kernel's leading arguments (tables, configuration, state, scratch) for ``fc`` (its rd2
+        state, or ``state``)."""
+        st = state or fc.rd2_state
+        return (self.gain_table, self.gain_slopes, self.gain_etas, self.gain_buffer, self.offsets, self.trim_table,
+                self.trim_slopes, self.trim_etas, self.trim_buffer, self.config, self.gamma_rows, self.leak_gains,
+                self.weights, st.xi, st.psi_lambda, st.psi_m, self.norms2, self.scalars, fc._rd2_points)
+
+    def step(self, fc: FlightController, meas: Measurement, cmd: Commands, with_internals: bool) -> ControlOutput:
+        """FlightController.step through the kernel (rd2 / baseline, not failsafe)."""
+        k = self.kernels
+        self.configure(fc)
+        self.pack(fc)
+        k.rd2_step(*self.arguments(fc), float(meas.q), float(meas.eta), float(meas.az), float(cmd.az_cmd),
+                   float(cmd.eta_cmd), bool(cmd.adaptation_enabled), fc.mode != "baseline", with_internals,
+                   self.surfaces, self.u, self.telemetry)
+        self.unpack(fc)
+        return ControlOutput(self.surfaces.copy(), self.u.copy(), self.telemetry_of(fc, with_internals))
+
+    def telemetry_of(self, fc: FlightController, with_internals: bool) -> ControllerTelemetry:
+        k, t = self.kernels, self.telemetry
+        internals = None
+        if with_internals:
+            p, m, n = fc.p, fc.m, fc.n
+            norms = t[k.T_NORMS:k.T_NORMS + 4]
+            internals = ControllerInternals(
+                t[k.T_E_Y:k.T_E_Y + p].copy(), t[k.T_U_BL:k.T_U_BL + m].copy(), t[k.T_Y:k.T_Y + p].copy(),
+                t[k.T_X_CRM:k.T_X_CRM + n].copy(),
+                AdaptationNorms(float(norms[0]), float(norms[1]), float(norms[2]), float(norms[3])))
+        return ControllerTelemetry(
+            failsafe=False, mode=fc.mode, eta_sched=float(t[k.T_ETA_SCHED]), in_envelope=bool(t[k.T_IN_ENVELOPE]),
+            w_eta=fc.w_eta, w_az=fc.w_az, adapting=bool(t[k.T_ADAPTING]), saturated=bool(t[k.T_SATURATED]),
+            internals=internals)

@@ -1,0 +1,424 @@
+"""The controller step compiled to machine code with numba (project issue 11, item 1).
+
+One call is one control period of :meth:`fsw.control.flight_controller.FlightController.step` in the
+rd2 or baseline mode (the baseline is rd2 with adaptation off: control-design.md, "Baseline"), with
+the same equations in the same floating-point order as the pure-Python reference, which stays the
+reference (tests/test_kernels.py holds the two equal over whole runs):
+
+- gain scheduling on measured eta and the trim point on the rate-limited eta command
+  (``fsw.control.schedule.GainSchedule.at``: one linear interpolation of the stacked table);
+- the integral states (trapezoidal, conditional integration) of ``FlightController._integrate``,
+  seed eqs. (9)-(10);
+- the rd2 law at the sample, seed eqs. (17)-(22) and (35) with projection and the robustness
+  modification (``fsw.control.laws.rd2_rates``);
+- the law over the period (``fsw.control.adaptive_period``): xi at the sub-steps of the exact ZOH,
+  the trapezoidal quadrature of (35), the exact leakage decay, the projection set
+  (control-design.md, "Discretizing the adaptive law"); or one full-step ZOH while nothing adapts;
+- the surface position and rate limits of ``FlightController._limit``.
+
+Matrix products are plain loops that add the terms of each sum in index order, with the scheduled
+matrices stored transposed so that each product is a sequence of vector loops (:func:`_tmv_into`).
+numpy's ``@`` goes to BLAS, which adds in blocks: the two engines differ in the last bits of a sum
+(the tests hold the runs equal to 1e-9 relative; on the seed study the plant states come out
+identical, the float32 link absorbing the difference). The signed selection chibar = [ubar_bl;
+-x_m; -xbar_m] is taken directly; numpy's einsum order is kept where it is cheap (``_row_norms2``).
+
+Layouts: the controller's scalars in one float64 vector (``S_*``), its configuration in another
+(``C_*``), the telemetry out in a third (``T_*``); ``FlightController`` packs and unpacks them.
+Compilation is cached on disk (numba ``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from proto.cache_dirs import configure_jit_cache
+
+configure_jit_cache()   # before the @njit(cache=True) below: proto.cache_dirs
+
+# -- the controller's scalar state (FlightController attributes) ---------------------------------
+S_W_ETA, S_W_AZ, S_LAST_ERR_ETA, S_LAST_ERR_AZ, S_HAS_LAST_ERR, S_SATURATED, S_TRIM_REF_ETA, S_LAST_U0, \
+    S_LAST_U1, S_STEPS, S_HAS_NORMS2 = range(11)
+S_SIZE = 11
+# -- the configuration (ControllerConfig, AdaptationConfig, the filter) --------------------------
+C_STEP_S, C_TRIM_RATE, C_SHAPE_ETA, C_FREEZE_SATURATED, C_SURFACE_LIMIT, C_SURFACE_RATE_LIMIT, C_GAMMA_M, \
+    C_LAMBDA_MAX, C_PSI_MAX, C_MODIFICATION, C_SIGMA, C_DEAD_ZONE, C_A11, C_A10, C_LAMBDA_EDGE2, C_PSI_EDGE2, \
+    C_WEIGHT_SUM = range(17)
+C_SIZE = 17
+MODIFICATION_CODES = {"none": 0, "sigma": 1, "e-modification": 2, "dead-zone": 3}
+# -- offsets of the scheduled fields in the gain table's stacked row (ScheduledGains order) -------
+O_Y_SCALE, O_OUT_MAP, O_ERROR_MAP, O_XI_MATRIX, O_XI_INPUT, O_PHI, O_GAMMA, O_PHI_SUB, O_GAMMA_SUB, O_END = range(10)
+# -- telemetry out -------------------------------------------------------------------------------
+T_ETA_SCHED, T_IN_ENVELOPE, T_ADAPTING, T_SATURATED = range(4)
+T_E_Y = 4            # p
+T_U_BL = 7           # m
+T_Y = 9              # p
+T_X_CRM = 12         # n
+T_NORMS = 22         # 4: ||Lambda||, ||Psi_1||, ||Psi_2||, ||Psi_m||
+T_SIZE = 26
+
+
+@njit(cache=True)
+def _vv(a, b):
+    """a . b (1-D), summed in index order."""
+    total = 0.0
+    for i in range(a.shape[0]):
+        total += a[i] * b[i]
+    return total
+
+
+@njit(cache=True)
+def _tmv_into(a_t, x, out):
+    """out = a_t^T @ x for a matrix stored transposed (``a_t`` = A^T, C-contiguous rows): the columns
+    of A are added in order, out = sum_j x_j A[:, j], a vector loop per column. Each out[i] is the sum
+    of A[i, j] x_j in j order, as the plain row-by-row loop takes it (0 + v = v starts it exactly)."""
+    out[:] = 0.0
+    for j in range(a_t.shape[0]):
+        column, xj = a_t[j], x[j]
+        for i in range(out.shape[0]):
+            out[i] += column[i] * xj
+
+
+@njit(cache=True)
+def _tmv(a_t, x):
+    """a_t^T @ x into a new vector (:func:`_tmv_into`)."""
+    out = np.empty(a_t.shape[1])
+    _tmv_into(a_t, x, out)
+    return out
+
+
+@njit(cache=True)
+def interpolate(table, slopes, etas, eta, start, stop, out):
+    """GainSchedule.at for the columns [start, stop): out = table[i] + w (table[i+1] - table[i]) at the
+    eta held inside the table; returns (the eta used, inside the table)."""
+    lo, hi = etas[0], etas[-1]
+    in_env = lo <= eta <= hi
+    e = min(max(eta, lo), hi)
+    count = etas.shape[0]
+    if count == 1:
+        out[start:stop] = table[0, start:stop]
+        return e, in_env
+    i = np.searchsorted(etas, e, side="right") - 1   # bisect.bisect_right - 1
+    i = min(max(i, 0), count - 2)
+    w = (e - etas[i]) / (etas[i + 1] - etas[i])
+    # 1-D views and a loop from 0: numba then compiles a plain vector loop (2-D indexing with a loop
+    # from ``start`` costs ten times as much here).
+    slope_row, table_row, dest = slopes[i, start:stop], table[i, start:stop], out[start:stop]
+    for j in range(dest.shape[0]):
+        dest[j] = slope_row[j] * w + table_row[j]
+    return e, in_env
+
+
+@njit(cache=True)
+def _fro2(block):
+    """np.vdot(block, block) of a C-contiguous block."""
+    flat = block.ravel()
+    return _vv(flat, flat)
+
+
+@njit(cache=True)
+def _project_rate(param, rate, bound):
+    """fsw.control.laws.project_rate, in place on ``rate``."""
+    norm2 = _fro2(param)
+    if norm2 >= bound * bound * (1.0 - 1e-9):
+        outward = _vv(param.ravel(), np.ascontiguousarray(rate).ravel())
+        if outward > 0.0:
+            factor = outward / norm2
+            for i in range(rate.shape[0]):
+                for j in range(rate.shape[1]):
+                    rate[i, j] = rate[i, j] - param[i, j] * factor
+
+
+@njit(cache=True)
+def _clip(block, bound):
+    """fsw.control.laws.clip_in_place: keep a block in its ball; the squared norm after."""
+    norm2 = _fro2(block)
+    if norm2 > bound * bound:
+        factor = bound / norm2 ** 0.5
+        for i in range(block.shape[0]):
+            for j in range(block.shape[1]):
+                block[i, j] *= factor
+        return bound * bound
+    return norm2
+
+
+@njit(cache=True)
+def _row_norms2(e_y):
+    """np.einsum("ij,ij->i", e_y, e_y) in numpy's order for rows of three: (e0^2 + e2^2) + e1^2."""
+    out = np.empty(e_y.shape[0])
+    for i in range(e_y.shape[0]):
+        even = 0.0
+        odd = 0.0
+        for j in range(e_y.shape[1]):
+            if j % 2 == 0:
+                even += e_y[i, j] * e_y[i, j]
+            else:
+                odd += e_y[i, j] * e_y[i, j]
+        out[i] = even + odd
+    return out
+
+
+@njit(cache=True)
+def rd2_period_update(points, y, c_out_t, s2_t, weights, gamma_rows, leak_gains, n, m, psi_lambda, psi_m, config,
+                      norms2):
+    """fsw.control.adaptive_period.rd2_period_update: (35) over one period; psi_lambda, psi_m and the
+    block norms ``norms2`` (4) in place. ``c_out_t`` = C^T, ``s2_t`` = S2^T."""
+    p = y.shape[0]
+    count, size = points.shape
+    # (21) at each sub-step point: e_y = y - C x_m (c_out_t = C^T).
+    e_y = np.empty((count, p))
+    for j in range(count):
+        _tmv_into(c_out_t, points[j, :n], e_y[j])
+        for i in range(p):
+            e_y[j, i] = y[i] - e_y[j, i]
+    code = config[C_MODIFICATION]
+    w = weights
+    leak_integral = 0.0
+    if code != 0.0:
+        norms = np.sqrt(_row_norms2(e_y))
+        if code == 3.0:                                                       # dead zone
+            w = np.where(norms >= config[C_DEAD_ZONE], weights, 0.0)
+        elif code == 1.0:                                                     # sigma
+            leak_integral = config[C_SIGMA] * config[C_WEIGHT_SUM]
+        else:                                                                 # e-modification
+            leak_integral = config[C_SIGMA] * _vv(weights, norms)
+    # (S2 e_y)^T dt at each point (s2_t = S2^T), then int xi (S2 e_y)^T dt over the points in order.
+    s2e_w = np.empty((count, m))
+    for j in range(count):
+        _tmv_into(s2_t, e_y[j], s2e_w[j])
+        for i in range(m):
+            s2e_w[j, i] = s2e_w[j, i] * w[j]
+    xi_integral = np.zeros((size, m))
+    for j in range(count):
+        point, sw = points[j], s2e_w[j]
+        for c in range(size):
+            pc = point[c]
+            row = xi_integral[c]
+            for b in range(m):
+                row[b] += pc * sw[b]
+    # int chibar (S2 e_y)^T dt with chibar = [ubar_bl; -x_m; -xbar_m]
+    integral = np.empty((m + 2 * n, m))
+    integral[:m] = xi_integral[n:n + m]
+    integral[m:m + n] = -xi_integral[:n]
+    integral[m + n:] = -xi_integral[n + m:2 * n + m]
+    ebar_integral = xi_integral[2 * n + m:]
+    new_lambda = np.empty_like(psi_lambda)
+    for i in range(m + 2 * n):
+        for j in range(m):
+            new_lambda[i, j] = psi_lambda[i, j] - gamma_rows[i] * integral[i, j]         # (35)
+    new_m = np.empty_like(psi_m)
+    gamma_m = config[C_GAMMA_M]
+    for i in range(p):
+        for j in range(m):
+            new_m[i, j] = psi_m[i, j] + gamma_m * ebar_integral[i, j]                      # (35)
+    if leak_integral > 0.0:   # the exact leakage decay towards Psi_0 = [I; 0; 0], 0
+        for i in range(m + 2 * n):
+            decay = -math.expm1(-leak_integral * leak_gains[i])
+            for j in range(m):
+                deviation = psi_lambda[i, j] - 1.0 if i == j else psi_lambda[i, j] - 0.0
+                new_lambda[i, j] -= decay * deviation
+        decay_m = -math.expm1(-leak_integral * gamma_m)
+        for i in range(p):
+            for j in range(m):
+                new_m[i, j] -= decay_m * psi_m[i, j]
+    norms2[0] = _clip(new_lambda[:m], config[C_LAMBDA_MAX])
+    norms2[1] = _clip(new_lambda[m:m + n], config[C_PSI_MAX])
+    norms2[2] = _clip(new_lambda[m + n:], config[C_PSI_MAX])
+    norms2[3] = _clip(new_m, config[C_PSI_MAX])
+    psi_lambda[:, :] = new_lambda
+    psi_m[:, :] = new_m
+
+
+@njit(cache=True)
+def rd2_step(gain_table, gain_slopes, gain_etas, gain_buffer, offsets, trim_table, trim_slopes, trim_etas,
+             trim_buffer, config, gamma_rows, leak_gains, weights, xi, psi_lambda, psi_m, norms2, scalars, points,
+             q, eta, az, az_cmd, eta_cmd, adaptation_enabled, law_adapts, with_internals, surfaces, u_out, telemetry):
+    """One control period of FlightController.step (rd2 / baseline, not failsafe); the controller's
+    state in place, the five surfaces, u and the telemetry out. ``law_adapts``: the mode adapts
+    (rd2), not the baseline."""
+    m = psi_m.shape[1]
+    p = psi_m.shape[0]
+    n = (psi_lambda.shape[0] - m) // 2
+    size = xi.shape[0]
+    k_in = (offsets[O_PHI] - offsets[O_XI_INPUT]) // size
+    step_s = config[C_STEP_S]
+    # Gains on the measured eta: the fields the law reads (the rates, then the period's ZOH).
+    eta_sched, in_env = interpolate(gain_table, gain_slopes, gain_etas, eta, offsets[O_Y_SCALE],
+                                    offsets[O_PHI], gain_buffer)
+    # Trim point on the rate-limited eta command (FlightController._trim_point).
+    if math.isnan(scalars[S_TRIM_REF_ETA]):
+        scalars[S_TRIM_REF_ETA] = eta_cmd
+    else:
+        max_move = config[C_TRIM_RATE] * step_s
+        delta = min(max(eta_cmd - scalars[S_TRIM_REF_ETA], -max_move), max_move)
+        scalars[S_TRIM_REF_ETA] += delta
+    interpolate(trim_table, trim_slopes, trim_etas, scalars[S_TRIM_REF_ETA], 0, trim_table.shape[1], trim_buffer)
+    trim_state = trim_buffer[:7]
+    trim_input = trim_buffer[7:12]
+    eta_ref = scalars[S_TRIM_REF_ETA] if config[C_SHAPE_ETA] != 0.0 else eta_cmd
+    # Integral states, seed eqs. (9)-(10) (FlightController._integrate).
+    err_eta = eta - eta_ref
+    err_az = az - az_cmd
+    if scalars[S_HAS_LAST_ERR] != 0.0:
+        last_eta, last_az = scalars[S_LAST_ERR_ETA], scalars[S_LAST_ERR_AZ]
+    else:
+        last_eta, last_az = err_eta, err_az
+    scalars[S_LAST_ERR_ETA], scalars[S_LAST_ERR_AZ], scalars[S_HAS_LAST_ERR] = err_eta, err_az, 1.0
+    saturated_before = scalars[S_SATURATED] != 0.0
+    if not saturated_before:
+        scalars[S_W_ETA] += 0.5 * step_s * (err_eta + last_eta)
+        scalars[S_W_AZ] += 0.5 * step_s * (err_az + last_az)
+    y_scale = gain_buffer[offsets[O_Y_SCALE]:offsets[O_Y_SCALE] + p]
+    y = np.empty(p)
+    y[0] = y_scale[0] * (q - trim_state[4])
+    y[1] = y_scale[1] * scalars[S_W_ETA]
+    y[2] = y_scale[2] * scalars[S_W_AZ]
+    z_cmd = np.empty(2)
+    z_cmd[0] = eta_ref - trim_state[5]
+    z_cmd[1] = az_cmd
+    adapt = adaptation_enabled and law_adapts
+    if config[C_FREEZE_SATURATED] != 0.0 and saturated_before:
+        adapt = False
+    # The law at the sample (fsw.control.laws.rd2_rates).
+    # The matrices are stored transposed (``*_t``: _KernelArrays), for the column loops of _tmv.
+    out_map_t = gain_buffer[offsets[O_OUT_MAP]:offsets[O_ERROR_MAP]].reshape((n, p + m))
+    error_map_t = gain_buffer[offsets[O_ERROR_MAP]:offsets[O_XI_MATRIX]].reshape((p, p + m))
+    xi_matrix_t = gain_buffer[offsets[O_XI_MATRIX]:offsets[O_XI_INPUT]].reshape((size, size))
+    xi_input_t = gain_buffer[offsets[O_XI_INPUT]:offsets[O_PHI]].reshape((k_in, size))
+    a11, a10 = config[C_A11], config[C_A10]
+    ebar = xi[2 * n + m:]
+    cx_kx = _tmv(out_map_t, xi[:n])
+    e_y = y - cx_kx[:p]                                  # (21)
+    u_bl = -cx_kx[p:]                                    # (18)
+    es = _tmv(error_map_t, e_y)
+    e_ys = es[:p]                                        # (21)
+    s2_e_y = es[p:]
+    chibar = np.empty(m + 2 * n)                         # [ubar_bl; -x_m; -xbar_m]
+    for i in range(m):
+        chibar[i] = xi[n + i]
+    for i in range(n):
+        chibar[m + i] = -xi[i]
+        chibar[m + n + i] = -xi[n + m + i]
+    code = config[C_MODIFICATION]
+    # The rates at the sample adapt unless e_y is in the dead zone; the period's quadrature applies the
+    # dead zone per sub-step point (as the reference: rd2_rates and rd2_period_update).
+    rate_adapts = adapt
+    if adapt and code == 3.0 and _vv(e_y, e_y) < config[C_DEAD_ZONE] * config[C_DEAD_ZONE]:
+        rate_adapts = False
+    psi_lambda_rate = np.zeros((m + 2 * n, m))
+    if rate_adapts:
+        psi_m_rate = np.empty((p, m))
+        for i in range(m + 2 * n):
+            g_chi = -gamma_rows[i] * chibar[i]
+            for j in range(m):
+                psi_lambda_rate[i, j] = g_chi * s2_e_y[j]                     # (35)
+        gamma_m = config[C_GAMMA_M]
+        for i in range(p):
+            g_e = gamma_m * ebar[i]
+            for j in range(m):
+                psi_m_rate[i, j] = g_e * s2_e_y[j]                            # (35)
+        sigma_eff = 0.0
+        if code == 1.0:
+            sigma_eff = config[C_SIGMA]
+        elif code == 2.0:
+            sigma_eff = config[C_SIGMA] * math.sqrt(_vv(e_y, e_y))
+        if sigma_eff > 0.0:   # leakage towards Psi_0 (AdaptationConfig)
+            for i in range(m + 2 * n):
+                for j in range(m):
+                    deviation = psi_lambda[i, j] - 1.0 if i == j else psi_lambda[i, j] - 0.0
+                    psi_lambda_rate[i, j] -= sigma_eff * (leak_gains[i] * deviation)
+            sg = sigma_eff * gamma_m
+            for i in range(p):
+                for j in range(m):
+                    psi_m_rate[i, j] -= sg * psi_m[i, j]
+        always = scalars[S_HAS_NORMS2] == 0.0
+        if always or norms2[0] >= config[C_LAMBDA_EDGE2]:
+            _project_rate(psi_lambda[:m], psi_lambda_rate[:m], config[C_LAMBDA_MAX])
+        if always or norms2[1] >= config[C_PSI_EDGE2]:
+            _project_rate(psi_lambda[m:m + n], psi_lambda_rate[m:m + n], config[C_PSI_MAX])
+        if always or norms2[2] >= config[C_PSI_EDGE2]:
+            _project_rate(psi_lambda[m + n:], psi_lambda_rate[m + n:], config[C_PSI_MAX])
+        if always or norms2[3] >= config[C_PSI_EDGE2]:
+            _project_rate(psi_m, psi_m_rate, config[C_PSI_MAX])
+        psi_term_sum = _tmv(psi_m_rate, ebar) + _tmv(psi_m, e_ys)
+    else:
+        psi_term_sum = _tmv(psi_m, e_ys)
+    inputs = np.empty(k_in)                              # [y; z_cmd; psi_term]
+    inputs[:p] = y
+    inputs[p:p + 2] = z_cmd
+    for j in range(m):
+        inputs[p + 2 + j] = a11 * psi_term_sum[j]        # (20)
+    xi_rate = _tmv(xi_matrix_t, xi) + _tmv(xi_input_t, inputs)     # (18), (20)-(22)
+    blend = a11 * xi_rate + a10 * xi
+    chi_blend = np.empty(m + 2 * n)
+    for i in range(m):
+        chi_blend[i] = blend[n + i]
+    for i in range(n):
+        chi_blend[m + i] = -blend[i]
+        chi_blend[m + n + i] = -blend[n + m + i]
+    u = _tmv(psi_lambda, chi_blend)                  # (17) + (19)
+    if rate_adapts:
+        u = u + a11 * _tmv(psi_lambda_rate, chibar)
+    # The law over the period (fsw.control.adaptive_period).
+    if adapt:
+        interpolate(gain_table, gain_slopes, gain_etas, eta, offsets[O_PHI_SUB], offsets[O_END], gain_buffer)
+        phi_sub_t = gain_buffer[offsets[O_PHI_SUB]:offsets[O_GAMMA_SUB]].reshape((size, size))
+        gamma_sub_t = gain_buffer[offsets[O_GAMMA_SUB]:offsets[O_END]].reshape((k_in, size))
+        drive = _tmv(gamma_sub_t, inputs)
+        points[0] = xi
+        for j in range(points.shape[0] - 1):
+            following = points[j + 1]
+            _tmv_into(phi_sub_t, points[j], following)
+            for i in range(size):
+                following[i] += drive[i]
+        c_out_t = np.ascontiguousarray(out_map_t[:, :p])
+        s2_t = np.ascontiguousarray(error_map_t[:, p:])
+        rd2_period_update(points, y, c_out_t, s2_t, weights, gamma_rows, leak_gains, n, m, psi_lambda, psi_m, config,
+                          norms2)
+        scalars[S_HAS_NORMS2] = 1.0
+        xi[:] = points[-1]
+    else:
+        interpolate(gain_table, gain_slopes, gain_etas, eta, offsets[O_PHI], offsets[O_PHI_SUB], gain_buffer)
+        phi_t = gain_buffer[offsets[O_PHI]:offsets[O_GAMMA]].reshape((size, size))
+        gamma_t = gain_buffer[offsets[O_GAMMA]:offsets[O_PHI_SUB]].reshape((k_in, size))
+        xi[:] = _tmv(phi_t, xi) + _tmv(gamma_t, inputs)
+    # Surface limits (FlightController._limit): position, then rate.
+    u0, u1 = u[0], u[1]
+    saturated = False
+    lim = config[C_SURFACE_LIMIT]
+    if not math.isnan(lim):
+        t1, t2 = trim_input[1], trim_input[2]
+        c0, c1 = min(max(u0, -lim - t1), lim - t1), min(max(u1, -lim - t2), lim - t2)
+        saturated = c0 != u0 or c1 != u1
+        u0, u1 = c0, c1
+    rate_lim = config[C_SURFACE_RATE_LIMIT]
+    if not math.isnan(rate_lim) and scalars[S_STEPS] > 0.0:
+        step_lim = rate_lim * step_s
+        p0, p1 = scalars[S_LAST_U0], scalars[S_LAST_U1]
+        c0 = min(max(u0, p0 - step_lim), p0 + step_lim)
+        c1 = min(max(u1, p1 - step_lim), p1 + step_lim)
+        saturated = saturated or c0 != u0 or c1 != u1
+        u0, u1 = c0, c1
+    scalars[S_SATURATED] = 1.0 if saturated else 0.0
+    scalars[S_LAST_U0], scalars[S_LAST_U1] = u0, u1
+    surfaces[:] = trim_input
+    surfaces[1] += u0
+    surfaces[2] += u1
+    u_out[0], u_out[1] = u0, u1
+    scalars[S_STEPS] += 1.0
+    telemetry[T_ETA_SCHED] = eta_sched
+    telemetry[T_IN_ENVELOPE] = 1.0 if in_env else 0.0
+    telemetry[T_ADAPTING] = 1.0 if adapt else 0.0
+    telemetry[T_SATURATED] = 1.0 if saturated else 0.0
+    if with_internals:
+        telemetry[T_E_Y:T_E_Y + p] = e_y
+        telemetry[T_U_BL:T_U_BL + m] = u_bl
+        telemetry[T_Y:T_Y + p] = y
+        telemetry[T_X_CRM:T_X_CRM + n] = xi[:n]
+        telemetry[T_NORMS] = math.sqrt(_fro2(psi_lambda[:m]))
+        telemetry[T_NORMS + 1] = math.sqrt(_fro2(psi_lambda[m:m + n]))
+        telemetry[T_NORMS + 2] = math.sqrt(_fro2(psi_lambda[m + n:]))
+        telemetry[T_NORMS + 3] = math.sqrt(_fro2(psi_m))
