@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fsw.commands import AcceptedCommand, validate_command
-from fsw.control.flight_controller import ControllerConfig, FlightController, Measurement
+from fsw.control.flight_controller import ControllerConfig, ControlOutput, FlightController, Measurement
 from fsw.core import FlightSoftwareCore
 from fsw.run_config import DEFAULT_FAILSAFE_PERIODS
 from ground.play import scenario_commands
@@ -48,18 +48,28 @@ class RunResult:
     controller: FlightController
 
 
+ENGINES = ("python", "compiled")
+
+
 def run_inprocess(scenario: Scenario, points, controller: str | None = None, actuator_tau_s: float | None = None,
                   progress: bool = False, controller_config: ControllerConfig | None = None,
                   initial_estimates: tuple[np.ndarray, np.ndarray] | None = None,
-                  linear_plant: bool = False) -> RunResult:
+                  linear_plant: bool = False, engine: str = "python") -> RunResult:
     """Run the scenario end to end; returns the JSON summary, the trace and the final controller.
     ``initial_estimates`` = (Psi_Lambda, Psi_m) replaces the nominal start of the rd2 law (analysis);
-    ``linear_plant`` flies the linearized aircraft (analysis, :class:`simulator.plant.LinearPlant`)."""
+    ``linear_plant`` flies the linearized aircraft (analysis, :class:`simulator.plant.LinearPlant`).
+    ``engine``: "python" (the reference) or "compiled" (``sitl.compiled_loop``: the same numbers, the
+    stretches between discrete events in machine code); what the compiled engine cannot fly runs in
+    Python, and the summary says why (``engine``, ``engine_fallback``)."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
     wall0 = time.perf_counter()
     mode = controller or scenario.controller
-    plant = build_plant(scenario, actuator_tau_s, linear=linear_plant)
+    fallback = compiled_fallback_reason(scenario, mode, linear_plant) if engine == "compiled" else None
+    compiled = engine == "compiled" and fallback is None
+    plant = build_plant(scenario, actuator_tau_s, linear=linear_plant, engine="compiled" if compiled else "python")
     cfg = controller_config or ControllerConfig()
-    cfg = replace(cfg, rate_hz=scenario.control_rate_hz, mode=mode)
+    cfg = replace(cfg, rate_hz=scenario.control_rate_hz, mode=mode, engine="compiled" if compiled else cfg.engine)
     eta_trim = plant.trim.eta_rad
     core = FlightSoftwareCore(points, cfg, DEFAULT_FAILSAFE_PERIODS, az_cmd=0.0, eta_cmd=eta_trim)
     fc = core.controller
@@ -72,11 +82,25 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
     pending = _scenario_commands(scenario, core)
     next_command = 0
     injector = FaultInjector(scenario.faults)
+    stretches = _Stretches(plant, core, scenario, h, n_steps, rows) if compiled else None
+    fault_changes = _fault_change_steps(scenario, h, n_steps) if compiled else ()
     reason = None
     last_pct = -1
     k = 0
-    for k in range(n_steps + 1):
+    setup_time = time.perf_counter() - wall0        # trim, schedule, checks: reported apart from the loop
+    while k <= n_steps:
         t = k * h
+        # The compiled engine: from here to the next discrete event in one call (at least this step).
+        next_due = n_steps + 1
+        if stretches is not None and next_command < len(pending):
+            next_due = _command_step(pending[next_command][0], h, k)
+        if stretches is not None and next_due > k and stretches.can_start(k, injector, t):
+            stop = min([next_due, n_steps + 1, *(c for c in fault_changes if c > k)])
+            k, reason = stretches.run(k, stop, eta_trim)
+            if reason is not None or k == n_steps:
+                break
+            k += 1
+            continue
         due = []
         while next_command < len(pending) and pending[next_command][0] <= t + 1e-9:
             due.append(pending[next_command][1])
@@ -116,6 +140,7 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
                 last_pct = pct
                 bar = "#" * (pct // 4)
                 print(f"\r[{bar:<25}] {pct:3d}%  t = {t:7.2f} s", end="", file=sys.stderr, flush=True)
+        k += 1
     if progress:
         print(file=sys.stderr)
     trace = {key: rows[:k + 1, j].copy() for j, key in enumerate(RECORDED)}
@@ -129,6 +154,7 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
         "actuator_tau_s": float(actuator_tau_s if actuator_tau_s is not None else scenario.actuator_tau_s[0]),
         "sim_time_s": sim_time,
         "wall_time_s": wall,
+        "setup_time_s": setup_time,
         "diverged": reason is not None,
         "divergence_reason": reason,
         **metrics,
@@ -138,11 +164,118 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
         "uncertainty_scale": scenario.uncertainty_scale,
         "law_substeps": list(fc.substeps),
         "adaptation_modification": cfg.adaptation.modification,
+        "engine": "compiled" if compiled else "python",
         "assumptions": check_assumptions(scenario, float(plant.config.actuator.time_constant_s[0]), cfg.adaptation),
     }
+    if engine == "compiled":
+        summary["engine_fallback"] = fallback
+        summary["compiled_periods"] = stretches.periods if stretches is not None else 0
     if reason is not None:
         summary["diverged_at_s"] = sim_time
     return RunResult(summary, trace, fc)
+
+
+def compiled_fallback_reason(scenario: Scenario, mode: str, linear_plant: bool) -> str | None:
+    """Why the compiled engine cannot fly this run (it then runs in Python), or None."""
+    if linear_plant:
+        return "the linear analysis plant has no compiled engine"
+    if scenario.sensor_latency_s > 0.0:
+        return "sensor latency is not compiled"
+    if mode == "rd1":
+        return "the rd1 law is not compiled"
+    try:
+        from fsw.control import kernels  # noqa: F401  (numba present and importable)
+    except ImportError as error:
+        return f"numba is not available ({error})"
+    return None
+
+
+def _command_step(time_s: float, h: float, from_step: int) -> int:
+    """The first step k >= from_step at which a command at ``time_s`` is due (k h >= time_s - 1e-9)."""
+    k = max(from_step, int(math.floor((time_s - 1e-9) / h)) - 1)
+    while not time_s <= k * h + 1e-9:
+        k += 1
+    return k
+
+
+def _fault_change_steps(scenario: Scenario, h: float, n_steps: int) -> list[int]:
+    """The steps at which a fault starts or ends (FaultInjector.active_at changes there)."""
+    steps = set()
+    for fault in scenario.faults:
+        steps.add(_command_step(fault.time_s, h, 0))
+        end = fault.time_s + fault.duration_s
+        k = max(0, int(math.floor((end - 1e-9) / h)) - 1)
+        while k * h + 1e-9 < end:
+            k += 1
+        steps.add(k)
+    return sorted(s for s in steps if s <= n_steps)
+
+
+class _Stretches:
+    """Runs the stretches of the compiled engine (``sitl.compiled_loop``) and keeps the Python
+    objects (plant, core, watchdog, controller) current around them."""
+
+    def __init__(self, plant, core: FlightSoftwareCore, scenario: Scenario, h: float, n_steps: int,
+                 rows: np.ndarray) -> None:
+        from sitl import compiled_loop
+
+        self.loop = compiled_loop
+        self.plant, self.core, self.h, self.n_steps, self.rows = plant, core, h, n_steps, rows
+        self.kernel = core.controller._kernel
+        self.periods = 0
+        self.bias = np.array(plant.config.sensors.bias, dtype=float)
+        self.plant_work = np.empty((8, 9))
+        self.last_measurement = np.empty(3)
+
+    def can_start(self, k: int, injector: FaultInjector, t: float) -> bool:
+        """A stretch may start at step k: the core is past its first sample, nothing is held or failed
+        safe, the controller flies rd2 or the baseline, no fault other than a degradation is active
+        and the plant already has it (it was applied by the Python step before)."""
+        core = self.core
+        if k == 0 or core.setpoints.eta_cmd is None or core.failsafe or core.watchdog.missed_samples:
+            return False
+        if core.controller.mode == "rd1" or core.watchdog.last_output is None:
+            return False
+        active = injector.active_at(t)
+        if any(f.kind != "actuator_degradation" for f in active):
+            return False
+        wanted = active[-1].effectiveness if active else (1.0, 1.0)
+        return tuple(wanted) == tuple(self.plant.config.actuator.effectiveness)
+
+    def run(self, first: int, stop: int, eta_trim: float) -> tuple[int, str | None]:
+        """Steps first .. stop - 1 in one compiled call; returns (the last step run, divergence reason)."""
+        plant, core, kernel = self.plant, self.core, self.kernel
+        fc = core.controller
+        kernel.configure(fc)
+        kernel.pack(fc)
+        count = stop - first
+        noise = plant.draw_sensor_noise(count) if not plant.ideal_sensors else np.zeros((1, 3))
+        state = np.array(plant.state)
+        command = np.array(plant.last_command)
+        sp = core.setpoints
+        last, why, plant_time = self.loop.closed_loop_stretch(
+            plant._kernel_parameters, state, command, plant.time_s, plant.config.internal_step_s, self.plant_work,
+            self.bias, noise, plant.ideal_sensors, eta_trim, kernel.arguments(fc), float(sp.az_cmd), float(sp.eta_cmd),
+            bool(sp.adaptation_enabled), fc.mode != "baseline", first, stop, self.n_steps, self.h, INTERNALS_EVERY,
+            self.rows, kernel.surfaces, kernel.u, kernel.telemetry, self.last_measurement)
+        ran = last - first + 1
+        self.periods += ran
+        plant.state = state.tolist()
+        plant.time_s = float(plant_time)
+        plant.set_command(command.tolist())
+        plant._outputs_cache = None
+        kernel.unpack(fc)
+        core.counters.steps += ran
+        core.counters.samples_used += ran
+        watchdog = core.watchdog
+        watchdog.last_measurement = Measurement(*(float(v) for v in self.last_measurement))
+        watchdog.last_output = ControlOutput(kernel.surfaces.copy(), kernel.u.copy(),
+                                             kernel.telemetry_of(fc, last % INTERNALS_EVERY == 0))
+        if why == self.loop.END_DIVERGED:
+            return last, divergence_reason(plant.aircraft_state, eta_trim)
+        if why == self.loop.END_NON_FINITE_COMMAND:
+            return last, "non-finite surface command"
+        return last, None
 
 
 def _scenario_commands(scenario: Scenario, core: FlightSoftwareCore) -> list[tuple[float, AcceptedCommand]]:

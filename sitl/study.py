@@ -50,10 +50,11 @@ def _progress(label: str, summary: dict) -> None:
     print(f"study: {label}: {state} ({summary['wall_time_s']:.1f} s)", file=sys.stderr, flush=True)
 
 
-def run_controllers(scenario: Scenario, points, tau_s: float | None, progress: bool) -> tuple[list[dict], dict]:
+def run_controllers(scenario: Scenario, points, tau_s: float | None, progress: bool,
+                    engine: str = "compiled") -> tuple[list[dict], dict]:
     rows, traces = [], {}
     for ctrl in CONTROLLERS:
-        res = run_inprocess(scenario, points, controller=ctrl, actuator_tau_s=tau_s)
+        res = run_inprocess(scenario, points, controller=ctrl, actuator_tau_s=tau_s, engine=engine)
         rows.append(res.summary)
         traces[ctrl] = res
         if progress:
@@ -62,12 +63,13 @@ def run_controllers(scenario: Scenario, points, tau_s: float | None, progress: b
 
 
 def run_study(scenario: Scenario, table: GainTable, points, out_dir: Path, progress: bool = True,
-              extra_scenarios: tuple[Scenario, ...] = ()) -> dict:
+              extra_scenarios: tuple[Scenario, ...] = (), engine: str = "compiled") -> dict:
+    """The study; ``engine``: ``sitl.inprocess.run_inprocess``'s ("compiled", or "python", the reference)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = []
     snapshots: dict[str, dict] = {}
     for tau in TAUS_S:
-        tau_rows, results = run_controllers(scenario, points, tau, progress)
+        tau_rows, results = run_controllers(scenario, points, tau, progress, engine)
         rows += tau_rows
         plot_tracking({c: r.trace for c, r in results.items()}, out_dir / f"fig1-tau{tau:g}.png",
                       f"{scenario.name}: eta and A_z, true actuator tau = {tau:g} s")
@@ -85,7 +87,7 @@ def run_study(scenario: Scenario, table: GainTable, points, out_dir: Path, progr
                      f"snapshot loop margins, {scenario.name}, tau = {tau:g} s (seed Fig. 3)")
     others = []
     for extra in extra_scenarios:
-        extra_rows, results = run_controllers(extra, points, None, progress)
+        extra_rows, results = run_controllers(extra, points, None, progress, engine)
         plot_tracking({c: r.trace for c, r in results.items()}, out_dir / f"{extra.name}.png",
                       f"{extra.name}: eta and A_z, true actuator tau = {extra.actuator_tau_s[0]:g} s")
         others.append({"scenario": extra.name, "description": extra.description, "runs": extra_rows})
