@@ -55,7 +55,8 @@ def cmd_run(args) -> int:
         from sitl.inprocess import run_inprocess
 
         result = run_inprocess(scenario, list(table.points), controller=args.controller,
-                               actuator_tau_s=args.actuator_tau, progress=not args.json and sys.stderr.isatty())
+                               actuator_tau_s=args.actuator_tau, progress=not args.json and sys.stderr.isatty(),
+                               engine=args.engine)
         summary = dict(result.summary)
         summary["mode"] = "inprocess"
         summary["gain_table"] = gains_path
@@ -106,7 +107,7 @@ def cmd_study(args) -> int:
     out_dir = Path(args.out)
     extra = tuple(load_scenario(path) for path in (args.also if args.also is not None else STUDY_EXTRA_SCENARIOS))
     gains_path, table = resolve_gain_table(args.gains, out_dir, False)
-    result = run_study(scenario, table, list(table.points), out_dir, extra_scenarios=extra)
+    result = run_study(scenario, table, list(table.points), out_dir, extra_scenarios=extra, engine=args.engine)
     print((out_dir / "study.md").read_text())
     print(f"study written to {out_dir} (study.json, study.md, fig1-*.png, fig2-*.png, fig3-*.png, one PNG per "
           f"extra scenario); gains {gains_path}", file=sys.stderr)
@@ -190,21 +191,33 @@ def cmd_sensitivity(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    seed = str(Path(__file__).resolve().parents[1] / "scenarios" / "seed-fig1.toml")
+    if args.realtime:
+        from sitl.bench_realtime import main as bench_realtime_main
+
+        argv = ["--duration", f"{args.duration:g}"] + (["--json"] if args.json else [])
+        if args.gains:
+            argv += ["--gains", args.gains]
+        return bench_realtime_main(argv)
     if args.processes:
         from sitl.bench_processes import main as bench_processes_main
 
-        argv = ["--scenario", args.scenario if args.scenario_given else
-                str(Path(__file__).resolve().parents[1] / "scenarios" / "seed-fig1.toml")]
+        argv = ["--scenario", args.scenario or seed, "--realtime-seconds", "0"] + (["--json"] if args.json else [])
         if args.gains:
             argv += ["--gains", args.gains]
         return bench_processes_main(argv)
-    from sitl.bench import run_benchmark
+    from sitl.bench import format_table, run_benchmark
 
-    scenario = load_scenario(args.scenario or "scenarios/seed-fig1.toml")
+    scenario = load_scenario(args.scenario or seed)
     if args.uncertainty_scale is not None:
         scenario = replace(scenario, uncertainty_scale=args.uncertainty_scale)
+    if args.reference_seconds is not None and not (math.isfinite(args.reference_seconds)
+                                                   and args.reference_seconds >= 0):
+        raise ScenarioError(f"--reference-seconds must be >= 0, got {args.reference_seconds}")
     _, table = resolve_gain_table(args.gains, None, True)
-    print(json.dumps(run_benchmark(scenario, list(table.points), args.controller), indent=2))
+    result = run_benchmark(scenario, list(table.points), args.controller, reference_seconds=args.reference_seconds,
+                           with_scaling=args.scaling)
+    print(json.dumps(json_safe(result), indent=2) if args.json else format_table(result))
     return EXIT_OK
 
 
@@ -301,6 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains", default=None, help="gain table file (default: the default table, built once and "
                    "cached by its inputs; VFA_CACHE_DIR sets the cache directory)")
     p.add_argument("--inprocess", action="store_true", help="plant and controller in this process, no sockets")
+    p.add_argument("--engine", choices=("compiled", "python"), default="compiled",
+                   help="--inprocess: the compiled kernels (default) or the pure-Python reference (same numbers)")
     p.add_argument("--out", default=None, help="directory for the summary, plots, log and gain table")
     p.add_argument("--plot", action="store_true", help="write PNG plots into --out")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (no progress bar)")
@@ -327,6 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override the scenario's Theta_p* scale (the seed's values are 1.0)")
     p.add_argument("--also", action="append", default=None, metavar="SCENARIO",
                    help="further scenarios to fly with the three controllers (default: effectiveness-loss, multi-trim)")
+    p.add_argument("--engine", choices=("compiled", "python"), default="compiled",
+                   help="the compiled kernels (default) or the pure-Python reference (same numbers)")
     p.set_defaults(func=cmd_study)
     p = sub.add_parser("reference", help="fixed-step loop vs its continuous-time (Radau) reference")
     p.add_argument("scenario")
@@ -363,14 +380,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="docs/study")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_sensitivity)
-    p = sub.add_parser("bench", help="speed factor and controller step time (in-process, or --processes)")
-    p.add_argument("--scenario", default=None)
-    p.add_argument("--processes", action="store_true",
-                   help="the lockstep SITL processes (speed factor, step time, real-time wake-up jitter)")
+    p = sub.add_parser("bench", help="speed: in-process (compiled vs reference), --processes (lockstep SITL), "
+                       "--realtime (wake-up jitter)")
+    p.add_argument("--scenario", default=None, help="scenario (default: the seed study)")
+    p.add_argument("--processes", action="store_true", help="the lockstep SITL processes: speed factor, step times")
+    p.add_argument("--realtime", action="store_true",
+                   help="the real-time processes at 100 Hz against a CPU-bound competitor: wake-up jitter")
+    p.add_argument("--duration", type=float, default=60.0, help="--realtime: seconds of real time (default 60)")
     p.add_argument("--gains", default=None)
     p.add_argument("--controller", choices=("baseline", "rd1", "rd2"), default="rd2")
     p.add_argument("--uncertainty-scale", type=float, default=None,
                    help="override the scenario's Theta_p* scale")
+    p.add_argument("--reference-seconds", type=float, default=None,
+                   help="in-process: simulated seconds of the Python reference run (default: the whole scenario)")
+    p.add_argument("--scaling", action="store_true",
+                   help="in-process: also the cost by control rate (50-500 Hz) and by gain-table size")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.set_defaults(func=cmd_bench)
     return parser
 
@@ -380,8 +405,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "run" and args.plot and not args.out:
         parser.error("--plot needs --out DIR")
-    if args.command == "bench":
-        args.scenario_given = args.scenario is not None
     if getattr(args, "insecure", False):
         print(f"vfa-sitl {args.command}: {INSECURE_WARNING}", file=sys.stderr)
     from sitl.launcher import LaunchError
