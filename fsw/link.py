@@ -16,10 +16,10 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from fsw.run_config import RunOptions, SimulatorConfig, check_simulator_config
-from proto import mavlink_link
+from proto import fast_mavlink, mavlink_link
 from proto.generated import vfa_mavlink as mavlink
 from proto.lockstep import ANSWER_HISTORY, HEARTBEAT_INTERVAL_S, FswLockstep, FswVerdict, heartbeat_interval_s
 from proto.mavlink_endpoint import MavlinkEndpoint
@@ -42,6 +42,20 @@ class LinkCounters:
     ignored_messages: int = 0       # other message types
 
 
+class Answer(NamedTuple):
+    """One HIL_ACTUATOR_CONTROLS answer (id 93): ``time_usec``, the five plant inputs
+    (``controls[VFA_ACTUATOR_INDEX_*]``, the other 11 zero), ``mode``, ``flags``. Sent (and re-sent:
+    new MAVLink sequence number and signature) by ``proto.fast_mavlink.send_hil_actuator_controls``."""
+
+    time_usec: int
+    surfaces: tuple[float, float, float, float, float]
+    mode: int
+    flags: int
+
+    def send(self, link: mavlink.MAVLink) -> None:
+        fast_mavlink.send_hil_actuator_controls(link, self.time_usec, self.surfaces, self.mode, self.flags)
+
+
 class FswLink:
     def __init__(self, endpoint: MavlinkEndpoint, options: RunOptions, period_us: int,
                  on_step: Callable[[int, Any, bool], None], on_event: Callable[[str, str, str], None]) -> None:
@@ -52,8 +66,8 @@ class FswLink:
         self.lockstep: bool | None = None if options.clock == "auto" else options.clock == "lockstep"
         self.counters = LinkCounters()
         self.newest_sample: mavlink.MAVLink_vfa_sensors_message | None = None  # real time: not yet used
-        self.last_answer: mavlink.MAVLink_hil_actuator_controls_message | None = None
-        self._answers: dict[int, mavlink.MAVLink_hil_actuator_controls_message] = {}  # by time_usec, newest last
+        self.last_answer: Answer | None = None
+        self._answers: dict[int, Answer] = {}  # by time_usec, newest last
         self.last_sample_time_us = 0
         self.final_step_done = False
         self.poweroff_heard = False          # signed: the simulator's POWEROFF ends the run
@@ -108,7 +122,7 @@ class FswLink:
         if verdict is FswVerdict.STEP:
             self.on_step(step_us, sample, sample is None or bool(sample.flags & FLAG_LOCKSTEP))
         elif verdict is FswVerdict.RESEND and step_us in self._answers:
-            self.endpoint.link.send(self._answers[step_us])  # packed again: new sequence number and signature
+            self._answers[step_us].send(self.endpoint.link)  # packed again: new sequence number and signature
             self.counters.resent_answers += 1
         elif verdict is FswVerdict.DUPLICATE:
             self.counters.duplicates += 1
@@ -139,11 +153,11 @@ class FswLink:
         if sample is not None:
             self.last_sample_time_us = int(sample.sim_time_us)
         answered_us = step_us if self.lockstep or sample is not None else self.last_sample_time_us
-        controls = mavlink_link.actuator_controls(*(float(value) for value in surfaces))
-        self.last_answer = self.endpoint.link.hil_actuator_controls_encode(
-            answered_us, controls, mavlink.MAV_MODE_FLAG_HIL_ENABLED,
-            mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep_flag else 0)
-        self.endpoint.link.send(self.last_answer)
+        d_ac, d_ao, d_ec, d_eo, thrust = surfaces   # controls[VFA_ACTUATOR_INDEX_*] (proto.mavlink_link)
+        self.last_answer = Answer(answered_us, (float(d_ac), float(d_ao), float(d_ec), float(d_eo), float(thrust)),
+                                  mavlink.MAV_MODE_FLAG_HIL_ENABLED,
+                                  mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep_flag else 0)
+        self.last_answer.send(self.endpoint.link)
         self.state.answered(answered_us)
         self._answers.pop(answered_us, None)
         self._answers[answered_us] = self.last_answer

@@ -25,7 +25,17 @@ Both processes use this module, so that the two ends accept and count packets th
   ``rx_datagrams == rx_packets + sum(dropped)``.
 - The signature is verified *before* the stream's timestamp is advanced (pymavlink's own check
   advances it first, so one forged packet with a future timestamp would make every genuine one
-  afterwards look replayed); pymavlink is used for framing and CRC only.
+  afterwards look replayed); pymavlink is used for framing and CRC only. A datagram that is exactly
+  one well-formed VFA_SENSORS or HIL_ACTUATOR_CONTROLS frame (the two messages of every lockstep
+  period) is framed by ``proto.fast_mavlink.decode_frame`` instead (the same message object); every
+  other datagram goes through pymavlink, so refusals and their counters are unchanged.
+- Waiting (UDP): a wait of ``BLOCKING_RECEIVE_MIN_S`` (``proto.lockstep.MAX_POLL_S``) or longer -
+  the lockstep waits, which the peer's datagram ends, the timeout being only a watchdog - is one
+  blocking ``recvfrom`` bounded by the socket's receive timeout (``SO_RCVTIMEO``, kernel tick
+  resolution) and returns with the first datagram: one system call per received datagram instead of
+  ``select``, ``recvfrom`` and a ``recvfrom`` that finds nothing. Shorter waits (a real-time
+  deadline) use ``select`` (high-resolution timer) and then take every queued datagram, as does a
+  poll with timeout 0. Sends never block (``MSG_DONTWAIT``).
 
 Outgoing packets are built and signed by ``proto.mavlink_link.new_link`` (``endpoint.link``).
 """
@@ -34,15 +44,18 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import math
 import select
 import socket
+import struct
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-from proto import mavlink_link
+from proto import fast_mavlink, mavlink_link
 from proto.generated import vfa_mavlink as mavlink
+from proto.lockstep import MAX_POLL_S
 
 LINK_SCHEMES = ("udp", "tcp")
 UDP_DATAGRAM_MAX_BYTES = 65_535
@@ -50,6 +63,8 @@ TCP_RECEIVE_CHUNK_BYTES = 65_536
 TCP_RECONNECT_INTERVAL_S = 0.25
 TCP_SEND_TIMEOUT_S = 2.0
 _SIGNATURE_BLOCK_BYTES = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN  # link id (1) + timestamp (6) + signature (6)
+BLOCKING_RECEIVE_MIN_S = MAX_POLL_S   # UDP waits this long or longer block in recvfrom (module docstring, "Waiting")
+_TIMEVAL = struct.Struct("@ll")  # struct timeval of SO_RCVTIMEO (Linux)
 
 
 class LinkAddressError(ValueError):
@@ -235,7 +250,11 @@ class MavlinkEndpoint:
                     bind = ("127.0.0.1", 0) if _is_loopback(address.host) else ("0.0.0.0", 0)
                 self._socket.bind(bind)
                 self._peer = _resolve(address)
-            self._socket.setblocking(False)
+            # Blocking descriptor: a long wait is one recvfrom bounded by SO_RCVTIMEO; every other
+            # receive and every send passes MSG_DONTWAIT (module docstring, "Waiting").
+            self._blocking_receive = bool(_DONTWAIT) and hasattr(socket, "SO_RCVTIMEO")
+            self._socket.setblocking(self._blocking_receive)
+            self._receive_timeout_us: int | None = None   # SO_RCVTIMEO as last set
         elif serve:
             self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             self._listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -276,7 +295,7 @@ class MavlinkEndpoint:
                 if self._peer is None:
                     self.counters.tx_failed += 1
                     return
-                self._socket.sendto(data, self._peer)
+                self._socket.sendto(data, _DONTWAIT, self._peer)
             else:
                 if self._stream is None:
                     self.counters.tx_failed += 1
@@ -290,7 +309,14 @@ class MavlinkEndpoint:
 
     # -- receiving ---------------------------------------------------------------------------
     def poll(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
-        """Wait up to ``timeout_s`` for packets; return the accepted ones received so far, in order."""
+        """Wait up to ``timeout_s`` for packets; return the accepted ones received so far, in order
+        (UDP, a wait of at least ``BLOCKING_RECEIVE_MIN_S``: those of the first datagram; module
+        docstring, "Waiting")."""
+        if self.address.scheme == "udp" and timeout_s >= BLOCKING_RECEIVE_MIN_S and self._blocking_receive:
+            accepted = list(self._receive_first_datagram(timeout_s))
+            if accepted:
+                self.last_accepted_s = time.monotonic()
+            return accepted
         self._maintain_tcp()
         sockets = [sock for sock in (self._socket if self.address.scheme == "udp" else None, self._listener,
                                      self._stream) if sock is not None]
@@ -314,21 +340,50 @@ class MavlinkEndpoint:
             self.last_accepted_s = time.monotonic()
         return accepted
 
+    def _receive_first_datagram(self, timeout_s: float) -> Iterator[mavlink.MAVLink_message]:
+        """Block in recvfrom until a datagram arrives or ``timeout_s`` passes (SO_RCVTIMEO); its
+        accepted packets."""
+        timeout_us = max(1, math.ceil(timeout_s * 1e6))
+        if timeout_us != self._receive_timeout_us:
+            try:
+                self._socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                                        _TIMEVAL.pack(*divmod(timeout_us, 1_000_000)))
+            except OSError:   # no receive timeout here: wait with select from now on
+                self._blocking_receive = False
+                self._socket.setblocking(False)
+                yield from self._receive_datagrams() if select.select([self._socket], [], [], timeout_s)[0] else ()
+                return
+            self._receive_timeout_us = timeout_us
+        for _ in range(2):   # an ICMP error reported on the socket is not a datagram: wait once more
+            try:
+                data, source = self._socket.recvfrom(UDP_DATAGRAM_MAX_BYTES)
+            except (BlockingIOError, InterruptedError):   # the receive timeout: nothing came
+                return
+            except OSError as error:
+                if error.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
+                    continue
+                return
+            yield from self._datagram(data, source)
+            return
+
+    def _datagram(self, data: bytes, source: tuple[str, int]) -> Iterator[mavlink.MAVLink_message]:
+        self.counters.rx_datagrams += 1
+        if not self._source_allowed(source):
+            self.counters.drop(DropReason.FOREIGN)
+            return
+        yield from self._accepted_frames(data, source)
+
     def _receive_datagrams(self) -> Iterator[mavlink.MAVLink_message]:
         while True:
             try:
-                data, source = self._socket.recvfrom(UDP_DATAGRAM_MAX_BYTES)
+                data, source = self._socket.recvfrom(UDP_DATAGRAM_MAX_BYTES, _DONTWAIT)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as error:  # e.g. ICMP port unreachable reported on some systems
                 if error.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
                     continue
                 return
-            self.counters.rx_datagrams += 1
-            if not self._source_allowed(source):
-                self.counters.drop(DropReason.FOREIGN)
-                continue
-            yield from self._accepted_frames(data, source)
+            yield from self._datagram(data, source)
 
     def _source_allowed(self, source: tuple[str, int]) -> bool:
         """The UDP source lock: a client hears only its server; an unsigned server only its first peer."""
@@ -342,9 +397,13 @@ class MavlinkEndpoint:
         if not data or data[0] != mavlink.PROTOCOL_MARKER_V2:   # a datagram starts with a frame
             self.counters.drop(DropReason.MALFORMED)
             return
-        messages = self._parser.feed(data)
-        garbage = self._parser.pending_bytes > 0   # what is left over is a truncated frame
-        self._parser.reset()
+        hot = fast_mavlink.decode_frame(data)   # one whole VFA_SENSORS / HIL_ACTUATOR_CONTROLS frame
+        if hot is not None:
+            messages, garbage = [hot], False
+        else:
+            messages = self._parser.feed(data)
+            garbage = self._parser.pending_bytes > 0   # what is left over is a truncated frame
+            self._parser.reset()
         for message in messages:
             if self.filter.is_malformed(message):
                 garbage = True
@@ -427,6 +486,9 @@ class MavlinkEndpoint:
         for sock in (self._listener, self._socket if self.address.scheme == "udp" else None):
             if sock is not None:
                 sock.close()
+
+
+_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
 
 
 def _is_loopback(host: str) -> bool:

@@ -1,11 +1,17 @@
-"""Speed benchmark of the two SITL processes (project issue #5, item 8; docs/sitl-processes.md).
+"""Speed benchmark of the two SITL processes (project issue #5, item 8; issue 11, items 2 and 4;
+docs/sitl-processes.md).
 
 Runs a scenario (default the seed study, ``scenarios/seed-fig1.toml``, 450 s) through ``vfa-sim
 serve`` and ``vfa-fsw run`` as separate OS processes over loopback UDP in lockstep and reports the
-speed factor (simulation time / wall time), the flight software's control-step time (sample in ->
-answer out, median and p99) and, from a short real-time run, the scheduler's wake-up jitter::
+speed factor (simulation time / wall time; issue 11 asks >= ``TARGET_SPEED_FACTOR``), the controller
+step (sample in -> surfaces computed) and the plant step (``Plant.advance`` of one period) p50/p99
+in us, where each process's wall time per period goes (``per_period_us``), the peak RSS of the
+flight software, the simulator and the Zenoh router, and, from a short real-time run, the
+scheduler's wake-up jitter::
 
     python -m sitl.bench_processes [--scenario FILE] [--gains FILE] [--realtime-seconds 10] [--json]
+
+Without ``--json`` it prints a table.
 
 ``ProcessPair`` starts the two processes with free loopback ports and their own session (Zenoh
 router, credentials, namespace, signing key: ``sitl.session``); the tests of the processes
@@ -33,7 +39,7 @@ from sitl.session import SitlSession
 REPO = Path(__file__).resolve().parents[1]
 # The benchmark flies the full 450 s of the seed study at the calibrated uncertainty (it stays in the envelope).
 SEED_SCENARIO = REPO / "scenarios" / "seed-fig1.toml"
-TARGET_SPEED_FACTOR = 20.0
+TARGET_SPEED_FACTOR = 100.0   # issue 11, item 2 (issue 5 asked for 20)
 
 
 def free_udp_port() -> int:
@@ -74,6 +80,7 @@ class ProcessPair:
     fsw_bind_port: int = field(default_factory=free_udp_port)
     sim: subprocess.Popen | None = None
     fsw: subprocess.Popen | None = None
+    router_peak_rss_mb: float | None = None   # VmHWM of the pair's router, read by ``run_pair`` before it stops
 
     def __post_init__(self) -> None:
         self.scenario, self.gains = Path(self.scenario).resolve(), Path(self.gains).resolve()
@@ -82,6 +89,7 @@ class ProcessPair:
         if self.transport == "tcp":
             self.link_port = free_loopback_port()
         self._owns_session = self.session is None
+        self._prepared = False
         if self.session is None:
             self.session = SitlSession(self.workdir, insecure=self.insecure, signing_key_hex=self.signing_key_hex)
 
@@ -113,6 +121,7 @@ class ProcessPair:
         return flags
 
     def _spawn(self, argv: list[str], name: str, role: AccessRole) -> subprocess.Popen:
+        self.prepare()
         self.start_session()
         argv = [*argv, *self._common_flags()]
         return subprocess.Popen(argv, cwd=self.workdir, env=self._environment(role), stdin=subprocess.DEVNULL,
@@ -191,6 +200,13 @@ class ProcessPair:
         if self._owns_session:
             self.session.stop()
 
+    def read_router_peak_rss(self) -> float | None:
+        """The peak RSS (MB, VmHWM) of the session's router while it runs (None: no router, not Linux)."""
+        router = self.session.router if self.session is not None else None
+        if router is not None and router.poll() is None:
+            self.router_peak_rss_mb = peak_rss_mb_of(router.pid)
+        return self.router_peak_rss_mb
+
     def stderr(self, name: str) -> str:
         """What ``sim`` or ``fsw`` wrote on stderr."""
         path = self.workdir / f"{name}.stderr"
@@ -199,6 +215,25 @@ class ProcessPair:
     def summaries(self) -> tuple[dict[str, Any], dict[str, Any]]:
         """(simulator summary, flight-software summary)."""
         return (json.loads(self.sim_summary_path.read_text()), json.loads(self.fsw_summary_path.read_text()))
+
+    def prepare(self) -> None:
+        """Before the first process: the dialect's bytecode and the compiled kernels, loaded or compiled
+        here once (``sitl.jit``), so that the processes only load them."""
+        if self._prepared:
+            return
+        self._prepared = True
+        from fsw.gain_table import load_gain_table
+        from proto.scenario import load_scenario
+        from sitl.jit import kernels_prepared, precompile_dialect, prepare_kernels
+
+        precompile_dialect()
+        if kernels_prepared():
+            return
+        try:
+            scenario, points = load_scenario(self.scenario), list(load_gain_table(self.gains).points)
+        except (OSError, ValueError):
+            return   # a bad scenario or table: the processes refuse it themselves, with their own message
+        prepare_kernels(scenario, points)
 
     def start_session(self) -> None:
         """Start the pair's own router (if it has one and it is not running yet)."""
@@ -218,6 +253,32 @@ class ProcessPair:
 
     def __exit__(self, *exc_info: object) -> None:
         self.stop()
+
+
+def peak_rss_mb_of(pid: int) -> float | None:
+    """Peak resident set size (MB) of a running process: ``VmHWM`` of ``/proc/PID/status`` (None if unreadable)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0   # kB
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _per_period_us(sim: dict[str, Any], fsw: dict[str, Any]) -> dict[str, Any]:
+    """Where each process's wall time per control period goes (us): the simulator's means of its
+    lockstep breakdown; the flight software's medians of controller step, answer (pack, sign, send)
+    and the rest of the control group (telemetry)."""
+    periods = max(1, int(fsw.get("steps") or 0))
+    breakdown = sim.get("wall_breakdown_s") or {}
+    compute, step = (fsw[key]["p50"] for key in ("compute_time_us", "step_time_us"))
+    cycle = fsw["rate_groups"]["control"]["exec_us"]["p50"]
+    return {
+        "period_us": 1e6 * sim["wall_time_s"] / periods,
+        "sim": {name: 1e6 * seconds / periods for name, seconds in breakdown.items()},
+        "fsw": {"controller": compute, "answer": step - compute, "telemetry": cycle - step},
+    }
 
 
 def _gain_table(path: str | None, workdir: Path) -> Path:
@@ -264,6 +325,7 @@ def run_pair(pair: ProcessPair, timeout_s: float, with_commands: bool = True) ->
         else:
             pair.start()
         sim_code, fsw_code = pair.wait(timeout_s)
+        pair.read_router_peak_rss()
     if sim_code != 0 or fsw_code != 0:
         raise RuntimeError(f"vfa-sim exit {sim_code}, vfa-fsw exit {fsw_code}\n--- vfa-sim stderr:\n"
                            f"{pair.stderr('sim')}\n--- vfa-fsw stderr:\n{pair.stderr('fsw')}")
@@ -273,9 +335,17 @@ def run_pair(pair: ProcessPair, timeout_s: float, with_commands: bool = True) ->
 def benchmark(scenario: Path, gains: Path, workdir: Path, realtime_seconds: float, timeout_s: float) -> dict[str, Any]:
     """Lockstep run of ``scenario`` and a short real-time run; the measured numbers."""
     lockstep_dir = workdir / "lockstep"
-    sim, fsw = run_pair(ProcessPair(scenario, gains, lockstep_dir, lockstep=True), timeout_s)
+    pair = ProcessPair(scenario, gains, lockstep_dir, lockstep=True)
+    sim, fsw = run_pair(pair, timeout_s)
     result: dict[str, Any] = {
         "scenario": str(scenario),
+        "speed_factor": sim["speed_factor"],
+        "target_speed_factor": TARGET_SPEED_FACTOR,
+        "controller_step_us": fsw["compute_time_us"],
+        "plant_step_us": sim.get("plant_step_us"),
+        "peak_rss_mb": {"fsw": fsw.get("peak_rss_mb"), "sim": sim.get("peak_rss_mb"),
+                        "router": pair.router_peak_rss_mb},
+        "per_period_us": _per_period_us(sim, fsw),
         "lockstep": {
             "sim_time_s": sim["sim_time_s"], "wall_time_s": sim["wall_time_s"], "speed_factor": sim["speed_factor"],
             "target_speed_factor": TARGET_SPEED_FACTOR,
@@ -322,14 +392,33 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
+    print_table(result)
+    return 0
+
+
+def print_table(result: dict[str, Any]) -> None:
+    """The benchmark as a human-readable table."""
     lockstep = result["lockstep"]
-    compute, step, cycle = lockstep["control_compute_us"], lockstep["control_step_us"], lockstep["control_cycle_us"]
     print(f"lockstep: {lockstep['sim_time_s']:g} s simulated in {lockstep['wall_time_s']:.2f} s wall = "
           f"{lockstep['speed_factor']:.1f}x real time (target {TARGET_SPEED_FACTOR:g}x); {lockstep['steps']} steps, "
           f"{lockstep['resends']} resends")
-    print(f"  control step, sample in -> surfaces computed: median {compute['p50']:.0f} us, p99 {compute['p99']:.0f} us"
-          f"; -> answer handed to the socket: median {step['p50']:.0f} us, p99 {step['p99']:.0f} us; whole "
-          f"control group incl. telemetry: median {cycle['p50']:.0f} us, p99 {cycle['p99']:.0f} us")
+    rows = [("controller step (sample in -> surfaces)", lockstep["control_compute_us"]),
+            ("fsw: sample in -> answer handed to the socket", lockstep["control_step_us"]),
+            ("fsw: whole control group incl. telemetry", lockstep["control_cycle_us"]),
+            ("plant step (Plant.advance, one period)", result.get("plant_step_us"))]
+    print(f"  {'step time, us':48s} {'p50':>8s} {'p99':>8s} {'max':>9s}")
+    for name, series in rows:
+        if series:
+            print(f"  {name:48s} {series['p50']:8.0f} {series['p99']:8.0f} {series.get('max', float('nan')):9.0f}")
+    per_period = result.get("per_period_us")
+    if per_period:
+        print(f"  wall time per period: {per_period['period_us']:.0f} us; simulator (means): "
+              + ", ".join(f"{name} {value:.0f}" for name, value in per_period["sim"].items())
+              + "; flight software (medians): " + ", ".join(f"{name} {value:.0f}"
+                                                            for name, value in per_period["fsw"].items()))
+    rss = result.get("peak_rss_mb") or {}
+    print("  peak RSS, MB: " + ", ".join(f"{name} {'-' if value is None else f'{value:.0f}'}"
+                                          for name, value in rss.items()))
     if "realtime" in result:
         realtime = result["realtime"]
         jitter = realtime["wake_up_jitter_us"] or {}
@@ -337,10 +426,9 @@ def main(argv: list[str] | None = None) -> int:
               f"p99 {jitter.get('p99', 0):.0f} us, max {jitter.get('max', 0):.0f} us; overruns "
               f"{realtime['overruns']}, periods without a new sample {realtime['steps_without_sample']}, "
               f"superseded samples {realtime['samples_superseded']}")
-    return 0
 
 
-__all__ = ["ProcessPair", "benchmark", "free_udp_port", "main", "run_pair"]
+__all__ = ["ProcessPair", "benchmark", "free_udp_port", "main", "peak_rss_mb_of", "print_table", "run_pair"]
 
 if __name__ == "__main__":
     raise SystemExit(main())
