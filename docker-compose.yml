@@ -62,6 +62,13 @@ services:
       VFA_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_sim_password
       VFA_MAVLINK_KEY_FILE: /run/secrets/mavlink_key
     secrets: [mavlink_key, zenoh_sim_password]
+    # real time: SCHED_FIFO (vfa-fsw/vfa-sim --rt-priority) needs CAP_SYS_NICE and an rtprio limit, memory
+    # locking an unlimited memlock; without them the process falls back to normal scheduling and says so
+    # (vfa.Status / vfa.Timing fallback_reasons, the run summary's "realtime")
+    cap_add: [SYS_NICE]
+    ulimits:
+      rtprio: 99
+      memlock: -1
     depends_on:
       zenoh-router:
         condition: service_started
@@ -86,6 +93,13 @@ services:
       VFA_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_fsw_password
       VFA_MAVLINK_KEY_FILE: /run/secrets/mavlink_key
     secrets: [mavlink_key, zenoh_fsw_password]
+    # real time: SCHED_FIFO (vfa-fsw/vfa-sim --rt-priority) needs CAP_SYS_NICE and an rtprio limit, memory
+    # locking an unlimited memlock; without them the process falls back to normal scheduling and says so
+    # (vfa.Status / vfa.Timing fallback_reasons, the run summary's "realtime")
+    cap_add: [SYS_NICE]
+    ulimits:
+      rtprio: 99
+      memlock: -1
     restart: on-failure
     depends_on:
       zenoh-router:

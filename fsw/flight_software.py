@@ -20,6 +20,8 @@ without a sample until the watchdog starts it), then the run ends with ``link.pe
 
 from __future__ import annotations
 
+import math
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict
@@ -39,20 +41,28 @@ from proto.generated import vfa_mavlink as mavlink
 from proto.generated import vfa_pb2
 from proto.lockstep import END_LINGER_S, MAX_POLL_S
 from proto.mavlink_endpoint import MavlinkEndpoint
+from proto.realtime import GcControl, RealtimeRequest, RealtimeSetup, cpu_seconds, peak_rss_mb, setup_realtime
 
 TELEMETRY_RATE_HZ, HEALTH_RATE_HZ = 20.0, 1.0
+SLACK_MARGIN_S = 0.001   # real time: slack work (telemetry, garbage collection) stops this long before the wake-up
 
 
 class FlightSoftwareProcess:
     """The flight-software process: link, clock, rate groups and publishing around the core."""
 
     def __init__(self, points: Sequence[GainPoint], gain_table_id: str, options: RunOptions, endpoint: MavlinkEndpoint,
-                 session: zenoh.Session | None) -> None:
+                 session: zenoh.Session | None, realtime: RealtimeRequest | None = None) -> None:
         self.options, self.endpoint, self.gain_table_id = options, endpoint, gain_table_id
+        self.realtime_request = realtime or RealtimeRequest()   # applied when the run turns out real time
+        self.realtime: RealtimeSetup | None = None                # what the setup obtained (real time only)
+        self.gc_control = GcControl()
+        self._realtime_cpu: tuple[float, float] | None = None    # (wall s, CPU s) of the real-time loop
+        self._slack_overrun_max_us = 0.0   # real time: the furthest the slack work ran past its end (us, <0: never)
         self.period_us = control_period_us(options.rate_hz)
         self.period_s = self.period_us / 1e6
         try:
-            self.core = FlightSoftwareCore(points, ControllerConfig(rate_hz=options.rate_hz, mode=options.controller),
+            self.core = FlightSoftwareCore(points, ControllerConfig(rate_hz=options.rate_hz, mode=options.controller,
+                                                                    engine=options.engine),
                                            options.failsafe_periods, options.az_cmd_ft_s2, options.eta_cmd_rad)
         except ValueError as error:
             raise RunConfigError(str(error)) from None
@@ -115,22 +125,66 @@ class FlightSoftwareProcess:
                 return
 
     def _run_realtime(self) -> None:
+        """The wall-clock loop (docs/sitl-processes.md, "Real time"): the real-time setup first
+        (``proto.realtime``: SCHED_FIFO, mlockall, affinity, GC frozen; every fallback reported), then per
+        tick: sleep to ``--spin-us`` before the deadline and spin, control cycle, then in the slack
+        the queued telemetry and the garbage collection, never past the next wake-up."""
         sim_config = self.link.sim_config
         period_wall_s = self.period_s / (sim_config.speedup if sim_config and sim_config.speedup > 0 else 1.0)
-        ticker = WallClockTicker(time.monotonic() + 0.5 * period_wall_s, period_wall_s)  # samples land mid-period
-        while not self._should_end():
-            lateness_s = ticker.wait()
-            self._pump(0.0, heartbeat=False)
-            sample, last = self.link.take_newest_sample(), self.link.state.last_step_us
-            step_us = int(sample.sim_time_us) if sample is not None else (0 if last is None else last + self.period_us)
-            self._control_cycle(step_us, sample, False, lateness_s, period_wall_s)
-            if sample is not None and sample.flags & FLAG_END_OF_RUN:
-                self.end_reason = f"{END_SIM} (END_OF_RUN)"
-                return
-            self.link.heartbeat_if_due(self.core.failsafe)
-            skipped = ticker.advance()
-            self.schedule.control.overruns += skipped
-            self.schedule.skipped_ticks += skipped
+        self._setup_realtime()
+        self.telemetry.defer()
+        spin_s = min(self.realtime.spin_us / 1e6, 0.5 * period_wall_s) if self.realtime else 0.0
+        ticker = WallClockTicker(self._first_tick_s(period_wall_s, spin_s), period_wall_s, spin_s)
+        self._realtime_cpu = (time.monotonic(), cpu_seconds())
+        try:
+            while not self._should_end():
+                lateness_s = ticker.wait()
+                self._pump(0.0, heartbeat=False)
+                sample, last = self.link.take_newest_sample(), self.link.state.last_step_us
+                step_us = int(sample.sim_time_us) if sample is not None else (
+                    0 if last is None else last + self.period_us)
+                self._control_cycle(step_us, sample, False, lateness_s, period_wall_s)
+                if sample is not None and sample.flags & FLAG_END_OF_RUN:
+                    self.end_reason = f"{END_SIM} (END_OF_RUN)"
+                    return
+                self.link.heartbeat_if_due(self.core.failsafe)
+                self._use_slack(ticker.next_deadline_s - ticker.spin_s - SLACK_MARGIN_S)
+                skipped = ticker.advance()
+                self.schedule.control.overruns += skipped
+                self.schedule.skipped_ticks += skipped
+                self.schedule.missed_deadlines = ticker.missed
+        finally:
+            started_s, started_cpu_s = self._realtime_cpu
+            self._realtime_cpu = (time.monotonic() - started_s, cpu_seconds() - started_cpu_s)
+            self.gc_control.stop()
+            self.telemetry.flush()
+
+    def _first_tick_s(self, period_wall_s: float, spin_s: float) -> float:
+        """The first tick, half a period after a sample's arrival (samples land mid-period), phased on
+        the arrival of the newest sample heard (its simulation time gives the simulator's wall-clock
+        origin), so that the start-up work since then (the real-time setup) does not shift the phase."""
+        state, now = self.link.state, time.monotonic()
+        arrived_s, sim_time_us = state.newest_accepted_s, state.newest_time_us
+        if sim_time_us is None:
+            return now + 0.5 * period_wall_s
+        first = arrived_s - (sim_time_us / self.period_us) * period_wall_s + 0.5 * period_wall_s
+        ticks_past = max(0, math.ceil((now + spin_s - first) / period_wall_s))
+        return first + ticks_past * period_wall_s
+
+    def _setup_realtime(self) -> None:
+        """Ask for the real-time setup once the run is known to be real time; report what fell back
+        (stderr, events ``realtime.setup`` / ``realtime.fallback``, Status, Timing, the summary)."""
+        self.realtime = setup = setup_realtime(self.realtime_request, self.gc_control)
+        self._event("INFO", "realtime.setup", f"real time: {setup.describe()}")
+        for reason in setup.fallback_reasons:
+            print(f"vfa-fsw run: real time: fell back: {reason}", file=sys.stderr)
+            self._event("WARNING", "realtime.fallback", reason)
+
+    def _use_slack(self, until_s: float) -> None:
+        """Until ``until_s`` (monotonic): publish the queued telemetry, then collect garbage if the slack allows."""
+        self.telemetry.flush(until_s)
+        self.gc_control.collect_in_slack(until_s - time.monotonic())
+        self._slack_overrun_max_us = max(self._slack_overrun_max_us, (time.monotonic() - until_s) * 1e6)
 
     def _control_cycle(self, step_us: int, sample: Any, lockstep_flag: bool, lateness_s: float | None = None,
                        wall_period_s: float | None = None) -> None:
@@ -174,7 +228,7 @@ class FlightSoftwareProcess:
             now = time.monotonic()
             window, self._window_started = self._window_started, (now, step_us)
             timing = timing_window(step_us, self.schedule, clock_mode(self.link.lockstep), self.telemetry.failed,
-                                   window, now)
+                                   window, now, self.realtime)
             self.telemetry.health(timing, self._link_stats(step_us), self.status_snapshot())
 
     def _link_stats(self, step_us: int) -> vfa_pb2.LinkStats:
@@ -187,11 +241,14 @@ class FlightSoftwareProcess:
 
     def status_snapshot(self) -> vfa_pb2.Status:
         """The ``vfa.Status`` answered on ``vfa/fsw/status`` (called on a Zenoh thread: reads only)."""
-        state = self.link.state
-        return status(self.core, sim_time_us=state.last_step_us or 0, version=VERSION,
-                      clock=clock_mode(self.link.lockstep), rate_hz=self.options.rate_hz, link_up=self.link.up(),
-                      last_sensor_seq=state.last_seq or 0, gain_table_id=self.gain_table_id,
-                      uptime_s=time.monotonic() - self.started_s, session=self.options.zenoh_namespace or "")
+        state, setup = self.link.state, self.realtime
+        snapshot = status(self.core, sim_time_us=state.last_step_us or 0, version=VERSION,
+                          clock=clock_mode(self.link.lockstep), rate_hz=self.options.rate_hz, link_up=self.link.up(),
+                          last_sensor_seq=state.last_seq or 0, gain_table_id=self.gain_table_id,
+                          uptime_s=time.monotonic() - self.started_s, session=self.options.zenoh_namespace or "")
+        if setup is not None:
+            setup.fill(snapshot.realtime)
+        return snapshot
 
     def _poweroff(self) -> bool:
         if self.link.poweroff_heard and not self.end_requested:
@@ -250,10 +307,19 @@ class FlightSoftwareProcess:
         """The end-of-run record (``--summary-json``)."""
         wall = (self.last_step_s - self.first_step_s) if self.first_step_s and self.last_step_s else 0.0
         lockstep, sim_config = self.link.lockstep, self.link.sim_config
-        return run_summary(self.core, self.schedule, self.endpoint, self.command_server, self.telemetry, {
+        loop_wall_s, loop_cpu_s = self._realtime_cpu or (0.0, 0.0)
+        realtime = {
+            "realtime": self.realtime.to_dict() if self.realtime is not None else None,
+            "gc": self.gc_control.summary(),
+            "cpu_percent": 100.0 * loop_cpu_s / loop_wall_s if loop_wall_s > 0 else None,   # real-time loop
+            "peak_rss_mb": peak_rss_mb(),
+            "slack_overrun_max_us": self._slack_overrun_max_us if self.realtime is not None else None,
+        }
+        return {**run_summary(self.core, self.schedule, self.endpoint, self.command_server, self.telemetry, {
             "clock": None if lockstep is None else ("lockstep" if lockstep else "realtime"),
-            "rate_hz": self.options.rate_hz, "controller": self.options.controller,
+            "rate_hz": self.options.rate_hz, "controller": self.options.controller, "engine": self.options.engine,
             "gain_table_sha256": self.gain_table_id, "scenario": sim_config.scenario if sim_config else None,
             "end_reason": self.end_reason, "peer_lost": self.peer_lost,
             "sim_time_s": (self.link.state.last_step_us or 0) / 1e6,
-            "wall_time_s": wall}, asdict(self.link.counters), self._compute_time_us.values, self._step_time_us.values)
+            "wall_time_s": wall}, asdict(self.link.counters), self._compute_time_us.values, self._step_time_us.values),
+            **realtime}

@@ -27,6 +27,7 @@ from pathlib import Path
 from fsw.run_config import DEFAULT_FAILSAFE_PERIODS, DEFAULT_RATE_HZ
 from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_PEER_LOST, EXIT_USAGE
 from proto.lockstep import DEFAULT_PEER_TIMEOUT_S
+from proto.realtime import add_realtime_arguments, realtime_request
 from proto.zenoh_session import UNAUTHENTICATED_WARNING, add_zenoh_arguments
 
 RUN_HELP = "fly the controller against the simulator (SITL flight-software process)"
@@ -92,7 +93,11 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--insecure", action="store_true",
                         help="permit an unsigned MAVLink link when no VFA_MAVLINK_KEY / VFA_MAVLINK_KEY_FILE is "
                              "given (warns; default: refuse to start) and an unauthenticated Zenoh session")
+    parser.add_argument("--engine", choices=("compiled", "python"), default="compiled",
+                        help="the controller step: the compiled kernel (default; numba, cached on disk) or the "
+                        "pure-Python reference, the same numbers (tests/test_kernels.py)")
     parser.add_argument("--summary-json", default=None, metavar="FILE", help="write the end-of-run counters here")
+    add_realtime_arguments(parser, "vfa-fsw run")
     add_zenoh_arguments(parser)
 
 
@@ -141,7 +146,7 @@ def run_command(args: argparse.Namespace) -> int:
                              az_cmd_ft_s2=args.az_cmd,
                              eta_cmd_rad=None if args.eta_cmd is None else math.radians(args.eta_cmd),
                              connect_timeout_s=args.connect_timeout, peer_timeout_s=args.peer_timeout,
-                             summary_json=args.summary_json)
+                             summary_json=args.summary_json, engine=args.engine)
         signing_key = mavlink_link.signing_key_for_run(args.insecure)
         zenoh_settings = settings_from_args(args, Role.FSW)
         options = dataclasses.replace(options, zenoh_namespace=zenoh_settings.namespace)
@@ -163,7 +168,8 @@ def run_command(args: argparse.Namespace) -> int:
         endpoint.close()
         return _error(f"zenoh: {error}")
     try:
-        process = FlightSoftwareProcess(points, table.content_sha256, options, endpoint, session)
+        process = FlightSoftwareProcess(points, table.content_sha256, options, endpoint, session,
+                                        realtime=realtime_request(args))
     except ValueError as error:  # RunConfigError, or the controller refusing its configuration
         session.close()
         endpoint.close()

@@ -36,6 +36,7 @@ class RunOptions:
     peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S  # once heard, the simulator silent this long: peer lost
     summary_json: str | None = None
     zenoh_namespace: str | None = None         # the session's key namespace, announced in vfa.Status
+    engine: str = "compiled"                   # the controller step: fsw.control.flight_controller.ENGINES
 
 
 def control_period_us(rate_hz: float) -> int:

@@ -25,6 +25,8 @@ from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from proto.realtime import sleep_until
+
 RUN_SAMPLES_MAX = 1_000_000
 
 
@@ -131,42 +133,56 @@ class RateGroupSchedule:
         self.health = RateGroup("health", health_divisor, health_divisor * period_s)
         self.groups = (self.control, self.telemetry, self.health)
         self.skipped_ticks = 0
+        self.missed_deadlines = 0   # real time: ticks whose deadline passed before the loop could start them
 
 
 class WallClockTicker:
     """Base ticks on the wall clock: ``wait`` sleeps to tick k's deadline t0 + k T and says how late it woke.
 
+    With ``spin_s`` > 0 it sleeps to ``spin_s`` before the deadline and spins from there
+    (``proto.realtime.sleep_until``): the sleep's own wake-up latency is then absorbed by the spin.
+
     A loop still busy at later deadlines skips them (counted in ``skipped``), it does not run them
     in a burst: the control law assumes a fixed period, and a late sample is no better for it.
+    A deadline is missed (``missed``) when a tick is skipped, or when the tick's work ended after
+    the next tick's deadline (``advance`` sees it).
     """
 
-    def __init__(self, start_s: float, period_s: float) -> None:
+    def __init__(self, start_s: float, period_s: float, spin_s: float = 0.0) -> None:
         if not (math.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period: expected > 0 s, got {period_s!r}")
+        if not (math.isfinite(spin_s) and 0 <= spin_s < period_s):
+            raise ValueError(f"spin: expected 0 <= spin < period {period_s!r} s, got {spin_s!r}")
         self.start_s = start_s
         self.period_s = period_s
+        self.spin_s = spin_s
         self.tick = 0
         self.skipped = 0
+        self.missed = 0
 
     @property
     def deadline_s(self) -> float:
         """Monotonic time at which the current tick is due."""
         return self.start_s + self.tick * self.period_s
 
+    @property
+    def next_deadline_s(self) -> float:
+        """Monotonic time at which the tick after the current one is due."""
+        return self.deadline_s + self.period_s
+
     def wait(self) -> float:
-        """Sleep until the current tick's deadline; the wake-up lateness (s)."""
-        deadline = self.deadline_s
-        delay = deadline - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        return time.monotonic() - deadline
+        """Sleep (then spin, with ``spin_s``) until the current tick's deadline; the wake-up lateness (s)."""
+        return sleep_until(self.deadline_s, self.spin_s)
 
     def advance(self) -> int:
         """Move to the next tick not yet past; returns how many ticks were skipped."""
         self.tick += 1
         now = time.monotonic()
+        if now > self.deadline_s:
+            self.missed += 1
         late_ticks = int((now - self.deadline_s) / self.period_s)
         if late_ticks > 0:
             self.tick += late_ticks
             self.skipped += late_ticks
+            self.missed += late_ticks
         return max(0, late_ticks)

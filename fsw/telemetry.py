@@ -2,10 +2,20 @@
 ``proto/topics.py``): protobuf messages built from the core's typed cycle results, published with
 congestion control DROP (a slow or absent subscriber never holds the loop; failures are counted).
 
+Real time (``defer()``): the messages are built in the tick, as in lockstep, but their serialization
+and Zenoh put wait in a queue that the loop drains in the tick's slack (``flush(until_s)``), so that
+neither holds the GIL or the CPU at a deadline; a queue over ``DEFERRED_MAX`` drops its oldest
+message (counted in ``failed``, i.e. ``Timing.telemetry_dropped``). Content and order per topic are
+those of an immediate publish (``seq`` is numbered at the put). The alternative, a publisher thread,
+would contend for the GIL with the control thread: a thread holding it when the control thread wakes
+delays it by up to ``sys.getswitchinterval()`` (5 ms). Lockstep publishes at once, as before.
+
 ``FswTelemetry(None)`` publishes nothing (tests of the loop without Zenoh)."""
 
 from __future__ import annotations
 
+import time
+from collections import deque
 from dataclasses import asdict
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
@@ -17,6 +27,7 @@ from fsw.core import CoreEvent, CycleResult, FlightSoftwareCore
 from fsw.scheduler import RateGroupSchedule, percentile
 from proto.generated import vfa_pb2
 from proto.mavlink_endpoint import MavlinkEndpoint
+from proto.realtime import RealtimeSetup
 from proto.topics import (
     ADAPTATION_KEY,
     CONTROL_KEY,
@@ -32,6 +43,7 @@ from proto.zenoh_session import TopicPublisher
 PROCESS_NAME = "vfa-fsw"
 _PUBLISHED = (("control", CONTROL_KEY), ("adaptation", ADAPTATION_KEY), ("timing", TIMING_KEY),
               ("event", FSW_EVENT_KEY), ("link", FSW_LINK_KEY), ("status", STATUS_KEY))
+DEFERRED_MAX = 2000   # real time: messages waiting for the slack (20 s of control telemetry at 100 Hz)
 
 
 class FswTelemetry:
@@ -40,6 +52,10 @@ class FswTelemetry:
         self.publishers: dict[str, TopicPublisher] = {}
         if session is not None:
             self.publishers = {name: TopicPublisher(session, TOPIC_BY_KEY[key]) for name, key in _PUBLISHED}
+        self._deferred: deque[tuple[TopicPublisher, Any]] | None = None
+        self.deferred_dropped = 0       # messages dropped because the queue was full
+        self.deferred_max_queued = 0    # the longest the queue has been
+        self.deferred_publish_max_us = 0.0   # the longest one deferred publish (serialize + put) took
 
     @property
     def enabled(self) -> bool:
@@ -47,7 +63,37 @@ class FswTelemetry:
 
     @property
     def failed(self) -> int:
-        return sum(publisher.failed for publisher in self.publishers.values())
+        return sum(publisher.failed for publisher in self.publishers.values()) + self.deferred_dropped
+
+    def defer(self) -> None:
+        """From now on queue the messages for ``flush`` instead of publishing them at once (real time)."""
+        if self._deferred is None:
+            self._deferred = deque()
+
+    def flush(self, until_s: float | None = None) -> int:
+        """Publish the queued messages, oldest first, until none is left or the monotonic clock reaches
+        ``until_s`` (None: all); how many are still queued."""
+        queue = self._deferred
+        if queue is None:
+            return 0
+        now = time.monotonic()
+        while queue and (until_s is None or now < until_s):
+            publisher, message = queue.popleft()
+            publisher.publish(message)
+            started, now = now, time.monotonic()
+            self.deferred_publish_max_us = max(self.deferred_publish_max_us, (now - started) * 1e6)
+        return len(queue)
+
+    def _put(self, publisher: TopicPublisher, message: Any) -> None:
+        queue = self._deferred
+        if queue is None:
+            publisher.publish(message)
+            return
+        if len(queue) >= DEFERRED_MAX:
+            queue.popleft()
+            self.deferred_dropped += 1
+        queue.append((publisher, message))
+        self.deferred_max_queued = max(self.deferred_max_queued, len(queue))
 
     def control(self, cycle: CycleResult, core: FlightSoftwareCore, sensor_seq: int) -> None:
         """``vfa/fsw/control``: every step."""
@@ -75,7 +121,7 @@ class FswTelemetry:
             message.e_y.extend(float(value) for value in internals.e_y)
             message.x_crm.extend(float(value) for value in internals.x_crm)
             message.y_crm.extend(float(y) - float(e) for y, e in zip(internals.y, internals.e_y, strict=True))
-        publisher.publish(message)
+        self._put(publisher, message)
 
     def adaptation(self, step_us: int, core: FlightSoftwareCore, adapting: bool) -> None:
         """``vfa/fsw/adaptation``: the current estimates' norms, at the telemetry rate."""
@@ -83,7 +129,7 @@ class FswTelemetry:
         if publisher is None:
             return
         norms = core.controller.adaptation_norms()
-        publisher.publish(vfa_pb2.Adaptation(
+        self._put(publisher, vfa_pb2.Adaptation(
             sim_time_us=step_us, mode=CONTROLLER_MODE_BY_NAME.get(core.controller.mode, 0),
             frozen=core.adaptation_frozen or not adapting, lambda_norm=norms.lambda_norm, psi1_norm=norms.psi1_norm,
             psi2_norm=norms.psi2_norm or 0.0, psi_m_norm=norms.psi_m_norm or 0.0))
@@ -92,22 +138,23 @@ class FswTelemetry:
         """``vfa/fsw/event``."""
         publisher = self.publishers.get("event")
         if publisher is not None:
-            publisher.publish(vfa_pb2.Event(sim_time_us=event.sim_time_us,
-                                            severity=getattr(vfa_pb2, f"SEVERITY_{event.severity}"),
-                                            source=PROCESS_NAME, code=event.code, text=event.text))
+            self._put(publisher, vfa_pb2.Event(sim_time_us=event.sim_time_us,
+                                               severity=getattr(vfa_pb2, f"SEVERITY_{event.severity}"),
+                                               source=PROCESS_NAME, code=event.code, text=event.text))
 
     def health(self, timing: vfa_pb2.Timing, link: vfa_pb2.LinkStats, status: vfa_pb2.Status) -> None:
         """``vfa/fsw/timing``, ``vfa/fsw/link``, ``vfa/fsw/status``: the 1 Hz health group."""
         if self.enabled:
-            self.publishers["timing"].publish(timing)
+            self._put(self.publishers["timing"], timing)
             self.link_and_status(link, status)
 
     def link_and_status(self, link: vfa_pb2.LinkStats, status: vfa_pb2.Status) -> None:
         if self.enabled:
-            self.publishers["link"].publish(link)
-            self.publishers["status"].publish(status)
+            self._put(self.publishers["link"], link)
+            self._put(self.publishers["status"], status)
 
     def close(self) -> None:
+        self.flush()
         for publisher in self.publishers.values():
             publisher.close()
 
@@ -141,12 +188,17 @@ def clock_mode(lockstep: bool | None) -> int:
 
 
 def timing_window(step_us: int, schedule: RateGroupSchedule, clock: int, telemetry_dropped: int,
-                  window_start: tuple[float, int], now_s: float) -> vfa_pb2.Timing:
-    """``vfa.Timing`` of the rate groups since ``window_start`` = (monotonic s, simulation us)."""
+                  window_start: tuple[float, int], now_s: float, realtime: RealtimeSetup | None = None
+                  ) -> vfa_pb2.Timing:
+    """``vfa.Timing`` of the rate groups since ``window_start`` = (monotonic s, simulation us); with the
+    real-time setup's result when there is one (real time)."""
     window_start_s, window_start_us = window_start
     elapsed = now_s - window_start_s
     timing = vfa_pb2.Timing(sim_time_us=step_us, clock=clock, telemetry_dropped=telemetry_dropped,
-                            realtime_factor=(step_us - window_start_us) / 1e6 / elapsed if elapsed > 0 else 0.0)
+                            realtime_factor=(step_us - window_start_us) / 1e6 / elapsed if elapsed > 0 else 0.0,
+                            missed_deadlines=schedule.missed_deadlines)
+    if realtime is not None:
+        realtime.fill(timing.realtime)
     for group in schedule.groups:
         timing.rate_groups.add(**group.take_window())
     return timing
@@ -169,6 +221,7 @@ def run_summary(core: FlightSoftwareCore, schedule: RateGroupSchedule, endpoint:
         "speed_factor": sim_time_s / wall if wall > 0 else None,
         **asdict(core.counters), **link_counters,
         "overruns": schedule.control.overruns, "skipped_ticks": schedule.skipped_ticks,
+        "missed_deadlines": schedule.missed_deadlines,
         "jitter_us": schedule.control.run_summary()["jitter_us"],
         "compute_time_us": percentiles(compute_time_us), "step_time_us": percentiles(step_time_us),
         "rate_groups": {group.name: group.run_summary() for group in schedule.groups},
@@ -177,6 +230,8 @@ def run_summary(core: FlightSoftwareCore, schedule: RateGroupSchedule, endpoint:
         "commands_accepted": server.accepted_count if server else 0,
         "commands_rejected": server.rejected_count if server else 0,
         "telemetry_failed": telemetry.failed,
+        "telemetry_deferred_max": telemetry.deferred_max_queued,
+        "telemetry_publish_max_us": telemetry.deferred_publish_max_us,
         "final_surfaces": [float(v) for v in last_output.surfaces] if last_output is not None else None,
         "failsafe_at_end": core.failsafe,
     }

@@ -41,12 +41,13 @@ import hashlib
 import math
 import struct
 import time
+from array import array
 from dataclasses import dataclass
 from typing import Any
 
 import zenoh
 
-from proto import mavlink_link
+from proto import fast_mavlink, mavlink_link
 from proto.generated import vfa_mavlink as mavlink
 from proto.generated import vfa_pb2
 from proto.lockstep import (
@@ -66,6 +67,7 @@ from proto.lockstep import (
 )
 from proto.lockstep import control_period_us as _whole_period_us
 from proto.mavlink_endpoint import LinkAddress, MavlinkEndpoint
+from proto.realtime import GcControl, RealtimeRequest, RealtimeSetup, setup_realtime, sleep_until
 from proto.scenario import Scenario
 from proto.topics import SIM_EVENT_KEY, SIM_LINK_KEY, TOPIC_BY_KEY, TRUTH_KEY
 from proto.zenoh_session import TopicPublisher
@@ -98,6 +100,7 @@ class ServeOptions:
     end_timeout_s: float = DEFAULT_END_TIMEOUT_S
     peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S   # once heard, the flight software silent this long: peer lost
     summary_json: str | None = None
+    engine: str = "compiled"               # the plant's integration: simulator.plant.PLANT_ENGINES
 
     @property
     def wall_pacing(self) -> float | None:
@@ -186,7 +189,7 @@ class SimulatorProcess:
         self.endpoint = endpoint
         self.telemetry = telemetry
         self.stop_requested = False
-        self.plant: Plant = build_plant(scenario, options.actuator_tau_s)
+        self.plant: Plant = build_plant(scenario, options.actuator_tau_s, engine=options.engine)
         self.faults = FaultInjector(self.scenario.faults)
         self.period_us = control_period_us(self.scenario)
         self.period_s = 1.0 / self.scenario.control_rate_hz
@@ -211,8 +214,12 @@ class SimulatorProcess:
         self._next_link_stats_s = 0.0
         self._newest_controls = self.plant.last_command   # real time: the command held next period
         self._newest_answer_us = 0
+        self.realtime_request: RealtimeRequest | None = None   # real time: the setup to ask for (None: none)
+        self.realtime: RealtimeSetup | None = None              # what it obtained
+        self.gc_control = GcControl()
         # lockstep: where the wall time of the run goes (summary), seconds
         self.wall_breakdown_s = {"plant": 0.0, "sample_and_send": 0.0, "truth": 0.0, "waiting_for_answer": 0.0}
+        self.plant_step_us = array("d")   # wall time of each Plant.advance (the simulator's own step), us
 
     # -- entry point -------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
@@ -310,12 +317,19 @@ class SimulatorProcess:
 
     # -- real time ---------------------------------------------------------------------------
     def _run_realtime(self) -> None:
+        """Samples on the wall clock; first the real-time setup (``proto.realtime``, fallbacks reported),
+        then per period: receive until ``spin_us`` before the deadline, spin to it, sample and send, and
+        collect garbage in the slack."""
         pacing = self.options.wall_pacing or 1.0
         period_wall_s = self.period_s / pacing
         pending: _PendingSample | None = None
+        spin_s = self._setup_realtime(period_wall_s)
+        self.run_started_s = time.monotonic()   # the clock starts after the set-up: no burst of late first samples
         for k in range(self.n_steps + 1):
             deadline = self.run_started_s + k * period_wall_s
-            self._pump_until(deadline, pending)
+            self._pump_until(deadline - spin_s, pending)
+            if spin_s > 0 and not self.stop_requested:
+                sleep_until(deadline, spin_s)
             if self.stop_requested:
                 self.end_reason = "stopped by signal"
                 return
@@ -331,11 +345,26 @@ class SimulatorProcess:
             if pending.measurement is not None:
                 self._send_pending(pending, resend=False)
             self._publish_truth(pending)
+            self.gc_control.collect_in_slack(deadline + period_wall_s - spin_s - time.monotonic() - 0.001)
+        self.gc_control.stop()
         if pending is not None and pending.measurement is not None:
             self._pump_until(time.monotonic() + min(self.options.end_timeout_s, 10 * period_wall_s), pending,
                              until_answered=True, watch_peer=False)
             self.final_answer_received = pending.answered
         self.end_reason = "scenario duration reached"
+
+    def _setup_realtime(self, period_wall_s: float) -> float:
+        """The real-time setup asked for (stderr and ``realtime.fallback`` events for what fell back); the spin (s)."""
+        if self.realtime_request is None:
+            return 0.0
+        import sys
+
+        self.realtime = setup = setup_realtime(self.realtime_request, self.gc_control)
+        self._event(vfa_pb2.SEVERITY_INFO, "realtime.setup", f"real time: {setup.describe()}")
+        for reason in setup.fallback_reasons:
+            print(f"vfa-sim serve: real time: fell back: {reason}", file=sys.stderr)
+            self._event(vfa_pb2.SEVERITY_WARNING, "realtime.fallback", reason)
+        return min(setup.spin_us / 1e6, 0.5 * period_wall_s)
 
     def _pump_until(self, deadline_s: float, pending: _PendingSample | None, until_answered: bool = False,
                     watch_peer: bool = True) -> None:
@@ -407,7 +436,7 @@ class SimulatorProcess:
             return
         q, eta, az = pending.measurement
         flags = pending.flags | (mavlink.VFA_SENSOR_FLAGS_RESEND if resend else 0)
-        self.endpoint.link.vfa_sensors_send(pending.sim_time_us, pending.seq, q, eta, az, flags)
+        fast_mavlink.send_vfa_sensors(self.endpoint.link, pending.sim_time_us, pending.seq, q, eta, az, flags)
 
     def _advance(self, controls: tuple[float, float, float, float, float] | None) -> bool:
         """Integrate one period with ``controls`` held; False (run over) on a non-finite command or state."""
@@ -416,7 +445,9 @@ class SimulatorProcess:
                                f"t = {self.sim_time_us / 1e6:.6f} s")
             self._event(vfa_pb2.SEVERITY_ERROR, "run.abort", self.end_reason)
             return False
+        step_started = time.perf_counter()
         self.plant.advance(controls, self.period_s)
+        self.plant_step_us.append((time.perf_counter() - step_started) * 1e6)
         state = self.plant.state
         self.trajectory.update(struct.pack("<9d5d", *state, *controls))
         if not all(math.isfinite(value) for value in state):
@@ -584,6 +615,7 @@ class SimulatorProcess:
             "process": PROCESS_NAME,
             "scenario": self.scenario.name,
             "clock": "lockstep" if self.options.lockstep else "realtime",
+            "engine": self.plant.engine,
             "speedup": self.options.wall_pacing,
             "link": self.endpoint.describe(),
             "signing": self.endpoint.signing,
@@ -599,9 +631,19 @@ class SimulatorProcess:
             **{name: getattr(self.counters, name) for name in SimulatorCounters.__dataclass_fields__},
             "link_counters": self.endpoint.counters.to_dict(),
             "wall_breakdown_s": dict(self.wall_breakdown_s) if self.options.lockstep else None,
+            "plant_step_us": _percentiles_us(self.plant_step_us),
             "final_state": list(self.plant.state),
             "trajectory_sha256": self.trajectory.hexdigest(),
         }
+
+
+def _percentiles_us(values: array) -> dict[str, float] | None:
+    """{p50, p99, max} of a series (None when empty)."""
+    if not values:
+        return None
+    ordered = sorted(values)
+    last = len(ordered) - 1
+    return {"p50": ordered[round(0.50 * last)], "p99": ordered[round(0.99 * last)], "max": ordered[last]}
 
 
 def _fill_surfaces(message: Any, values: tuple[float, ...]) -> None:

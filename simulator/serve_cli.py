@@ -24,6 +24,7 @@ from pathlib import Path
 from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_PEER_LOST, EXIT_USAGE
 from proto.lockstep import DEFAULT_END_TIMEOUT_S, DEFAULT_PEER_TIMEOUT_S, DEFAULT_RESEND_TIMEOUT_S
 from proto.mavlink_link import DEFAULT_SIMULATOR_UDP_PORT
+from proto.realtime import add_realtime_arguments, peak_rss_mb, realtime_request
 from proto.zenoh_session import UNAUTHENTICATED_WARNING, add_zenoh_arguments
 
 DEFAULT_LINK = f"udp:127.0.0.1:{DEFAULT_SIMULATOR_UDP_PORT}"
@@ -72,7 +73,11 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--insecure", action="store_true",
                         help="permit an unsigned MAVLink link when no VFA_MAVLINK_KEY / VFA_MAVLINK_KEY_FILE is "
                              "given (warns; default: refuse to start) and an unauthenticated Zenoh session")
+    parser.add_argument("--engine", choices=("compiled", "python"), default="compiled",
+                        help="the plant's integration: the compiled kernels (default; numba, cached on disk) or the "
+                        "pure-Python reference, the same numbers (tests/test_kernels.py)")
     parser.add_argument("--summary-json", default=None, metavar="FILE", help="write the end-of-run record here")
+    add_realtime_arguments(parser, "vfa-sim serve")
     add_zenoh_arguments(parser)
 
 
@@ -102,7 +107,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         options = ServeOptions(link=link, lockstep=args.lockstep, speedup=args.speedup,
                                actuator_tau_s=args.actuator_tau, resend_timeout_s=args.resend_timeout,
                                connect_timeout_s=args.connect_timeout, end_timeout_s=args.end_timeout,
-                               peer_timeout_s=args.peer_timeout, summary_json=args.summary_json)
+                               peer_timeout_s=args.peer_timeout, summary_json=args.summary_json,
+                               engine=args.engine)
         if options.lockstep:
             check_lockstep_faults(scenario, control_period_us(scenario))
         else:
@@ -134,9 +140,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
         telemetry.close()
         endpoint.close()
         return _error(f"scenario {args.scenario}: {error}")
+    if not options.lockstep:   # pinned, with cores to spare, to the second CPU from the end (the fsw: the last)
+        process.realtime_request = realtime_request(args, pin_cpu_from_end=2)
     previous = {sig: signal.signal(sig, lambda *_: process.request_stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         summary = process.run()
+        process.gc_control.stop()   # whichever way the real-time loop ended
+        summary["realtime"] = process.realtime.to_dict() if process.realtime is not None else None
+        summary["gc"] = process.gc_control.summary()
+        summary["peak_rss_mb"] = peak_rss_mb()
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -215,20 +215,48 @@ class RateGroupTiming(_message.Message):
     def __init__(self, name: _Optional[str] = ..., rate_hz: _Optional[float] = ..., cycles: _Optional[int] = ..., overruns: _Optional[int] = ..., jitter_p50_us: _Optional[float] = ..., jitter_p95_us: _Optional[float] = ..., jitter_p99_us: _Optional[float] = ..., jitter_max_us: _Optional[float] = ..., exec_p50_us: _Optional[float] = ..., exec_p99_us: _Optional[float] = ..., exec_max_us: _Optional[float] = ...) -> None: ...
 
 class Timing(_message.Message):
-    __slots__ = ("sim_time_us", "seq", "clock", "rate_groups", "telemetry_dropped", "realtime_factor")
+    __slots__ = ("sim_time_us", "seq", "clock", "rate_groups", "telemetry_dropped", "realtime_factor", "realtime", "missed_deadlines")
     SIM_TIME_US_FIELD_NUMBER: _ClassVar[int]
     SEQ_FIELD_NUMBER: _ClassVar[int]
     CLOCK_FIELD_NUMBER: _ClassVar[int]
     RATE_GROUPS_FIELD_NUMBER: _ClassVar[int]
     TELEMETRY_DROPPED_FIELD_NUMBER: _ClassVar[int]
     REALTIME_FACTOR_FIELD_NUMBER: _ClassVar[int]
+    REALTIME_FIELD_NUMBER: _ClassVar[int]
+    MISSED_DEADLINES_FIELD_NUMBER: _ClassVar[int]
     sim_time_us: int
     seq: int
     clock: ClockMode
     rate_groups: _containers.RepeatedCompositeFieldContainer[RateGroupTiming]
     telemetry_dropped: int
     realtime_factor: float
-    def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., clock: _Optional[_Union[ClockMode, str]] = ..., rate_groups: _Optional[_Iterable[_Union[RateGroupTiming, _Mapping]]] = ..., telemetry_dropped: _Optional[int] = ..., realtime_factor: _Optional[float] = ...) -> None: ...
+    realtime: RealtimeSetup
+    missed_deadlines: int
+    def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., clock: _Optional[_Union[ClockMode, str]] = ..., rate_groups: _Optional[_Iterable[_Union[RateGroupTiming, _Mapping]]] = ..., telemetry_dropped: _Optional[int] = ..., realtime_factor: _Optional[float] = ..., realtime: _Optional[_Union[RealtimeSetup, _Mapping]] = ..., missed_deadlines: _Optional[int] = ...) -> None: ...
+
+class RealtimeSetup(_message.Message):
+    __slots__ = ("requested", "scheduler_policy", "scheduler_priority", "memory_locked", "cpu_affinity", "cpu_pinned", "gc_mode", "spin_us", "fallback_reasons", "helper_threads_raised")
+    REQUESTED_FIELD_NUMBER: _ClassVar[int]
+    SCHEDULER_POLICY_FIELD_NUMBER: _ClassVar[int]
+    SCHEDULER_PRIORITY_FIELD_NUMBER: _ClassVar[int]
+    MEMORY_LOCKED_FIELD_NUMBER: _ClassVar[int]
+    CPU_AFFINITY_FIELD_NUMBER: _ClassVar[int]
+    CPU_PINNED_FIELD_NUMBER: _ClassVar[int]
+    GC_MODE_FIELD_NUMBER: _ClassVar[int]
+    SPIN_US_FIELD_NUMBER: _ClassVar[int]
+    FALLBACK_REASONS_FIELD_NUMBER: _ClassVar[int]
+    HELPER_THREADS_RAISED_FIELD_NUMBER: _ClassVar[int]
+    requested: bool
+    scheduler_policy: str
+    scheduler_priority: int
+    memory_locked: bool
+    cpu_affinity: _containers.RepeatedScalarFieldContainer[int]
+    cpu_pinned: bool
+    gc_mode: str
+    spin_us: float
+    fallback_reasons: _containers.RepeatedScalarFieldContainer[str]
+    helper_threads_raised: int
+    def __init__(self, requested: _Optional[bool] = ..., scheduler_policy: _Optional[str] = ..., scheduler_priority: _Optional[int] = ..., memory_locked: _Optional[bool] = ..., cpu_affinity: _Optional[_Iterable[int]] = ..., cpu_pinned: _Optional[bool] = ..., gc_mode: _Optional[str] = ..., spin_us: _Optional[float] = ..., fallback_reasons: _Optional[_Iterable[str]] = ..., helper_threads_raised: _Optional[int] = ...) -> None: ...
 
 class Event(_message.Message):
     __slots__ = ("sim_time_us", "seq", "severity", "source", "code", "text")
@@ -315,7 +343,7 @@ class CommandAck(_message.Message):
     def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., accepted: _Optional[bool] = ..., reason: _Optional[str] = ..., effective_sim_time_us: _Optional[int] = ..., command_id: _Optional[int] = ..., command: _Optional[_Union[Command, _Mapping]] = ...) -> None: ...
 
 class Status(_message.Message):
-    __slots__ = ("sim_time_us", "seq", "process", "version", "mode", "failsafe", "adaptation_frozen", "az_cmd", "eta_cmd", "clock", "rate_hz", "link_up", "last_sensor_seq", "gain_table_id", "commands_accepted", "commands_rejected", "pending_commands", "uptime_s", "session")
+    __slots__ = ("sim_time_us", "seq", "process", "version", "mode", "failsafe", "adaptation_frozen", "az_cmd", "eta_cmd", "clock", "rate_hz", "link_up", "last_sensor_seq", "gain_table_id", "commands_accepted", "commands_rejected", "pending_commands", "uptime_s", "session", "realtime")
     SIM_TIME_US_FIELD_NUMBER: _ClassVar[int]
     SEQ_FIELD_NUMBER: _ClassVar[int]
     PROCESS_FIELD_NUMBER: _ClassVar[int]
@@ -335,6 +363,7 @@ class Status(_message.Message):
     PENDING_COMMANDS_FIELD_NUMBER: _ClassVar[int]
     UPTIME_S_FIELD_NUMBER: _ClassVar[int]
     SESSION_FIELD_NUMBER: _ClassVar[int]
+    REALTIME_FIELD_NUMBER: _ClassVar[int]
     sim_time_us: int
     seq: int
     process: str
@@ -354,4 +383,5 @@ class Status(_message.Message):
     pending_commands: int
     uptime_s: float
     session: str
-    def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., process: _Optional[str] = ..., version: _Optional[str] = ..., mode: _Optional[_Union[ControllerMode, str]] = ..., failsafe: _Optional[bool] = ..., adaptation_frozen: _Optional[bool] = ..., az_cmd: _Optional[float] = ..., eta_cmd: _Optional[float] = ..., clock: _Optional[_Union[ClockMode, str]] = ..., rate_hz: _Optional[float] = ..., link_up: _Optional[bool] = ..., last_sensor_seq: _Optional[int] = ..., gain_table_id: _Optional[str] = ..., commands_accepted: _Optional[int] = ..., commands_rejected: _Optional[int] = ..., pending_commands: _Optional[int] = ..., uptime_s: _Optional[float] = ..., session: _Optional[str] = ...) -> None: ...
+    realtime: RealtimeSetup
+    def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., process: _Optional[str] = ..., version: _Optional[str] = ..., mode: _Optional[_Union[ControllerMode, str]] = ..., failsafe: _Optional[bool] = ..., adaptation_frozen: _Optional[bool] = ..., az_cmd: _Optional[float] = ..., eta_cmd: _Optional[float] = ..., clock: _Optional[_Union[ClockMode, str]] = ..., rate_hz: _Optional[float] = ..., link_up: _Optional[bool] = ..., last_sensor_seq: _Optional[int] = ..., gain_table_id: _Optional[str] = ..., commands_accepted: _Optional[int] = ..., commands_rejected: _Optional[int] = ..., pending_commands: _Optional[int] = ..., uptime_s: _Optional[float] = ..., session: _Optional[str] = ..., realtime: _Optional[_Union[RealtimeSetup, _Mapping]] = ...) -> None: ...
