@@ -12,6 +12,7 @@ Measured in one run, so that the ratios mean something on a shared, noisy machin
   own from Python (the call overhead included), and the Python reference's;
 - the law's sub-step cost (the same law with one sub-step per period, Python);
 - the peak RSS of the process;
+- this machine's speed at the time, before and after: a multiply-add chain in Python and compiled;
 - with ``--scaling``: the compiled loop's cost per simulated second at control rates of 50, 100,
   200 and 500 Hz, and with gain tables of 3, 5, 7 and all points.
 """
@@ -45,6 +46,33 @@ def peak_rss_mb() -> float:
 
 def _percentiles_us(seconds: np.ndarray) -> dict[str, float]:
     return {"p50": float(np.median(seconds) * 1e6), "p99": float(np.percentile(seconds, 99) * 1e6)}
+
+
+def machine_reference(count: int = 2_000_000) -> dict[str, float]:
+    """How fast this machine is right now, measured beside the run: a dependent multiply-add chain in
+    plain Python and compiled (ns per iteration). On a shared machine the speed factors move with the
+    machine; these move with them, so the ratios to them compare across runs and machines."""
+    from numba import njit
+
+    from proto.cache_dirs import configure_jit_cache
+
+    configure_jit_cache()
+
+    def chain(n: int) -> float:
+        total = 0.0
+        for i in range(n):
+            total = total * 0.999999 + i
+        return total
+
+    compiled = njit(cache=False)(chain)
+    compiled(10)
+    started = time.perf_counter()
+    compiled(count)
+    compiled_ns = (time.perf_counter() - started) / count * 1e9
+    started = time.perf_counter()
+    chain(count // 20)
+    python_ns = (time.perf_counter() - started) / (count // 20) * 1e9
+    return {"python_loop_ns": python_ns, "compiled_loop_ns": compiled_ns}
 
 
 def _step_times(scenario: Scenario, points, controller: str, samples: int) -> dict[str, Any]:
@@ -115,6 +143,7 @@ def scaling(scenario: Scenario, points, controller: str, duration_s: float) -> d
 def run_benchmark(scenario: Scenario, points, controller: str = "rd2", step_samples: int = 5_000,
                   reference_seconds: float | None = None, with_scaling: bool = False) -> dict[str, Any]:
     jit = prepare_kernels(scenario, points, controller)
+    machine_before = machine_reference()
     compiled = run_inprocess(scenario, points, controller=controller, engine="compiled").summary
     result: dict[str, Any] = {
         "scenario": scenario.name, "controller": controller, "engine": compiled["engine"],
@@ -138,6 +167,8 @@ def run_benchmark(scenario: Scenario, points, controller: str = "rd2", step_samp
     result.update(_step_times(scenario, points, controller, step_samples))
     if with_scaling:
         result["scaling"] = scaling(scenario, points, controller, min(60.0, scenario.duration_s))
+    machine_after = machine_reference()
+    result["machine"] = {key: 0.5 * (machine_before[key] + machine_after[key]) for key in machine_before}
     result["peak_rss_mb"] = {"inprocess": peak_rss_mb()}
     return result
 
@@ -162,6 +193,9 @@ def format_table(result: dict[str, Any]) -> str:
     if "compiled_over_reference" in result:
         lines.append(f"  compiled / reference (closed loop): {result['compiled_over_reference']:.0f}x; "
                      f"target {result['target_speed_factor']:g}x real time")
+    machine = result["machine"]
+    lines.append(f"  this machine now: Python loop {machine['python_loop_ns']:.0f} ns/iteration, compiled "
+                 f"{machine['compiled_loop_ns']:.1f} ns/iteration (a dependent multiply-add chain)")
     lines.append(f"  set-up (trim, schedule, checks): {result['setup_time_s']:.3f} s; peak RSS "
                  f"{result['peak_rss_mb']['inprocess']:.0f} MB")
     if "scaling" in result:

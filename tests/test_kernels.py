@@ -196,7 +196,7 @@ def test_bench_reports_the_figures_a_user_compares(seed_scenario, small_points):
     scenario = replace(seed_scenario, duration_s=2.0, commands=seed_scenario.commands[:2])
     result = run_benchmark(scenario, small_points, step_samples=50, reference_seconds=1.0)
     for key in ("speed_factor", "loop_speed_factor", "jit_s", "jit_cache", "controller_step_us", "plant_step_us",
-                "reference_controller_step_us", "compiled_over_reference", "peak_rss_mb", "setup_time_s"):
+                "reference_controller_step_us", "compiled_over_reference", "peak_rss_mb", "setup_time_s", "machine"):
         assert key in result, key
     assert result["engine"] == "compiled" and result["jit_cache"] in ("hit", "miss")
     assert set(result["controller_step_us"]) == {"p50", "p99"} and result["peak_rss_mb"]["inprocess"] > 0
