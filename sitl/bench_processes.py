@@ -27,6 +27,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -281,7 +282,7 @@ def _per_period_us(sim: dict[str, Any], fsw: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _gain_table(path: str | None, workdir: Path) -> Path:
+def gain_table_file(path: str | None, workdir: Path) -> Path:
     if path:
         return Path(path)
     import shutil
@@ -293,25 +294,29 @@ def _gain_table(path: str | None, workdir: Path) -> Path:
     return target
 
 
-def _short_scenario(scenario: Path, duration_s: float, workdir: Path) -> Path:
-    """A copy of ``scenario`` cut to ``duration_s`` (for the real-time jitter run)."""
-    import tomllib
-
+def short_scenario(scenario: Path, duration_s: float, workdir: Path, rate_hz: float | None = None) -> Path:
+    """A copy of ``scenario`` cut to ``duration_s`` (commands and faults after the end dropped), at
+    ``rate_hz`` if given (the internal step then at most one period)."""
     table = tomllib.loads(scenario.read_text())
     table["scenario"]["duration_s"] = duration_s
     table["scenario"]["evaluation_start_s"] = 0.0
+    if rate_hz is not None:
+        simulation = table.setdefault("simulation", {})
+        simulation["control_rate_hz"] = rate_hz
+        simulation["internal_step_s"] = min(float(simulation.get("internal_step_s", 1.0 / rate_hz)), 1.0 / rate_hz)
     table["commands"] = [c for c in table.get("commands", []) if c["time_s"] <= duration_s]
     table["faults"] = [f for f in table.get("faults", []) if f["time_s"] <= duration_s]
     lines = []
-    for section in ("scenario", "trim", "actuator", "uncertainty", "sensors", "simulation", "gust"):
-        if section in table:
+    for section, values in table.items():
+        if isinstance(values, dict):
             lines.append(f"[{section}]")
-            lines += [f"{key} = {json.dumps(value)}" for key, value in table[section].items()]
+            lines += [f"{key} = {json.dumps(value)}" for key, value in values.items()]
     for array in ("commands", "faults"):
         for entry in table.get(array, []):
             lines.append(f"[[{array}]]")
             lines += [f"{key} = {json.dumps(value)}" for key, value in entry.items()]
-    path = workdir / f"{scenario.stem}-{duration_s:g}s.toml"
+    suffix = "" if rate_hz is None else f"-{rate_hz:g}hz"
+    path = workdir / f"{scenario.stem}-{duration_s:g}s{suffix}.toml"
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -356,7 +361,7 @@ def benchmark(scenario: Path, gains: Path, workdir: Path, realtime_seconds: floa
         },
     }
     if realtime_seconds > 0:
-        short = _short_scenario(scenario, realtime_seconds, workdir)
+        short = short_scenario(scenario, realtime_seconds, workdir)
         sim_rt, fsw_rt = run_pair(ProcessPair(short, gains, workdir / "realtime", lockstep=False),
                                   realtime_seconds + 60.0)
         result["realtime"] = {
@@ -383,7 +388,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="vfa-bench-") as temporary:
         workdir = Path(args.workdir or temporary)
-        gains = _gain_table(args.gains, workdir)
+        gains = gain_table_file(args.gains, workdir)
         try:
             result = benchmark(Path(args.scenario), gains, workdir, args.realtime_seconds, args.timeout)
         except RuntimeError as error:

@@ -26,12 +26,11 @@ import subprocess
 import sys
 import tempfile
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 
 from proto.realtime import DEFAULT_RT_PRIORITY, DEFAULT_SPIN_US, sleep_until
-from sitl.bench_processes import SEED_SCENARIO, ProcessPair, _gain_table, run_pair
+from sitl.bench_processes import SEED_SCENARIO, ProcessPair, gain_table_file, run_pair, short_scenario
 
 TARGET_P99_US = 250.0
 TARGET_MAX_US = 2000.0
@@ -103,30 +102,6 @@ def start_competitor(seconds: float) -> subprocess.Popen:
                             stderr=subprocess.DEVNULL)
 
 
-def realtime_scenario(scenario: Path, duration_s: float, rate_hz: float, workdir: Path) -> Path:
-    """A copy of ``scenario`` cut to ``duration_s`` at ``rate_hz`` (commands and faults after the end dropped)."""
-    table = tomllib.loads(scenario.read_text())
-    table["scenario"]["duration_s"] = duration_s
-    table["scenario"]["evaluation_start_s"] = 0.0
-    simulation = table.setdefault("simulation", {})
-    simulation["control_rate_hz"] = rate_hz
-    simulation["internal_step_s"] = min(float(simulation.get("internal_step_s", 1.0 / rate_hz)), 1.0 / rate_hz)
-    table["commands"] = [c for c in table.get("commands", []) if c["time_s"] <= duration_s]
-    table["faults"] = [f for f in table.get("faults", []) if f["time_s"] <= duration_s]
-    lines = []
-    for section, values in table.items():
-        if isinstance(values, dict):
-            lines.append(f"[{section}]")
-            lines += [f"{key} = {json.dumps(value)}" for key, value in values.items()]
-    for array in ("commands", "faults"):
-        for entry in table.get(array, []):
-            lines.append(f"[[{array}]]")
-            lines += [f"{key} = {json.dumps(value)}" for key, value in entry.items()]
-    path = workdir / f"{scenario.stem}-{duration_s:g}s-{rate_hz:g}hz.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
 def _ratio(numerator: float, denominator: float) -> float | None:
     return numerator / denominator if denominator > 0 else None
 
@@ -143,8 +118,8 @@ def benchmark(duration_s: float = 60.0, rate_hz: float = 100.0, compete: bool = 
     with tempfile.TemporaryDirectory(prefix="vfa-bench-rt-") as temporary:
         root = Path(workdir or temporary)
         root.mkdir(parents=True, exist_ok=True)
-        table = _gain_table(gains, root)
-        short = realtime_scenario(Path(scenario), duration_s, rate_hz, root)
+        table = gain_table_file(gains, root)
+        short = short_scenario(Path(scenario), duration_s, root, rate_hz)
         budget_s = 2 * baseline_s + duration_s + STARTUP_ALLOWANCE_S + 60.0
         competitor = start_competitor(budget_s) if compete else None
         try:
@@ -265,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-__all__ = ["baseline_loop", "benchmark", "format_table", "main", "realtime_scenario", "start_competitor"]
+__all__ = ["baseline_loop", "benchmark", "format_table", "main", "start_competitor"]
 
 if __name__ == "__main__":
     raise SystemExit(main())
