@@ -76,7 +76,8 @@ class FlightSoftwareProcess:
         self.first_step_s: float | None = None
         self.last_step_s: float | None = None
         self._window_started = (time.monotonic(), 0)
-        self.telemetry = FswTelemetry(session)
+        # --lockstep: lossless telemetry (a slow logger holds simulation time; the log stays complete).
+        self.telemetry = FswTelemetry(session, lossless=options.clock == "lockstep")
         self.command_server = None if session is None else CommandServer(
             session, next_step_sim_time_us=lambda: self.next_step_time_us, status=self.status_snapshot,
             limits=self.core.limits)

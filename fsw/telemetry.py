@@ -1,6 +1,7 @@
 """The flight software's Zenoh telemetry (docs/sitl-contracts.md; key expressions in
 ``proto/topics.py``): protobuf messages built from the core's typed cycle results, published with
-congestion control DROP (a slow or absent subscriber never holds the loop; failures are counted).
+congestion control DROP (a slow or absent subscriber never holds the loop; failures are counted), or
+lossless in lockstep (``lossless``: a slow logger holds simulation time; the log stays complete).
 
 Real time (``defer()``): the messages are built in the tick, as in lockstep, but their serialization
 and Zenoh put wait in a queue that the loop drains in the tick's slack (``flush(until_s)``), so that
@@ -47,11 +48,12 @@ DEFERRED_MAX = 2000   # real time: messages waiting for the slack (20 s of contr
 
 
 class FswTelemetry:
-    def __init__(self, session: zenoh.Session | None) -> None:
+    def __init__(self, session: zenoh.Session | None, lossless: bool = False) -> None:
+        """``lossless``: a lockstep run (TopicPublisher: a slow logger holds the run, nothing is dropped)."""
         self.session = session
         self.publishers: dict[str, TopicPublisher] = {}
         if session is not None:
-            self.publishers = {name: TopicPublisher(session, TOPIC_BY_KEY[key]) for name, key in _PUBLISHED}
+            self.publishers = {name: TopicPublisher(session, TOPIC_BY_KEY[key], lossless) for name, key in _PUBLISHED}
         self._deferred: deque[tuple[TopicPublisher, Any]] | None = None
         self.deferred_dropped = 0       # messages dropped because the queue was full
         self.deferred_max_queued = 0    # the longest the queue has been

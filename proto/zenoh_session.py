@@ -339,14 +339,17 @@ class TopicPublisher:
 
     ``publish`` sets ``seq`` (+1 per message from 0) and puts the serialized message with
     congestion control DROP: a slow or absent subscriber makes Zenoh drop samples instead of
-    blocking. Failures are counted in ``failed``, not raised, so that telemetry cannot stop a
-    control step. Thread-safe.
+    blocking (real time: a deadline never waits for a subscriber). ``lossless`` uses BLOCK instead:
+    a slow subscriber (the logger on a busy machine) holds the publisher until it catches up, so
+    that nothing is lost (lockstep: simulation time waits, the log stays complete). Failures are
+    counted in ``failed``, not raised, so that telemetry cannot stop a control step. Thread-safe.
     """
 
-    def __init__(self, session: zenoh.Session, topic: Topic) -> None:
+    def __init__(self, session: zenoh.Session, topic: Topic, lossless: bool = False) -> None:
         self.topic = topic
+        congestion = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
         self._publisher = session.declare_publisher(
-            topic.key, encoding=encoding_for(topic.message_type), congestion_control=zenoh.CongestionControl.DROP
+            topic.key, encoding=encoding_for(topic.message_type), congestion_control=congestion
         )
         self._lock = threading.Lock()
         self._next_seq = 0

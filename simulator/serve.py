@@ -147,11 +147,12 @@ class SimulatorCounters:
 class SimulatorTelemetry:
     """The simulator's Zenoh publishers (truth, events, link counters); publishing never raises."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, lossless: bool = False) -> None:
+        """``lossless``: lockstep (TopicPublisher: a slow logger holds the run instead of losing samples)."""
         self.session = session
-        self.truth = TopicPublisher(session, TOPIC_BY_KEY[TRUTH_KEY])
-        self.events = TopicPublisher(session, TOPIC_BY_KEY[SIM_EVENT_KEY])
-        self.link = TopicPublisher(session, TOPIC_BY_KEY[SIM_LINK_KEY])
+        self.truth = TopicPublisher(session, TOPIC_BY_KEY[TRUTH_KEY], lossless)
+        self.events = TopicPublisher(session, TOPIC_BY_KEY[SIM_EVENT_KEY], lossless)
+        self.link = TopicPublisher(session, TOPIC_BY_KEY[SIM_LINK_KEY], lossless)
 
     def close(self) -> None:
         """Undeclare the publishers and close the session."""

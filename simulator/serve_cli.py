@@ -133,7 +133,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     except ZenohSessionError as error:
         endpoint.close()
         return _error(f"zenoh: {error}")
-    telemetry = SimulatorTelemetry(session)
+    telemetry = SimulatorTelemetry(session, lossless=options.lockstep)
     try:
         process = SimulatorProcess(scenario, options, endpoint, telemetry)
     except ValueError as error:  # trim or plant configuration of the scenario
