@@ -123,3 +123,23 @@ def test_client_mode_session_reaches_a_listening_peer() -> None:
                        if reply.ok is not None]
         queryable.undeclare()
     assert replies == [b"pong"]
+
+
+def test_lockstep_telemetry_is_lossless_and_real_time_drops() -> None:
+    """Lockstep publishers block on a slow subscriber (the log stays complete); real-time ones drop
+    (a deadline never waits): TopicPublisher, and both processes' telemetry as they build it."""
+    import zenoh
+
+    from fsw.telemetry import FswTelemetry
+    from simulator.serve import SimulatorTelemetry
+
+    with open_session(peer_settings(listen_ports=[free_loopback_port()])) as session:
+        assert TopicPublisher(session, TOPIC_BY_KEY[CONTROL_KEY])._publisher.congestion_control == \
+            zenoh.CongestionControl.DROP
+        assert TopicPublisher(session, TOPIC_BY_KEY[CONTROL_KEY], lossless=True)._publisher.congestion_control == \
+            zenoh.CongestionControl.BLOCK
+        for lossless, expected in ((True, zenoh.CongestionControl.BLOCK), (False, zenoh.CongestionControl.DROP)):
+            fsw = FswTelemetry(session, lossless=lossless)
+            assert fsw.publishers and all(p._publisher.congestion_control == expected for p in fsw.publishers.values())
+            sim = SimulatorTelemetry(session, lossless=lossless)
+            assert all(p._publisher.congestion_control == expected for p in (sim.truth, sim.events, sim.link))
