@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from proto.channels import CHANNEL_BY_SCENARIO_KEY, CONTROLLER_MODES
+from proto.channels import CHANNEL_BY_NAME, CHANNEL_BY_SCENARIO_KEY, CONTROLLER_MODES
 
 CONTROLLERS = CONTROLLER_MODES
 ACTUATOR_MODELS = ("seed", "unity-dc")   # vfa-model.md "Actuators and uncertainty"; simulator/plant.py
@@ -308,3 +308,190 @@ def load_scenario(path: str | Path) -> Scenario:
     except UnicodeDecodeError as exc:   # tomllib decodes the bytes itself: not a TOMLDecodeError
         raise ScenarioError(f"scenario file {path} is not valid TOML: not UTF-8 text ({exc})") from exc
     return parse_scenario(table, str(path))
+
+
+# --- Writing a scenario back to TOML --------------------------------------------------------------------------------
+
+_TOML_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+_TOML_INT_MAX = 2**63 - 1   # TOML integers are 64-bit signed
+
+
+def _toml_string(value: object, where: str) -> str:
+    """``value`` as a TOML basic string, ASCII only (everything else escaped); a lone surrogate is no
+    Unicode scalar value and has no TOML spelling."""
+    if not isinstance(value, str):
+        raise ScenarioError(f"{where} must be a string, got {value!r}")
+    out = []
+    for ch in value:
+        code = ord(ch)
+        if ch in _TOML_ESCAPES:
+            out.append(_TOML_ESCAPES[ch])
+        elif 0x20 <= code < 0x7F:
+            out.append(ch)
+        elif 0xD800 <= code <= 0xDFFF:
+            raise ScenarioError(f"{where} contains a lone surrogate (U+{code:04X}): not representable in TOML")
+        elif code <= 0xFFFF:
+            out.append(f"\\u{code:04X}")
+        else:
+            out.append(f"\\U{code:08X}")
+    return '"' + "".join(out) + '"'
+
+
+def _toml_float(value: object, where: str) -> str:
+    """A finite number as the shortest TOML float that reads back as the same double (repr)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{where} must be a number, got {value!r}")
+    try:
+        x = float(value)
+    except OverflowError:
+        raise ScenarioError(f"{where} must be a finite number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise ScenarioError(f"{where} must be a finite number, got {value!r}")
+    return repr(x)
+
+
+def _toml_array(values: object, where: str) -> str:
+    """A (nested) sequence of numbers as a TOML array of floats."""
+    if isinstance(values, (list, tuple)):
+        return "[" + ", ".join(_toml_array(v, f"{where}[{i}]") for i, v in enumerate(values)) + "]"
+    return _toml_float(values, where)
+
+
+def _in_unit(wire: object, to_wire, where: str, unit: str, lo: float | None = None, hi: float | None = None,
+             positive: bool = False) -> float:
+    """The value x in the file's unit whose conversion ``to_wire(x)`` (what the loader does) is ``wire`` bit
+    for bit, within the loader's limits; the shortest-written of the few doubles next to wire / scale. A
+    rad value that is the conversion of no double (the deg -> rad product skips some doubles) raises."""
+    text = _toml_float(wire, where)
+    w = float(text)
+    x0 = w / to_wire(1.0)
+    if not math.isfinite(x0):
+        raise ScenarioError(f"{where}: {w!r} in model units is out of range in {unit}")
+    candidates, up, down = [x0], x0, x0
+    for _ in range(8):   # the preimage of w is within ~2 ulps of x0; nearest first
+        up, down = math.nextafter(up, math.inf), math.nextafter(down, -math.inf)
+        candidates += [up, down]
+    matches = [x for x in candidates if math.isfinite(x) and to_wire(x).hex() == w.hex()
+               and (lo is None or x >= lo) and (hi is None or x <= hi) and (not positive or x > 0)]
+    if not matches:
+        raise ScenarioError(f"{where}: {w!r} in model units is the conversion of no value in {unit} "
+                            f"within the loader's limits: a scenario file cannot give it exactly")
+    return min(matches, key=lambda x: len(repr(x)))   # min is stable: ties keep the one nearest x0
+
+
+def _same(a: object, b: object) -> bool:
+    """Equal field values, floats bit for bit (an int equals its float; a list the tuple of its items)."""
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    numbers = (int, float)
+    if (isinstance(a, float) or isinstance(b, float)) and isinstance(a, numbers) and isinstance(b, numbers) \
+            and not isinstance(a, bool) and not isinstance(b, bool):
+        try:
+            return float(a).hex() == float(b).hex()
+        except OverflowError:
+            return False
+    if isinstance(a, (CommandEvent, FaultEvent, GustSpec)) and type(a) is type(b):
+        return all(_same(getattr(a, f.name), getattr(b, f.name)) for f in fields(a))
+    return type(a) is type(b) and a == b
+
+
+def scenario_to_toml(scenario: Scenario) -> str:
+    """The scenario-file TOML text of a loaded (possibly overridden) scenario, in the explicit form, such
+    that ``parse_scenario(tomllib.loads(text), scenario.source)`` equals ``scenario``, floats bit for bit
+    (spec sitl.md, "Scenarios and the launcher": a campaign writes the scenario with its overrides -
+    uncertainty, gust, noise, controller, actuator tau - to the file the SITL processes load).
+
+    Model units go back to the file's units (rad -> deg for the actuator limits and the eta, eta-rate and
+    surface-limit commands) as the double that the loader converts to exactly the stored one. The text is
+    parsed back before it is returned: a scenario the file format cannot carry (invalid values, a non-empty
+    ``extra``, a rad value that is the conversion of no deg value, fault effectiveness on a fault other than
+    actuator_degradation, a seed beyond TOML's 64-bit integers) raises ``ScenarioError`` (a ``ValueError``)
+    naming the field; nothing is written approximately. ``source`` is not written: the loader sets it."""
+    s = scenario
+    if s.extra:
+        raise ScenarioError(f"extra: {sorted(map(str, s.extra))} cannot be written: parse_scenario never fills "
+                            "Scenario.extra from a file")
+    seed = s.noise_seed
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= _TOML_INT_MAX:
+        raise ScenarioError(f"sensors.seed must be an integer in [0, 2**63 - 1] (a TOML integer), got {seed!r}")
+    f, a = _toml_float, _toml_array
+    lines = ["# Written by proto.scenario.scenario_to_toml (file units: deg, s, ft/s^2).",
+             "[scenario]",
+             f"name = {_toml_string(s.name, 'scenario.name')}",
+             f"description = {_toml_string(s.description, 'scenario.description')}",
+             f"duration_s = {f(s.duration_s, 'scenario.duration_s')}",
+             f"evaluation_start_s = {f(s.evaluation_start_s, 'scenario.evaluation_start_s')}",
+             f"controller = {_toml_string(s.controller, 'scenario.controller')}",
+             "",
+             "[trim]",
+             f"eta_deg = {f(s.eta0_deg, 'trim.eta_deg')}",
+             f"speed_ft_s = {f(s.speed_ft_s, 'trim.speed_ft_s')}",
+             f"altitude_ft = {f(s.altitude_ft, 'trim.altitude_ft')}",
+             f"alpha_deg = {f(s.alpha_deg, 'trim.alpha_deg')}",
+             "",
+             "[actuator]"]
+    taus = s.actuator_tau_s
+    if isinstance(taus, (list, tuple)) and len(taus) == 2 and _same(taus[0], taus[1]):
+        lines.append(f"time_constant_s = {f(taus[0], 'actuator.time_constant_s')}")
+    else:
+        lines.append(f"time_constant_s = {a(taus, 'actuator.time_constant_s')}")
+    if s.position_limit_rad is not None:
+        deg = _in_unit(s.position_limit_rad, math.radians, "actuator.position_limit_deg (position_limit_rad)",
+                       "deg", positive=True)
+        lines.append(f"position_limit_deg = {deg!r}")
+    if s.rate_limit_rad_s is not None:
+        deg = _in_unit(s.rate_limit_rad_s, math.radians, "actuator.rate_limit_deg_s (rate_limit_rad_s)",
+                       "deg/s", positive=True)
+        lines.append(f"rate_limit_deg_s = {deg!r}")
+    lines += [f"model = {_toml_string(s.actuator_model, 'actuator.model')}",
+              "",
+              "[uncertainty]",
+              f"theta_p = {a(s.uncertainty_theta_p_t, 'uncertainty.theta_p')}",
+              f"lambda = {a(s.uncertainty_lambda, 'uncertainty.lambda')}",
+              f"scale = {f(s.uncertainty_scale, 'uncertainty.scale')}",
+              "",
+              "[sensors]",
+              f"noise_std = {a(s.noise_std, 'sensors.noise_std')}",
+              f"bias = {a(s.bias, 'sensors.bias')}",
+              f"seed = {seed}",
+              f"latency_s = {f(s.sensor_latency_s, 'sensors.latency_s')}",
+              "",
+              "[simulation]",
+              f"control_rate_hz = {f(s.control_rate_hz, 'simulation.control_rate_hz')}",
+              f"internal_step_s = {f(s.internal_step_s, 'simulation.internal_step_s')}"]
+    if s.gust is not None:
+        lines += ["", "[gust]",
+                  f"start_s = {f(s.gust.start_s, 'gust.start_s')}",
+                  f"duration_s = {f(s.gust.duration_s, 'gust.duration_s')}",
+                  f"amplitude_ft_s = {f(s.gust.amplitude_ft_s, 'gust.amplitude_ft_s')}"]
+    for i, ev in enumerate(s.commands):
+        where = f"commands[{i}]"
+        spec = CHANNEL_BY_NAME.get(ev.channel) if isinstance(ev.channel, str) else None
+        if spec is None:
+            raise ScenarioError(f"{where}.channel must be one of {', '.join(CHANNEL_BY_NAME)}, got {ev.channel!r}")
+        key = f"{where}.{spec.scenario_key}"
+        if spec.numeric:
+            value = repr(_in_unit(ev.value, spec.to_wire, key, spec.unit or spec.wire_unit,
+                                  lo=spec.minimum, hi=spec.maximum))
+        else:
+            value = _toml_string(ev.value, key)
+        lines += ["", "[[commands]]", f"time_s = {f(ev.time_s, f'{where}.time_s')}", f"{spec.scenario_key} = {value}"]
+    for i, fault in enumerate(s.faults):
+        where = f"faults[{i}]"
+        lines += ["", "[[faults]]", f"time_s = {f(fault.time_s, f'{where}.time_s')}",
+                  f"kind = {_toml_string(fault.kind, f'{where}.kind')}",
+                  f"duration_s = {f(fault.duration_s, f'{where}.duration_s')}"]
+        if fault.kind == "actuator_degradation":
+            lines.append(f"effectiveness = {a(fault.effectiveness, f'{where}.effectiveness')}")
+        elif not _same(fault.effectiveness, (1.0, 1.0)):
+            raise ScenarioError(f"{where}.effectiveness {fault.effectiveness!r} cannot be written: only an "
+                                f"actuator_degradation fault carries one (the loader gives {fault.kind} (1.0, 1.0))")
+    text = "\n".join(lines) + "\n"
+
+    back = parse_scenario(tomllib.loads(text), s.source)   # an invalid scenario raises here, naming the field
+    differ = [fl.name for fl in fields(Scenario) if fl.name != "source"
+              and not _same(getattr(s, fl.name), getattr(back, fl.name))]
+    if differ:
+        raise ScenarioError(f"scenario field(s) {', '.join(differ)} do not survive the file format "
+                            "(the loader gives back other values)")
+    return text
