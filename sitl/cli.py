@@ -7,34 +7,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import shutil
 import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 from fsw.design.errors import DesignCheckError
-from fsw.gain_cache import cached_gain_table
-from fsw.gain_table import GainTable, GainTableError, load_gain_table
+from fsw.gain_table import GainTableError
 from proto.channels import CHANNEL_AZ
 from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE, path_error
 from proto.scenario import ScenarioError, load_scenario
+from sitl.gain_files import resolve_gain_table
 from sitl.metrics import json_safe
-
-
-def resolve_gain_table(gains: str | None, out_dir: Path | None, quiet: bool) -> tuple[str, GainTable]:
-    """Load ``gains`` (validated), or take the default table from the gain-table cache (built on a miss,
-    fsw/gain_cache.py) and copy it where the run's files go (the flight software always runs on a
-    validated file). Returns the path the run uses and the table."""
-    if gains is not None:
-        return gains, load_gain_table(gains)
-    cached_path, table = cached_gain_table(quiet=quiet)
-    if out_dir is None:
-        return str(cached_path), table
-    out_dir.mkdir(parents=True, exist_ok=True)
-    target = out_dir / "gain-table.json"
-    shutil.copyfile(cached_path, target)
-    return str(target), table
 
 
 def cmd_run(args) -> int:
@@ -397,6 +381,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="in-process: also the cost by control rate (50-500 Hz) and by gain-table size")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.set_defaults(func=cmd_bench)
+    from sitl.campaign_cli import add_parsers
+
+    add_parsers(sub)
     return parser
 
 
@@ -405,7 +392,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "run" and args.plot and not args.out:
         parser.error("--plot needs --out DIR")
-    if getattr(args, "insecure", False):
+    if getattr(args, "insecure", False) and args.command != "campaign":   # campaign warns about its own links
         print(f"vfa-sitl {args.command}: {INSECURE_WARNING}", file=sys.stderr)
     from sitl.launcher import LaunchError
 
