@@ -183,6 +183,11 @@ def cmd_bench(args) -> int:
         if args.gains:
             argv += ["--gains", args.gains]
         return bench_realtime_main(argv)
+    if args.campaign:
+        from sitl.bench_campaign import main as bench_campaign_main
+
+        argv = (["--json"] if args.json else []) + (["--gains", args.gains] if args.gains else [])
+        return bench_campaign_main(argv)
     if args.processes:
         from sitl.bench_processes import main as bench_processes_main
 
@@ -368,6 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "--realtime (wake-up jitter)")
     p.add_argument("--scenario", default=None, help="scenario (default: the seed study)")
     p.add_argument("--processes", action="store_true", help="the lockstep SITL processes: speed factor, step times")
+    p.add_argument("--campaign", action="store_true", help="campaign throughput on Dask with 1 and 2 workers, "
+                   "scheduler cost per task, result size, and a 10,000-run projection (python -m sitl.bench_campaign "
+                   "for its options)")
     p.add_argument("--realtime", action="store_true",
                    help="the real-time processes at 100 Hz against a CPU-bound competitor: wake-up jitter")
     p.add_argument("--duration", type=float, default=60.0, help="--realtime: seconds of real time (default 60)")

@@ -234,7 +234,8 @@ def test_every_shipped_scenario_fits_whole_when_queued_at_t0() -> None:
     from ground.play import scenario_commands
     from proto.scenario import load_scenario
 
-    scenarios = sorted((Path(__file__).resolve().parents[1] / "scenarios").glob("*.toml"))
+    scenarios = sorted(p for p in (Path(__file__).resolve().parents[1] / "scenarios").glob("*.toml")
+                       if not p.name.startswith("campaign-"))       # campaign files (docs/campaigns.md)
     assert scenarios
     clock = _FakeClock()
     clock.next_step_us = 0   # before the run starts, as sitl.bench_processes.start_with_scenario_commands

@@ -39,7 +39,7 @@ from proto.generated import vfa_pb2
 from proto.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
 
 REPO = Path(__file__).resolve().parents[1]
-SCENARIO_FILES = sorted((REPO / "scenarios").glob("*.toml"))
+SCENARIO_FILES = sorted(p for p in (REPO / "scenarios").glob("*.toml") if not p.name.startswith("campaign-"))
 FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 # ------------------------------------------------------------------------------ ground commands
