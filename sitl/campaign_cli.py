@@ -62,10 +62,11 @@ def cmd_campaign(args) -> int:
     if args.json:
         print(json.dumps(json_safe(summary), allow_nan=False))
     else:
+        where = (f"{summary['workers']} workers on {summary['scheduler']}" if summary["scheduler"]
+                 else "nothing left to run, no cluster started")
         print(f"campaign {summary['campaign']}: {summary['runs']} runs, {summary['completed']} completed now, "
               f"{summary['skipped']} already done, {summary['failed']} failed; ok {summary['ok']}, diverged "
-              f"{summary['diverged']}, error {summary['error']}; {summary['workers']} workers on "
-              f"{summary['scheduler']}; {summary['wall_time_s']:.1f} s")
+              f"{summary['diverged']}, error {summary['error']}; {where}; {summary['wall_time_s']:.1f} s")
         print(f"results: {summary['results']}; plots: {', '.join(summary['plots'])}")
     return EXIT_OK if summary["error"] == 0 else EXIT_FAILED
 
