@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import re
 import sys
@@ -41,11 +40,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from fsw.gain_table import GainTable, validate_document
+from sitl.campaign_report import STATUSES, write_report
+from sitl.campaign_report import finite as finite_or_none
 from sitl.campaign_spec import Campaign, RunSpec, expand
-from sitl.metrics import json_safe
+from sitl.metrics import METRICS, json_safe
 
-METRICS = ("az_rms_error", "eta_max_error_deg", "az_peak_error", "eta_peak_error_deg")
-STATUSES = ("ok", "diverged", "error")
 #: The embedded cluster retries a run once after its worker died (dask ``allowed-failures``).
 ALLOWED_FAILURES = 1
 FLUSH_EVERY_S = 5.0
@@ -108,13 +107,6 @@ def _fly(run: RunSpec, gain_table_text: str) -> dict:
         gains_path = Path(tmp) / "gain-table.json"
         gains_path.write_text(gain_table_text)
         return run_processes(run.scenario, str(scenario_path), str(gains_path), None, None, Path(tmp) / "run")
-
-
-def finite_or_none(value) -> float | None:
-    if value is None or isinstance(value, bool):
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None
 
 
 def execute_run(run: RunSpec, gain_table_text: str, campaign_name: str) -> dict:
@@ -289,7 +281,6 @@ def worker_addresses(client) -> list[str]:
 
 @dataclass
 class Progress:
-    total: int
     done: int
     bar: object | None
 
@@ -338,7 +329,7 @@ def run_campaign(campaign: Campaign, out_dir: Path, gain_table_text: str, worker
             from tqdm import tqdm
 
             bar = tqdm(total=len(runs), initial=skipped, unit="run", file=sys.stderr, desc=campaign.name)
-        tracker = Progress(len(runs), skipped, bar)
+        tracker = Progress(skipped, bar)
         try:
             with open_client(workers, scheduler, insecure, tls) as (client, info):
                 addresses = worker_addresses(client)
@@ -354,8 +345,6 @@ def run_campaign(campaign: Campaign, out_dir: Path, gain_table_text: str, worker
     else:
         write_results(results_path, all_rows())
     rows = all_rows()
-    from sitl.campaign_report import write_report
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")     # empty cells in a partial campaign
         plots = write_report(out_dir, rows, {k: list(v) for k, v in campaign.grid.items()}, campaign.name, axes)

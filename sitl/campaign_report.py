@@ -22,7 +22,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-METRICS = ("az_rms_error", "eta_max_error_deg", "az_peak_error", "eta_peak_error_deg")
+from sitl.metrics import METRICS
+
 METRIC_LABELS = {"az_rms_error": "az_rms_error (ft/s^2)", "eta_max_error_deg": "eta_max_error (deg)",
                  "az_peak_error": "az_peak_error (ft/s^2)", "eta_peak_error_deg": "eta_peak_error (deg)"}
 STATUSES = ("ok", "diverged", "error")

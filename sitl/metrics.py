@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
+#: The tracking metrics of a run summary (the keys :func:`tracking_summary` returns).
+METRICS = ("az_rms_error", "eta_max_error_deg", "az_peak_error", "eta_peak_error_deg")
+
 
 def tracking_summary(time_s: np.ndarray, az: np.ndarray, az_cmd: np.ndarray, eta: np.ndarray,
                      eta_cmd: np.ndarray, evaluation_start_s: float) -> dict:

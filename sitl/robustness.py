@@ -26,9 +26,8 @@ from pathlib import Path
 from fsw.control.flight_controller import ControllerConfig
 from fsw.control.laws import AdaptationConfig
 from proto.scenario import Scenario
-from sitl.metrics import tracks
+from sitl.metrics import METRICS, tracks
 
-METRICS = ("az_rms_error", "eta_max_error_deg", "az_peak_error", "eta_peak_error_deg")
 MAP_SCALES = (0.1, 0.2, 0.3, 0.5, 0.75, 1.0)
 MAP_TAUS = (1.5, 4.0)
 CONTROLLERS = ("baseline", "rd1", "rd2")

@@ -122,19 +122,24 @@ def test_every_channel_kind_fault_kind_and_limits():
                                     commands=(), faults=()))
 
 
+def _degree_candidates(r: float) -> list[float]:
+    """r / radians(1) and the 6 doubles on either side of it: where a degree value for r can be."""
+    x0 = r / math.radians(1.0)
+    near = [x0]
+    for direction in (math.inf, -math.inf):
+        x = x0
+        for _ in range(6):
+            x = math.nextafter(x, direction)
+            near.append(x)
+    return near
+
+
 def _unreachable_radian() -> float:
     """A double that math.radians maps no double to (the product skips about one in ten)."""
     r = 0.9   # r in [0.5, 1) with r / radians(1) in [32, 64): image spacing 1.12 ulp of r
     while True:
         r = math.nextafter(r, 1.0)
-        x0 = r / math.radians(1.0)
-        near = [x0]
-        for direction in (math.inf, -math.inf):
-            x = x0
-            for _ in range(6):
-                x = math.nextafter(x, direction)
-                near.append(x)
-        if all(math.radians(x) != r for x in near):
+        if all(math.radians(x) != r for x in _degree_candidates(r)):
             return r
 
 
@@ -240,14 +245,7 @@ def _scenarios(draw) -> Scenario:
 def _representable_rad(r: float | None) -> bool:
     if r is None:
         return True
-    x0 = r / math.radians(1.0)
-    near = [x0]
-    for direction in (math.inf, -math.inf):
-        x = x0
-        for _ in range(6):
-            x = math.nextafter(x, direction)
-            near.append(x)
-    return any(math.isfinite(x) and x > 0 and math.radians(x) == r for x in near)
+    return any(math.isfinite(x) and x > 0 and math.radians(x) == r for x in _degree_candidates(r))
 
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
