@@ -4,7 +4,10 @@ The file is self-describing, as Foxglove and the ``mcap`` tools expect:
 
 - one channel per key expression (topic = the key, e.g. ``vfa/fsw/control``), message encoding
   ``protobuf``, schema = the payload type's FileDescriptorSet (``proto.schemas``);
-- log time = simulation time in ns (``sim_time_us * 1000`` from the payload); publish time =
+- log time = the run's wall-clock start + simulation time, in ns since the Unix epoch
+  (``ground.run_clock.RunClock``: the start is fixed by the first message received), so a viewer
+  shows the date and logs of several runs line up; the simulation time stays in every message
+  (``sim_time_us``) and the start in the metadata (``vfa.clock``) and the summary; publish time =
   the logger's wall-clock receive time (ns since the Unix epoch); message sequence = ``seq``;
 - chunked (zstd) and indexed; the chunk in progress is written and flushed to the OS whenever
   it reaches ``chunk_size`` bytes or is ``flush_interval_s`` old, so a logger killed at any
@@ -39,6 +42,7 @@ from google.protobuf.message import DecodeError, Message
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
+from ground.run_clock import RunClock
 from proto.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_data, schema_name
 from proto.topics import ALL_KEYS, topic_for_key
 
@@ -211,9 +215,11 @@ class ZenohMcapLogger:
         self._closing = False
         self._started_utc = datetime.now(UTC).isoformat(timespec="seconds")
         self._started = time.monotonic()
+        self.clock = RunClock()
         self.log_file.add_metadata("vfa.log", {
             "key_expr": key_expr,
-            "log_time": "simulation time in ns (sim_time_us * 1000 from the payload)",
+            "log_time": RunClock().describe()["log_time"],
+            "sim_time": "sim_time_us in every message; the run's start is in the vfa.clock record",
             "publish_time": "logger receive wall-clock time in ns since the Unix epoch",
             "sequence": "seq from the payload",
             "started_utc": self._started_utc,
@@ -258,8 +264,8 @@ class ZenohMcapLogger:
         if gap is not None:
             self._say(f"sequence gap on {sample.key}: seq {gap.after_seq} -> {gap.next_seq} "
                       f"({gap.missing} missing) at sim t={sim_time_us / 1e6:.6f} s")
-        self.log_file.write(sample.key, topic.message_type, sample.payload, sim_time_us * 1000,
-                            sample.receive_time_ns, seq)
+        self.log_file.write(sample.key, topic.message_type, sample.payload,
+                            self.clock.log_time_ns(sim_time_us, sample.receive_time_ns), sample.receive_time_ns, seq)
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> dict[str, Any]:
         """Log until ``stop`` is set (or ``duration_s`` passes); close the file; return the summary."""
@@ -286,6 +292,7 @@ class ZenohMcapLogger:
                 except queue.Empty:
                     break
             summary = self.summary(stopped_by)
+            self.log_file.add_metadata("vfa.clock", self.clock.describe())
             self.log_file.add_metadata("vfa.log.summary", {"json": json.dumps(summary, sort_keys=True)})
             self.log_file.finish()
             summary_path_for(self.path).write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n",
@@ -302,6 +309,7 @@ class ZenohMcapLogger:
             "key_expr": self.key_expr,
             "namespace": self.namespace,
             "started_utc": self._started_utc,
+            "run_start_unix_ns": self.clock.run_start_unix_ns,
             "wall_time_s": round(time.monotonic() - self._started, 3),
             "stopped_by": stopped_by,
             "messages": self.log_file.messages,

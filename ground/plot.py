@@ -58,7 +58,7 @@ def read_log(path: Path) -> LogContents:
             if reader.get_summary() is None:
                 raise McapError("no summary section")
             for _schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
-                contents.messages[channel.topic].append((message.log_time / 1e9, decoded))
+                contents.messages[channel.topic].append((decoded.sim_time_us / 1e6, decoded))
             return contents
         except (McapError, EOFError, ValueError, OSError, struct.error):  # no footer or summary: truncated
             contents.messages.clear()
@@ -67,7 +67,7 @@ def read_log(path: Path) -> LogContents:
         streaming = NonSeekingReader(stream, decoder_factories=[DecoderFactory()])
         try:
             for _schema, channel, message, decoded in streaming.iter_decoded_messages(log_time_order=False):
-                contents.messages[channel.topic].append((message.log_time / 1e9, decoded))
+                contents.messages[channel.topic].append((decoded.sim_time_us / 1e6, decoded))
         except Exception as error:  # the cut end of a killed writer's file surfaces in many forms
             contents.truncation_error = f"{type(error).__name__}: {error}"
     for series in contents.messages.values():

@@ -112,6 +112,7 @@ def test_logger_writes_decodable_indexed_mcap_and_reports_gaps(tmp_path: Path, p
     _wait_for_subscriber(truth, logger)
 
     sent_control = [seq for seq in range(30) if seq not in (4, 5)]  # seq 3 -> 6: 2 missing
+    before_ns = time.time_ns()
     for seq in sent_control:
         control.put(_control(seq))
         truth.put(vfa_pb2.Truth(sim_time_us=seq * STEP_US, seq=seq,
@@ -136,9 +137,15 @@ def test_logger_writes_decodable_indexed_mcap_and_reports_gaps(tmp_path: Path, p
         assert {channel.topic for channel in mcap_summary.channels.values()} == {CONTROL_KEY, TRUTH_KEY}
         assert {(s.name, s.encoding) for s in mcap_summary.schemas.values()} == {
             ("vfa.ControlTelemetry", "protobuf"), ("vfa.Truth", "protobuf")}
+        # log time = the run's wall-clock start (fixed by the first message) + simulation time
+        run_start_ns = summary["run_start_unix_ns"]
+        assert before_ns - 1_000_000_000 < run_start_ns < time.time_ns()
+        clock = {record.name: record.metadata for record in reader.iter_metadata()}["vfa.clock"]
+        assert int(clock["run_start_unix_ns"]) == run_start_ns
         decoded_control = []
         for _schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
-            assert message.log_time == decoded.sim_time_us * 1000  # log time = simulation time (ns)
+            assert message.log_time == run_start_ns + decoded.sim_time_us * 1000
+            assert message.publish_time >= message.log_time - 1_000_000_000   # the receive time: no earlier
             assert message.sequence == decoded.seq
             if channel.topic == CONTROL_KEY:
                 decoded_control.append(decoded)
