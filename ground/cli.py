@@ -3,6 +3,7 @@
 Subcommands::
 
     vfa-ground log --out DIR                      Zenoh vfa/** -> DIR/vfa-<time>-<pid>.mcap
+    vfa-ground live [--port 8765]                 Zenoh vfa/** -> Foxglove WebSocket server (docs/foxglove.md)
     vfa-ground step az VALUE [--json]             A_z command, ft/s^2 (deviation from trim)
     vfa-ground step eta VALUE_DEG [--json]        dihedral command, deg (sent in rad)
     vfa-ground mode baseline|rd1|rd2 [--json]     controller mode
@@ -361,6 +362,80 @@ def run_log(args: argparse.Namespace) -> int:
     return _with_session(args, Role.LOGGER, log)
 
 
+LIVE_UNDECLARE_TIMEOUT_S = 2.0
+
+
+def run_live(args: argparse.Namespace) -> int:
+    """``live``: Zenoh ``vfa/**`` -> a Foxglove WebSocket server until SIGINT/SIGTERM (or ``--duration``)."""
+    import time
+
+    from ground.live import (
+        LiveBridge,
+        LiveOptionsError,
+        check_duration,
+        check_port_file,
+        serve_options,
+        write_port_file,
+    )
+
+    try:
+        options = serve_options(args.host, args.port, args.tls_cert, args.tls_key, insecure=args.insecure)
+        check_duration(args.duration)
+        check_port_file(args.port_file)
+    except LiveOptionsError as error:
+        print(f"vfa-ground live: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    for warning in options.warnings:
+        print(f"vfa-ground live: {warning}", file=sys.stderr, flush=True)
+    stop = threading.Event()
+
+    def request_stop(signal_number: int, _frame: Any) -> None:
+        stop.set()
+
+    for signal_number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signal_number, request_stop)
+
+    def serve(session: Any, settings: ZenohSettings) -> int:
+        bridge = LiveBridge()
+        try:
+            server = bridge.start_server(options)
+        except LiveOptionsError as error:
+            print(f"vfa-ground live: {error}", file=sys.stderr)
+            return EXIT_USAGE
+        port = server.port
+        stopped_by = "signal"
+        subscriber = None
+        try:
+            subscriber = session.declare_subscriber(ALL_KEYS, bridge.on_sample)
+            if args.port_file:
+                write_port_file(Path(args.port_file), port)
+            print(f"vfa-ground live: serving {options.url(port)} (Foxglove: open connection, Foxglove WebSocket)",
+                  file=sys.stderr, flush=True)
+            print(f"vfa-ground live: {len(bridge.channels)} channels from {ALL_KEYS} ({settings.describe()})",
+                  file=sys.stderr, flush=True)
+            deadline = None if args.duration is None else time.monotonic() + args.duration
+            while not stop.wait(0.2):
+                if deadline is not None and time.monotonic() >= deadline:
+                    stopped_by = "duration"
+                    break
+        finally:
+            bridge.stop()
+            if subscriber is not None:   # undeclaring can block in zenoh-python (issue 10): bounded
+                undeclare = threading.Thread(target=subscriber.undeclare, daemon=True)
+                undeclare.start()
+                undeclare.join(LIVE_UNDECLARE_TIMEOUT_S)
+        summary = {"url": options.url(port), "host": options.host, "port": port, "tls": options.tls,
+                   "namespace": settings.namespace, **bridge.summary(stopped_by)}
+        ignored = sum(summary["unknown_keys"].values()) + sum(summary["undecodable"].values())
+        print(f"vfa-ground live: stopped ({stopped_by}): {summary['messages']} messages bridged, {ignored} ignored, "
+              f"{summary['clients_seen']} clients subscribed", file=sys.stderr, flush=True)
+        if args.json:
+            _print_json(summary)
+        return EXIT_OK
+
+    return _with_session(args, Role.LOGGER, serve)
+
+
 def run_plot(args: argparse.Namespace) -> int:
     """``plot LOG.mcap -o FILE.png``."""
     from ground.plot import PlotError, plot_log
@@ -443,6 +518,18 @@ def build_parser() -> argparse.ArgumentParser:
     log.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S wall-clock seconds")
     _add_session_options(log)
     log.set_defaults(handler=run_log)
+
+    live = subcommands.add_parser("live", help="serve vfa/** live to Foxglove (WebSocket; docs/foxglove.md)")
+    live.add_argument("--port", type=int, default=8765, help="TCP port, 0 for any free one (default: %(default)s)")
+    live.add_argument("--host", default="127.0.0.1",
+                      help="address to listen on (default: %(default)s; not loopback: needs TLS or --insecure)")
+    live.add_argument("--port-file", default=None, metavar="FILE", help="write the port to FILE once listening")
+    live.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S wall-clock seconds")
+    live.add_argument("--tls-cert", default=None, metavar="PEM", help="serve wss:// with this certificate (PEM)")
+    live.add_argument("--tls-key", default=None, metavar="PEM", help="the certificate's PKCS#8 private key (PEM)")
+    live.add_argument("--json", action="store_true", help="print a JSON summary at the end")
+    _add_session_options(live)
+    live.set_defaults(handler=run_live)
 
     numeric = [c for c in CHANNELS if c.numeric]
     step = subcommands.add_parser("step", help="step a command: " + ", ".join(

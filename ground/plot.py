@@ -57,7 +57,7 @@ def read_log(path: Path) -> LogContents:
             reader = make_reader(stream, decoder_factories=[DecoderFactory()])
             if reader.get_summary() is None:
                 raise McapError("no summary section")
-            for _schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+            for _schema, channel, _message, decoded in reader.iter_decoded_messages(log_time_order=True):
                 contents.messages[channel.topic].append((decoded.sim_time_us / 1e6, decoded))
             return contents
         except (McapError, EOFError, ValueError, OSError, struct.error):  # no footer or summary: truncated
@@ -66,7 +66,7 @@ def read_log(path: Path) -> LogContents:
     with open(path, "rb") as stream:
         streaming = NonSeekingReader(stream, decoder_factories=[DecoderFactory()])
         try:
-            for _schema, channel, message, decoded in streaming.iter_decoded_messages(log_time_order=False):
+            for _schema, channel, _message, decoded in streaming.iter_decoded_messages(log_time_order=False):
                 contents.messages[channel.topic].append((decoded.sim_time_us / 1e6, decoded))
         except Exception as error:  # the cut end of a killed writer's file surfaces in many forms
             contents.truncation_error = f"{type(error).__name__}: {error}"
