@@ -9,8 +9,8 @@
 #
 # Credentials are Docker secrets, generated once (and again to rotate them) with
 #   vfa-sitl secrets ./secrets     (MAVLink key, one Zenoh password per role, router config + users)
-# Nothing is published on the host: the router listens inside the compose network only, without
-# its REST API (docs/security.md). Ground commands: `docker compose exec ground vfa-ground step az -1 --json`.
+# Only the Foxglove live view is published on the host, on 127.0.0.1:8765; the router listens inside the
+# compose network only, without its REST API (docs/security.md). Ground commands: `docker compose exec ground vfa-ground step az -1 --json`.
 # Logs: `docker compose cp logger:/logs ./logs`, then `vfa-ground plot logs/<file>.mcap -o fig.png`.
 
 name: vfa-sitl
@@ -166,6 +166,32 @@ services:
     healthcheck:
       # the logger flushes its MCAP file at least every second while samples arrive
       test: ["CMD-SHELL", "find /logs -name '*.mcap' -mmin -1 | grep -q ."]
+      interval: 15s
+      timeout: 5s
+      retries: 3
+      start_period: 10s
+
+  # the Foxglove live view (vfa-ground live, project issue 13): Foxglove -> Open connection -> Foxglove
+  # WebSocket -> ws://127.0.0.1:8765, layout ground/foxglove/vfa-layout.json. It reads what the logger
+  # reads (the logger role). The WebSocket has no authentication of its own, so it is published on the
+  # host's loopback only; inside the container it listens on all interfaces of the compose network,
+  # which --insecure permits (with a warning) since there is no TLS certificate here.
+  live:
+    <<: *vfa-image
+    command: ["vfa-ground", "live", "--host", "0.0.0.0", "--port", "8765", "--insecure"]
+    environment:
+      <<: *zenoh-client
+      VFA_ZENOH_USER: logger
+      VFA_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_logger_password
+    secrets: [zenoh_logger_password]
+    ports:
+      - "127.0.0.1:${VFA_LIVE_PORT:-8765}:8765"
+    restart: unless-stopped
+    depends_on:
+      zenoh-router:
+        condition: service_started
+    healthcheck:
+      test: ["CMD-SHELL", "python3 -c \"import socket; socket.create_connection(('127.0.0.1', 8765), 2)\""]
       interval: 15s
       timeout: 5s
       retries: 3

@@ -26,9 +26,9 @@ ZENOH_IMAGE = "eclipse/zenoh"
 ZENOHD_FLAGS = {"-l", "--listen", "-e", "--connect", "--no-multicast-scouting", "--rest-http-port", "-c",
                 "--config", "--cfg", "--id", "--adminspace-permissions"}
 ONE_SHOT_SERVICE = "commander"   # plays the scenario's commands, then exits
-EXPECTED_SERVICES = {"zenoh-router", "simulator", "flight-software", "logger", "ground"}
+EXPECTED_SERVICES = {"zenoh-router", "simulator", "flight-software", "logger", "ground", "live"}
 ROLE_OF_SERVICE = {"simulator": "sim", "flight-software": "fsw", "logger": "logger", "ground": "ground",
-                   "commander": "ground"}
+                   "commander": "ground", "live": "logger"}
 
 
 def _compose() -> dict[str, Any]:
@@ -155,6 +155,16 @@ def test_credentials_are_docker_secrets_one_role_per_service(tmp_path: Path) -> 
     assert access["enabled"] and access["default_permission"] == "deny"
     assert router_config["transport"]["auth"]["usrpwd"]["dictionary_file"] == "/run/secrets/zenoh_users"
     assert "rest" not in json.dumps(router_config).lower()
+
+
+def test_only_the_live_view_is_published_and_only_on_the_hosts_loopback() -> None:
+    services = _compose()["services"]
+    assert [name for name, service in services.items() if "ports" in service] == ["live"]
+    [mapping] = services["live"]["ports"]
+    host, _, rest = mapping.partition(":")
+    assert host == "127.0.0.1" and rest.endswith(":8765"), mapping
+    command = services["live"]["command"]
+    assert command[command.index("--port") + 1] == "8765"
 
 
 def test_logger_writes_to_a_declared_volume() -> None:
