@@ -389,10 +389,17 @@ class CommandServer:
         else:
             ack = self.handle_command_payload(payload)
         query.reply(COMMAND_KEY, ack.SerializeToString(), encoding=encoding_for(vfa_pb2.CommandAck))
+        self.publish_ack(ack)
+
+    def publish_ack(self, ack: vfa_pb2.CommandAck) -> None:
+        """Publish ``ack`` on ``vfa/fsw/command_ack`` (so the log records it), when the server has a
+        session and ``publish_acks``: the Zenoh queries' acknowledgements, and those of the other
+        command paths that use ``handle_command_payload`` (the MAVLink ground station, ``fsw.gcs``).
+        The publisher renumbers ``seq`` per key; ``ack`` keeps its own."""
         if self._ack_publisher is not None:
             published = vfa_pb2.CommandAck()
             published.CopyFrom(ack)
-            self._ack_publisher.publish(published)  # renumbers seq per key; the reply keeps its own
+            self._ack_publisher.publish(published)
 
     def status_snapshot(self) -> vfa_pb2.Status:
         """The status to answer with: the fsw's snapshot plus the server's command counters."""

@@ -16,6 +16,10 @@ lost: once heard, nothing accepted from the simulator for ``--peer-timeout`` (do
 "Signing and liveness"): the failsafe is entered first (in lockstep by running control periods
 without a sample until the watchdog starts it), then the run ends with ``link.peer_lost``, summary
 ``peer_lost`` and exit ``EXIT_PEER_LOST``.
+
+With ``--gcs`` the process also serves a MAVLink ground station (``fsw.gcs``, docs/ground-station.md):
+polled where the link waits and once per real-time tick, telemetry after each control step, every
+event also a STATUSTEXT; its PARAM_SET commands go through the same ``CommandServer``.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from fsw.commands import CommandServer
 from fsw.control.flight_controller import ControllerConfig, Measurement
 from fsw.core import CoreEvent, CycleResult, FlightSoftwareCore
 from fsw.gain_table import GainPoint
+from fsw.gcs import GcsLink
 from fsw.link import END_SIM, FLAG_END_OF_RUN, FswLink
 from fsw.run_config import RunConfigError, RunOptions, control_period_us
 from fsw.scheduler import RateGroupSchedule, RunSamples, WallClockTicker
@@ -51,8 +56,9 @@ class FlightSoftwareProcess:
     """The flight-software process: link, clock, rate groups and publishing around the core."""
 
     def __init__(self, points: Sequence[GainPoint], gain_table_id: str, options: RunOptions, endpoint: MavlinkEndpoint,
-                 session: zenoh.Session | None, realtime: RealtimeRequest | None = None) -> None:
-        self.options, self.endpoint, self.gain_table_id = options, endpoint, gain_table_id
+                 session: zenoh.Session | None, realtime: RealtimeRequest | None = None,
+                 gcs: GcsLink | None = None) -> None:
+        self.options, self.endpoint, self.gain_table_id, self.gcs = options, endpoint, gain_table_id, gcs
         self.realtime_request = realtime or RealtimeRequest()   # applied when the run turns out real time
         self.realtime: RealtimeSetup | None = None                # what the setup obtained (real time only)
         self.gc_control = GcControl()
@@ -78,9 +84,11 @@ class FlightSoftwareProcess:
         self._window_started = (time.monotonic(), 0)
         # --lockstep: lossless telemetry (a slow logger holds simulation time; the log stays complete).
         self.telemetry = FswTelemetry(session, lossless=options.clock == "lockstep")
-        self.command_server = None if session is None else CommandServer(
+        self.command_server = None if session is None and gcs is None else CommandServer(
             session, next_step_sim_time_us=lambda: self.next_step_time_us, status=self.status_snapshot,
             limits=self.core.limits)
+        if gcs is not None:   # the ground station's PARAM_SET goes through the same server (fsw.gcs)
+            gcs.attach(self.core, self.command_server, options.rate_hz)
 
     def run(self) -> dict[str, Any]:
         """Fly until the simulator ends the run (or --duration, a signal, a lost link); the summary."""
@@ -111,9 +119,15 @@ class FlightSoftwareProcess:
 
     def _pump(self, wait_s: float, heartbeat: bool = True) -> None:
         if heartbeat:
-            self.link.heartbeat_if_due(self.core.failsafe)
+            self._link_housekeeping()
         for message in self.endpoint.poll(wait_s):
             self.link.receive(message)
+
+    def _link_housekeeping(self) -> None:
+        """The simulator link's heartbeat when due; the ground station's poll (never blocks)."""
+        self.link.heartbeat_if_due(self.core.failsafe)
+        if self.gcs is not None:
+            self.gcs.poll()
 
     def _run_lockstep(self) -> None:
         while not self._should_end():
@@ -148,7 +162,7 @@ class FlightSoftwareProcess:
                 if sample is not None and sample.flags & FLAG_END_OF_RUN:
                     self.end_reason = f"{END_SIM} (END_OF_RUN)"
                     return
-                self.link.heartbeat_if_due(self.core.failsafe)
+                self._link_housekeeping()
                 self._use_slack(ticker.next_deadline_s - ticker.spin_s - SLACK_MARGIN_S)
                 skipped = ticker.advance()
                 self.schedule.control.overruns += skipped
@@ -211,8 +225,10 @@ class FlightSoftwareProcess:
     def _publish(self, cycle: CycleResult, tick: int, started: float, lateness_s: float | None,
                  wall_period: float) -> None:
         for event in cycle.events:
-            self.telemetry.event(event)
+            self._publish_event(event)
         self.telemetry.control(cycle, self.core, self.link.state.last_seq or 0)
+        if self.gcs is not None:
+            self.gcs.on_cycle(cycle, tick)
         groups = self.schedule
         groups.control.record(time.monotonic() - started, lateness_s, wall_period)
         step_us = cycle.step_us
@@ -238,7 +254,13 @@ class FlightSoftwareProcess:
                           self.core.counters.steps_without_sample)
 
     def _event(self, severity: str, code: str, text: str) -> None:
-        self.telemetry.event(CoreEvent(severity, code, text, self.next_step_time_us))
+        self._publish_event(CoreEvent(severity, code, text, self.next_step_time_us))
+
+    def _publish_event(self, event: CoreEvent) -> None:
+        """On ``vfa/fsw/event`` and, with a ground station, as its STATUSTEXT."""
+        self.telemetry.event(event)
+        if self.gcs is not None:
+            self.gcs.event(event)
 
     def status_snapshot(self) -> vfa_pb2.Status:
         """The ``vfa.Status`` answered on ``vfa/fsw/status`` (called on a Zenoh thread: reads only)."""
@@ -289,10 +311,14 @@ class FlightSoftwareProcess:
     def _finish(self) -> None:
         self.link.heartbeat_if_due(self.core.failsafe, mavlink.MAV_STATE_POWEROFF)
         self._event("INFO", "run.end", self.end_reason or "ended")
+        if self.gcs is not None:
+            self.gcs.finish()
         self.telemetry.link_and_status(self._link_stats(self.link.state.last_step_us or 0), self.status_snapshot())
 
     def close(self) -> None:
-        """Undeclare the command server and the publishers, close the Zenoh session."""
+        """Undeclare the command server and the publishers, close the Zenoh session and the GCS socket."""
+        if self.gcs is not None:
+            self.gcs.close()
         if self.command_server is not None:
             self.command_server.close()
         self.telemetry.close()
@@ -323,4 +349,4 @@ class FlightSoftwareProcess:
             "end_reason": self.end_reason, "peer_lost": self.peer_lost,
             "sim_time_s": (self.link.state.last_step_us or 0) / 1e6,
             "wall_time_s": wall}, asdict(self.link.counters), self._compute_time_us.values, self._step_time_us.values),
-            **realtime}
+            **realtime, "gcs": self.gcs.summary() if self.gcs is not None else None}

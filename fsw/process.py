@@ -97,6 +97,9 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the controller step: the compiled kernel (default; numba, cached on disk) or the "
                         "pure-Python reference, the same numbers (tests/test_kernels.py)")
     parser.add_argument("--summary-json", default=None, metavar="FILE", help="write the end-of-run counters here")
+    parser.add_argument("--gcs", default=None, metavar="udp:HOST:PORT",
+                        help="also a MAVLink ground-station endpoint: telemetry to HOST:PORT (QGroundControl, "
+                        "MAVProxy; signed with VFA_GCS_MAVLINK_KEY), parameter commands back (docs/ground-station.md)")
     add_realtime_arguments(parser, "vfa-fsw run")
     add_zenoh_arguments(parser)
 
@@ -120,6 +123,7 @@ def run_command(args: argparse.Namespace) -> int:
     """``vfa-fsw run`` (exit codes in the module docstring)."""
     from fsw.flight_software import FlightSoftwareProcess
     from fsw.gain_table import GainTableError, load_gain_table
+    from fsw.gcs import UNSIGNED_WARNING, GcsLink, gcs_signing_key_from_env, parse_gcs_address
     from fsw.run_config import RunConfigError, RunOptions, control_period_us
     from proto import mavlink_link
     from proto.channels import CHANNEL_AZ, CHANNEL_ETA, DEFAULT_COMMAND_LIMITS
@@ -148,6 +152,8 @@ def run_command(args: argparse.Namespace) -> int:
                              connect_timeout_s=args.connect_timeout, peer_timeout_s=args.peer_timeout,
                              summary_json=args.summary_json, engine=args.engine)
         signing_key = mavlink_link.signing_key_for_run(args.insecure)
+        gcs_address = parse_gcs_address(args.gcs) if args.gcs else None
+        gcs_key = gcs_signing_key_from_env() if args.gcs else None
         zenoh_settings = settings_from_args(args, Role.FSW)
         options = dataclasses.replace(options, zenoh_namespace=zenoh_settings.namespace)
     except (LinkAddressError, RunConfigError, mavlink_link.SigningKeyError, ZenohSettingsError) as error:
@@ -168,11 +174,21 @@ def run_command(args: argparse.Namespace) -> int:
         endpoint.close()
         return _error(f"zenoh: {error}")
     try:
+        gcs = None if gcs_address is None else GcsLink(gcs_address, gcs_key)
+    except OSError as error:   # the host does not resolve, no socket
+        session.close()
+        endpoint.close()
+        return _error(f"--gcs {args.gcs}: cannot open the ground-station socket: {error}")
+    if gcs is not None and gcs_key is None:
+        print(f"vfa-fsw run: {UNSIGNED_WARNING}", file=sys.stderr)
+    try:
         process = FlightSoftwareProcess(points, table.content_sha256, options, endpoint, session,
-                                        realtime=realtime_request(args))
+                                        realtime=realtime_request(args), gcs=gcs)
     except ValueError as error:  # RunConfigError, or the controller refusing its configuration
         session.close()
         endpoint.close()
+        if gcs is not None:
+            gcs.close()
         return _error(str(error))
     previous = {sig: signal.signal(sig, lambda *_: process.request_stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
     refused: RunConfigError | None = None
@@ -183,7 +199,7 @@ def run_command(args: argparse.Namespace) -> int:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        process.close()
+        process.close()   # and the ground-station socket
         endpoint.close()
     if refused is not None:
         return _error(str(refused))
