@@ -218,8 +218,11 @@ def cmd_up(args) -> int:
         raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
     out_dir = Path(args.out)
     gains_path, _ = resolve_gain_table(args.gains, out_dir, False)
+    if args.live_port is not None and not 0 <= args.live_port <= 65535:
+        raise ScenarioError(f"--live-port must be 0..65535, got {args.live_port}")
     result = run_up(scenario, args.scenario, gains_path, args.controller, args.duration, out_dir, args.play_commands,
-                    insecure=args.insecure)
+                    insecure=args.insecure, live_port=None if args.no_live else args.live_port,
+                    gcs=None if args.no_gcs else args.gcs)
     print(json.dumps(result, allow_nan=False))
     return EXIT_OK if result["ended_by"].startswith(("signal", "duration", "scenario end")) else EXIT_FAILED
 
@@ -319,6 +322,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/up", help="directory for the log and process outputs")
     p.add_argument("--play-commands", action="store_true", help="also play the scenario's command sequence")
     p.add_argument("--insecure", action="store_true", help=INSECURE_HELP)
+    p.add_argument("--live-port", type=int, default=8765, metavar="PORT",
+                   help="the Foxglove live view on ws://127.0.0.1:PORT (default 8765; 0: a free port)")
+    p.add_argument("--no-live", action="store_true", help="no Foxglove live view (vfa-ground live)")
+    p.add_argument("--gcs", default="udp:127.0.0.1:14550", metavar="udp:HOST:PORT",
+                   help="where the flight software streams MAVLink to a ground station (default udp:127.0.0.1:14550, "
+                        "where QGroundControl and MAVProxy listen)")
+    p.add_argument("--no-gcs", action="store_true", help="no MAVLink ground-station endpoint")
     p.set_defaults(func=cmd_up)
     p = sub.add_parser("secrets", help="fresh MAVLink key, Zenoh passwords and router config for docker compose")
     p.add_argument("out", nargs="?", default="secrets", help="directory (default: ./secrets, what compose reads)")

@@ -41,6 +41,8 @@ from sitl.session import SessionError, SitlSession
 LOGGER_READY_TIMEOUT_S = 30.0
 LOGGER_STOP_TIMEOUT_S = 30.0
 RUN_TIMEOUT_FACTOR_S = 2.0      # generous: the run may not take longer than 2 wall s per sim s (+60 s)
+DEFAULT_LIVE_PORT = 8765        # the Foxglove WebSocket convention (what Foxglove's "Open connection" offers)
+DEFAULT_GCS = "udp:127.0.0.1:14550"   # the PX4/ArduPilot SITL convention: QGroundControl and MAVProxy listen here
 PROCESS_NAMES = {"sim": "the simulator", "fsw": "the flight software"}
 
 
@@ -87,6 +89,60 @@ class LoggerProcess:
             return 0
         if self.process.poll() is None:
             self.stopped_by_launcher = True
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        return self.process.returncode
+
+    def _stderr(self) -> str:
+        return self.stderr_path.read_text(errors="replace") if self.stderr_path.exists() else ""
+
+
+class LiveProcess:
+    """`vfa-ground live` (the Foxglove WebSocket bridge, ``ground.live``) as the session's ``logger``
+    role: it reads what the logger reads, nothing more. ``port`` 0 lets the OS choose; the port it
+    got is read from its ``--port-file``."""
+
+    def __init__(self, out_dir: Path, session: SitlSession, port: int = DEFAULT_LIVE_PORT,
+                 host: str = "127.0.0.1") -> None:
+        self.session, self.host, self.requested_port = session, host, port
+        self.stderr_path = out_dir / "live.stderr"
+        self.port_file = out_dir / "live.port"
+        self.process: subprocess.Popen | None = None
+        self.port: int | None = None
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    def start(self) -> None:
+        self.port_file.unlink(missing_ok=True)
+        argv = [sys.executable, "-m", "ground.cli", "live", "--host", self.host, "--port", str(self.requested_port),
+                "--port-file", str(self.port_file)]
+        if self.session.insecure:
+            argv.append("--insecure")
+        self.process = subprocess.Popen(argv, env=self.session.environment(AccessRole.LOGGER),
+                                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                        stderr=self.stderr_path.open("wb"))
+        deadline = time.monotonic() + LOGGER_READY_TIMEOUT_S
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise LaunchError(f"the Foxglove bridge (vfa-ground live) exited with {self.process.returncode}: "
+                                  f"{self._stderr()[-2000:]}")
+            text = self.port_file.read_text().strip() if self.port_file.exists() else ""
+            if text.isdigit():
+                self.port = int(text)
+                return
+            time.sleep(0.05)
+        raise LaunchError(f"the Foxglove bridge did not start within {LOGGER_READY_TIMEOUT_S} s: {self._stderr()}")
+
+    def stop(self, timeout_s: float = LOGGER_STOP_TIMEOUT_S) -> int:
+        if self.process is None:
+            return 0
+        if self.process.poll() is None:
             self.process.send_signal(signal.SIGINT)
             try:
                 self.process.wait(timeout=timeout_s)
@@ -282,10 +338,13 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
 
 
 def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: str | None, duration_s: float | None,
-           out_dir: Path, play_commands: bool = False, insecure: bool = False) -> dict:
+           out_dir: Path, play_commands: bool = False, insecure: bool = False,
+           live_port: int | None = DEFAULT_LIVE_PORT, gcs: str | None = DEFAULT_GCS) -> dict:
     """`vfa-sitl up`: the same processes in real time, in a session of their own (free ports, its
     namespace, per-role credentials: ``sitl.session``), for interactive use with the ground CLI:
-    ``DIR/ground.env`` holds what ``vfa-ground --env DIR/ground.env ...`` needs (mode 0600). Ends
+    ``DIR/ground.env`` holds what ``vfa-ground --env DIR/ground.env ...`` needs (mode 0600). With
+    ``live_port`` (None: none) the Foxglove bridge serves the session on ws://127.0.0.1:PORT; with
+    ``gcs`` (None: none) the flight software streams to a MAVLink ground station there (``--gcs``). Ends
     after ``duration_s`` wall seconds, at the end of the scenario, when a process fails or the plant
     leaves the envelope, or on Ctrl-C / SIGTERM, stopping every process and closing the log."""
     mode = controller or scenario.controller
@@ -293,8 +352,10 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
     out_dir.mkdir(parents=True, exist_ok=True)
     session = SitlSession(out_dir, insecure=insecure)
     logger = LoggerProcess(out_dir, session)
+    live = None if live_port is None else LiveProcess(out_dir, session, live_port)
     pair = ProcessPair(Path(scenario_path), Path(gains_path), out_dir / "processes", lockstep=False,
-                       fsw_args=["--controller", mode, "--eta-cmd", f"{scenario.eta0_deg!r}", "--az-cmd", "0"],
+                       fsw_args=["--controller", mode, "--eta-cmd", f"{scenario.eta0_deg!r}", "--az-cmd", "0",
+                                 *(("--gcs", gcs) if gcs else ())],
                        connect_timeout_s=60.0, insecure=insecure, session=session)
     stop = {"signal": None}
 
@@ -313,6 +374,8 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
             raise LaunchError(str(error)) from None
         session.write_ground_env(ground_env)
         logger.start()
+        if live is not None:
+            live.start()
         with pair:
             if play_commands:
                 pair.start_with_scenario_commands()
@@ -321,6 +384,13 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
             print(f"vfa-sitl up: session {session.session_id} running in real time; log {logger.log_path}; "
                   f"ground credentials {ground_env}: try `vfa-ground status --env {ground_env}` and "
                   f"`vfa-ground step az -1 --env {ground_env}`; Ctrl-C stops", file=sys.stderr, flush=True)
+            if live is not None:
+                print(f"vfa-sitl up: Foxglove: open connection -> Foxglove WebSocket -> {live.url}, layout "
+                      f"ground/foxglove/vfa-layout.json", file=sys.stderr, flush=True)
+            if gcs:
+                print(f"vfa-sitl up: MAVLink ground station: the flight software streams to {gcs} "
+                      f"(QGroundControl, or `mavproxy.py --master=udpin:{gcs.split(':', 1)[1]}`)",
+                      file=sys.stderr, flush=True)
             while True:
                 codes = (pair.sim.poll(), pair.fsw.poll())
                 if all(c is not None for c in codes) or any(c not in (None, 0) for c in codes):
@@ -340,6 +410,8 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
             pair.stop()
             codes = (pair.sim.returncode, pair.fsw.returncode)
     finally:
+        if live is not None:
+            live.stop()
         logger.stop()
         session_summary = session.describe()
         session.stop()
@@ -351,4 +423,5 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
             ended_by = f"the simulator ended the run: {sim_summary.get('end_reason')}"
     return json_safe({"mode": "up", "ended_by": ended_by, "wall_time_s": time.monotonic() - t0,
                       "exit_codes": list(codes), "log": str(logger.log_path), "out": str(out_dir),
-                      "ground_env": str(ground_env), "session": session_summary})
+                      "ground_env": str(ground_env), "session": session_summary,
+                      "live": None if live is None else live.url, "gcs": gcs})

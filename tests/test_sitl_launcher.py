@@ -5,6 +5,7 @@ reader and decodes with its embedded schemas; `vfa-sitl up` serves the ground CL
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 import time
@@ -78,10 +79,20 @@ def test_sitl_run_equals_inprocess_and_writes_a_standard_mcap(tmp_path: Path, sm
 
 
 def test_up_serves_the_ground_cli_live(tmp_path: Path, small_gain_table_path: Path):
+    """`vfa-sitl up` with its ground tools on ports of this test's own: the Foxglove bridge on a free
+    port, the MAVLink ground-station stream to a UDP socket the test listens on (issue 13)."""
+    from pymavlink import mavutil
+
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.5)
+    gcs_port = gcs.getsockname()[1]
     up = subprocess.Popen([sys.executable, "-m", "sitl.cli", "up", "--gains", str(small_gain_table_path),
-                           "--duration", "20", "--out", str(tmp_path / "up")], stdout=subprocess.PIPE,
+                           "--duration", "20", "--out", str(tmp_path / "up"), "--live-port", "0",
+                           "--gcs", f"udp:127.0.0.1:{gcs_port}"], stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True)
     ground_env = tmp_path / "up" / "ground.env"
+    heartbeats = []
     try:
         deadline = time.monotonic() + 90   # start-up of router, logger and both processes on a loaded 2-core VM
         status = None
@@ -106,10 +117,24 @@ def test_up_serves_the_ground_cli_live(tmp_path: Path, small_gain_table_path: Pa
                               str(ground_env)],
                              capture_output=True, text=True, timeout=20)
         assert bad.returncode != 0 and json.loads(bad.stdout)["accepted"] is False
+        parser = mavutil.mavlink.MAVLink(None)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not heartbeats:
+            try:
+                datagram = gcs.recv(65535)
+            except TimeoutError:
+                continue
+            for message in parser.parse_buffer(datagram) or ():
+                if message.get_type() == "HEARTBEAT":
+                    heartbeats.append(message)
     finally:
+        gcs.close()
         out, err = up.communicate(timeout=60)
     assert up.returncode == 0, err
     result = json.loads(out.strip().splitlines()[-1])
     assert result["ended_by"].startswith("duration") and result["exit_codes"] == [0, 0]
     assert result["session"]["zenoh_authentication"] and result["session"]["signing"]
     assert Path(result["log"]).stat().st_size > 0
+    assert result["live"].startswith("ws://127.0.0.1:") and not result["live"].endswith(":0")
+    assert result["gcs"] == f"udp:127.0.0.1:{gcs_port}"
+    assert heartbeats and heartbeats[0].type == mavutil.mavlink.MAV_TYPE_FIXED_WING, "no ground-station heartbeat"
