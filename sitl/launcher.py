@@ -50,7 +50,31 @@ class LaunchError(RuntimeError):
     """A process failed to start or the run did not finish; the message says which and why."""
 
 
-class LoggerProcess:
+class _GroundClientProcess:
+    """A ground client the launcher starts and stops (SIGINT, then kill after ``timeout_s``)."""
+
+    process: subprocess.Popen | None
+    stderr_path: Path
+    stopped_by_launcher: bool
+
+    def stop(self, timeout_s: float = LOGGER_STOP_TIMEOUT_S) -> int:
+        if self.process is None:
+            return 0
+        if self.process.poll() is None:
+            self.stopped_by_launcher = True
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        return self.process.returncode
+
+    def _stderr(self) -> str:
+        return self.stderr_path.read_text(errors="replace") if self.stderr_path.exists() else ""
+
+
+class LoggerProcess(_GroundClientProcess):
     """`vfa-ground log` as the session's ``logger`` role (subscribe only)."""
 
     def __init__(self, out_dir: Path, session: SitlSession):
@@ -84,24 +108,9 @@ class LoggerProcess:
         """Whether the logger ended on its own (it must run until the launcher stops it)."""
         return self.process is not None and not self.stopped_by_launcher and self.process.poll() is not None
 
-    def stop(self, timeout_s: float = LOGGER_STOP_TIMEOUT_S) -> int:
-        if self.process is None:
-            return 0
-        if self.process.poll() is None:
-            self.stopped_by_launcher = True
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-        return self.process.returncode
-
-    def _stderr(self) -> str:
-        return self.stderr_path.read_text(errors="replace") if self.stderr_path.exists() else ""
 
 
-class LiveProcess:
+class LiveProcess(_GroundClientProcess):
     """`vfa-ground live` (the Foxglove WebSocket bridge, ``ground.live``) as the session's ``logger``
     role: it reads what the logger reads, nothing more. ``port`` 0 lets the OS choose; the port it
     got is read from its ``--port-file``."""
@@ -113,6 +122,7 @@ class LiveProcess:
         self.port_file = out_dir / "live.port"
         self.process: subprocess.Popen | None = None
         self.port: int | None = None
+        self.stopped_by_launcher = False
 
     @property
     def url(self) -> str:
@@ -139,20 +149,6 @@ class LiveProcess:
             time.sleep(0.05)
         raise LaunchError(f"the Foxglove bridge did not start within {LOGGER_READY_TIMEOUT_S} s: {self._stderr()}")
 
-    def stop(self, timeout_s: float = LOGGER_STOP_TIMEOUT_S) -> int:
-        if self.process is None:
-            return 0
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-        return self.process.returncode
-
-    def _stderr(self) -> str:
-        return self.stderr_path.read_text(errors="replace") if self.stderr_path.exists() else ""
 
 
 def describe_exit(name: str, code: int | None) -> str:
