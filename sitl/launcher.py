@@ -57,6 +57,13 @@ class _GroundClientProcess:
     stderr_path: Path
     stopped_by_launcher: bool
 
+    def _spawn(self, session: SitlSession, arguments: list[str]) -> None:
+        """``vfa-ground ARGUMENTS`` as the session's ``logger`` role (``--insecure`` if the session is)."""
+        argv = [sys.executable, "-m", "ground.cli", *arguments, *(["--insecure"] if session.insecure else [])]
+        self.process = subprocess.Popen(argv, env=session.environment(AccessRole.LOGGER),
+                                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                        stderr=self.stderr_path.open("wb"))
+
     def stop(self, timeout_s: float = LOGGER_STOP_TIMEOUT_S) -> int:
         if self.process is None:
             return 0
@@ -86,12 +93,7 @@ class LoggerProcess(_GroundClientProcess):
         self.stopped_by_launcher = False
 
     def start(self) -> None:
-        argv = [sys.executable, "-m", "ground.cli", "log", "--out", str(self.out_dir)]
-        if self.session.insecure:
-            argv.append("--insecure")
-        self.process = subprocess.Popen(argv, env=self.session.environment(AccessRole.LOGGER),
-                                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                        stderr=self.stderr_path.open("wb"))
+        self._spawn(self.session, ["log", "--out", str(self.out_dir)])
         deadline = time.monotonic() + LOGGER_READY_TIMEOUT_S
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
@@ -130,13 +132,8 @@ class LiveProcess(_GroundClientProcess):
 
     def start(self) -> None:
         self.port_file.unlink(missing_ok=True)
-        argv = [sys.executable, "-m", "ground.cli", "live", "--host", self.host, "--port", str(self.requested_port),
-                "--port-file", str(self.port_file)]
-        if self.session.insecure:
-            argv.append("--insecure")
-        self.process = subprocess.Popen(argv, env=self.session.environment(AccessRole.LOGGER),
-                                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                        stderr=self.stderr_path.open("wb"))
+        self._spawn(self.session, ["live", "--host", self.host, "--port", str(self.requested_port),
+                                   "--port-file", str(self.port_file)])
         deadline = time.monotonic() + LOGGER_READY_TIMEOUT_S
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
