@@ -57,7 +57,6 @@ which goes through the command queue.
 from __future__ import annotations
 
 import errno
-import hashlib
 import math
 import os
 import socket
@@ -71,7 +70,14 @@ from proto import fast_mavlink, mavlink_link
 from proto.channels import CHANNEL_AZ, CHANNEL_BY_NAME, CHANNEL_ETA, CHANNEL_MODE, CONTROLLER_MODES
 from proto.generated import vfa_mavlink as mavlink
 from proto.generated import vfa_pb2
-from proto.mavlink_endpoint import LinkAddress, LinkAddressError, _is_loopback, parse_link_address
+from proto.mavlink_endpoint import (
+    DropReason,
+    LinkAddress,
+    LinkAddressError,
+    _is_loopback,
+    parse_link_address,
+    verify_signature,
+)
 
 if TYPE_CHECKING:
     from fsw.core import CoreEvent, CycleResult, FlightSoftwareCore
@@ -94,7 +100,6 @@ NEW_STREAM_TOLERANCE_TICKS = 60 * 100_000   # a new signed stream may lag our ti
 MAX_SIGNING_STREAMS = 64            # (link id, system, component) streams remembered (the C library keeps 16)
 _BASE_MODE = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_HIL_ENABLED
 _SENSORS = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL   # q and A_z
-_SIGNED_FRAME_MIN_BYTES = 12 + mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 _TARGET_ANY = 0                     # MAV_COMP_ID_ALL / broadcast system
 _DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
 _ATTITUDE = mavlink.MAVLink_attitude_message                  # wire order: time_boot_ms, roll ... yawspeed
@@ -387,13 +392,11 @@ class GcsLink:
 
     def _signature_problem(self, frame: bytes) -> str | None:
         """The counter a signed-link refusal goes to, None if the signature and its timestamp are good."""
-        if frame[0] != mavlink.PROTOCOL_MARKER_V2 or not frame[2] & mavlink.MAVLINK_IFLAG_SIGNED \
-                or len(frame) < _SIGNED_FRAME_MIN_BYTES:
-            return "unsigned_dropped"
-        if hashlib.sha256(self.signing_key + frame[:-6]).digest()[:6] != frame[-6:]:  # type: ignore[operator]
-            return "bad_signature_dropped"
-        stream = (frame[-13], frame[5], frame[6])   # link id, system, component
-        timestamp = int.from_bytes(frame[-12:-6], "little")
+        signature = verify_signature(self.signing_key, frame)  # type: ignore[arg-type]
+        if isinstance(signature, DropReason):
+            return "unsigned_dropped" if signature is DropReason.UNSIGNED else "bad_signature_dropped"
+        link_id, timestamp = signature
+        stream = (link_id, frame[5], frame[6])   # link id, system, component
         last = self._stream_timestamps.get(stream)
         ours = max(self.link.signing.timestamp, mavlink_link.signing_timestamp_now())
         if (last is not None and timestamp <= last) or (last is None and timestamp + NEW_STREAM_TOLERANCE_TICKS < ours):

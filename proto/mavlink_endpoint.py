@@ -128,6 +128,20 @@ class LinkCounters:
                 "tx_failed": self.tx_failed, "dropped": dict(self.dropped)}
 
 
+def verify_signature(signing_key: bytes, frame: bytes) -> tuple[int, int] | DropReason:
+    """MAVLink 2 message signing (https://mavlink.io/en/guide/message_signing.html): ``(link id,
+    timestamp)`` of ``frame`` (a whole packet) when it is signed with ``signing_key``, else
+    ``DropReason.UNSIGNED`` (MAVLink 1 included) or ``DropReason.BAD_SIGNATURE``. The replay rule, the
+    timestamps per (link id, system, component) stream, is the caller's (``PacketFilter`` here, the
+    ground-station link ``fsw.gcs``)."""
+    if frame[0] != mavlink.PROTOCOL_MARKER_V2 or not frame[2] & mavlink.MAVLINK_IFLAG_SIGNED \
+            or len(frame) < _SIGNATURE_BLOCK_BYTES + 12:
+        return DropReason.UNSIGNED
+    if hashlib.sha256(signing_key + frame[:-6]).digest()[:6] != frame[-6:]:
+        return DropReason.BAD_SIGNATURE
+    return frame[-_SIGNATURE_BLOCK_BYTES], int.from_bytes(frame[-12:-6], "little")
+
+
 class PacketFilter:
     """Accepts MAVLink 2 packets from one peer (system, component), signed with the key if there is one.
 
@@ -172,13 +186,10 @@ class PacketFilter:
         return True
 
     def _signature_problem(self, frame: bytes, system_id: int, component_id: int) -> DropReason | None:
-        if not frame[2] & mavlink.MAVLINK_IFLAG_SIGNED or len(frame) < _SIGNATURE_BLOCK_BYTES + 12:
-            return DropReason.UNSIGNED
-        digest = hashlib.sha256(self.signing_key + frame[:-6]).digest()[:6]  # type: ignore[operator]
-        if digest != frame[-6:]:
-            return DropReason.BAD_SIGNATURE
-        link_id = frame[-_SIGNATURE_BLOCK_BYTES]
-        timestamp = int.from_bytes(frame[-12:-6], "little")
+        signature = verify_signature(self.signing_key, frame)  # type: ignore[arg-type]
+        if isinstance(signature, DropReason):
+            return signature
+        link_id, timestamp = signature
         stream = (link_id, system_id, component_id)
         last = self._stream_timestamps.get(stream)
         if last is not None and timestamp <= last:
