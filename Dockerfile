@@ -1,11 +1,31 @@
-# One image for the simulator, the flight software and the ground logger (docker-compose.yml).
-# The gain table is built here, once, so every container flies the same, certified table.
-FROM python:3.11-slim
+# One image for the simulator, the flight software, the ground tools and (offline) the Zenoh router
+# (docker-compose.yml, docker-compose.offline.yml). The gain table is built here, once, so every
+# container flies the same, certified table.
+#
+# Build arguments (docker-compose.yml passes them from the environment; README "Running it in containers"):
+#   BASE_IMAGE       a Debian-based image with Python >= 3.11 and its venv module. Default python:3.11-slim
+#                    (Docker Hub); without Docker Hub, docker/build-base-image.sh builds vfa-base:bookworm
+#                    from Debian packages.
+#
+# The package registry's CA, for hosts behind a TLS-inspecting proxy: put the certificate (PEM, *.crt or
+# *.pem) into docker/extra-ca-certs/ (git ignores it there). The pip step trusts it in addition to the
+# base image's bundle; the image's trust store is not changed. A CA certificate is public, and it stays
+# in a lower layer of the image.
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
 
+# the project lives in a virtual environment, the same on python:3.11-slim and on a Debian base;
+# VFA_CACHE_DIR holds the compiled kernels of the plant and the controller, compiled once at build time
+# (proto.cache_dirs, sitl.warm_kernels)
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
-    PIP_DISABLE_PIP_VERSION_CHECK=1
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    VIRTUAL_ENV=/opt/vfa/venv \
+    PATH=/opt/vfa/venv/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin \
+    VFA_CACHE_DIR=/opt/vfa/cache \
+    MPLCONFIGDIR=/tmp/matplotlib \
+    HOME=/tmp
 
 WORKDIR /opt/vfa
 COPY pyproject.toml README.md ./
@@ -15,13 +35,26 @@ COPY fsw ./fsw
 COPY ground ./ground
 COPY sitl ./sitl
 COPY scenarios ./scenarios
+COPY docker/extra-ca-certs /tmp/extra-ca-certs
 
-RUN pip install . \
-    && mkdir -p /opt/vfa/gains /logs \
-    && vfa-fsw design --out /opt/vfa/gains/gain-table.json \
-    && useradd --system --uid 10001 --no-create-home vfa \
-    && chown vfa /logs
+RUN set -eu; \
+    python3 -m venv "$VIRTUAL_ENV"; \
+    for cert in /tmp/extra-ca-certs/*.crt /tmp/extra-ca-certs/*.pem; do \
+        [ -f "$cert" ] || continue; \
+        [ -f /tmp/build-ca.pem ] || cat /etc/ssl/certs/ca-certificates.crt > /tmp/build-ca.pem; \
+        cat "$cert" >> /tmp/build-ca.pem; \
+        export PIP_CERT=/tmp/build-ca.pem; \
+    done; \
+    pip install --upgrade pip; \
+    pip install .; \
+    rm -rf /tmp/build-ca.pem /tmp/extra-ca-certs; \
+    mkdir -p /opt/vfa/gains /logs "$VFA_CACHE_DIR"; \
+    vfa-fsw design --out /opt/vfa/gains/gain-table.json; \
+    python3 -m sitl.warm_kernels /opt/vfa/gains/gain-table.json; \
+    useradd --system --uid 10001 --no-create-home --home-dir /tmp --shell /usr/sbin/nologin vfa; \
+    chown -R vfa /logs "$VFA_CACHE_DIR"; \
+    rm -rf /tmp/* /root/.cache
 
+# no VOLUME here: it would give every service an anonymous volume; compose mounts vfa-logs on the logger
 USER vfa
-VOLUME ["/logs"]
 CMD ["vfa-ground", "--help"]
