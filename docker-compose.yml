@@ -13,8 +13,6 @@
 # compose network only, without its REST API (docs/security.md). Ground commands: `docker compose exec ground vfa-ground step az -1 --json`.
 # Logs: `docker compose cp logger:/logs ./logs`, then `vfa-ground plot logs/<file>.mcap -o fig.png`.
 
-name: vfa-sitl
-
 x-zenoh-client: &zenoh-client
   VFA_ZENOH_MODE: client
   VFA_ZENOH_CONNECT: tcp/zenoh-router:7447
@@ -24,37 +22,56 @@ x-zenoh-client: &zenoh-client
 # simulator, flight software, logger and ground run the same image (Dockerfile); each says so, so
 # that any one of them can be built or started alone
 x-vfa-image: &vfa-image
-  build: .
-  image: vfa-sitl:local
+  build:
+    context: .
+    args:
+      # VFA_BASE_IMAGE=vfa-base:bookworm (docker/build-base-image.sh) where Docker Hub is out of reach;
+      # a proxy's CA for pip goes into docker/extra-ca-certs/ (Dockerfile)
+      BASE_IMAGE: ${VFA_BASE_IMAGE:-python:3.11-slim}
+  image: ${VFA_IMAGE:-vfa-sitl:local}
+  # tini as PID 1 forwards SIGTERM, so `docker compose down` stops each process cleanly
+  init: true
+  # the image runs as the unprivileged user vfa (uid 10001); no capability beyond those a service adds
+  cap_drop: [ALL]
+  security_opt: ["no-new-privileges:true"]
 
 secrets:
   mavlink_key:
-    file: ./secrets/mavlink.key
+    file: ${VFA_SECRETS_DIR:-./secrets}/mavlink.key
   zenoh_router_config:
-    file: ./secrets/zenoh-router.json5
+    file: ${VFA_SECRETS_DIR:-./secrets}/zenoh-router.json5
   zenoh_users:
-    file: ./secrets/zenoh-users.txt
+    file: ${VFA_SECRETS_DIR:-./secrets}/zenoh-users.txt
   zenoh_fsw_password:
-    file: ./secrets/zenoh-fsw.password
+    file: ${VFA_SECRETS_DIR:-./secrets}/zenoh-fsw.password
   zenoh_sim_password:
-    file: ./secrets/zenoh-sim.password
+    file: ${VFA_SECRETS_DIR:-./secrets}/zenoh-sim.password
   zenoh_ground_password:
-    file: ./secrets/zenoh-ground.password
+    file: ${VFA_SECRETS_DIR:-./secrets}/zenoh-ground.password
   zenoh_logger_password:
-    file: ./secrets/zenoh-logger.password
+    file: ${VFA_SECRETS_DIR:-./secrets}/zenoh-logger.password
 
 services:
   zenoh-router:
     image: eclipse/zenoh:${VFA_ZENOH_ROUTER_VERSION:-1.10.1}
     # the config (vfa-sitl secrets) listens on tcp/0.0.0.0:7447 of the compose network, with
     # user/password authentication, the ACL, no scouting and no REST API
-    command: ["-c", "/run/secrets/zenoh_router_config"]
-    secrets: [zenoh_router_config, zenoh_users]
+    command: ["-c", "/run/secrets/zenoh-router.json5"]
+    # Zenoh reads a configuration file by its extension (.json5), so the secret is mounted under that name
+    secrets:
+      - source: zenoh_router_config
+        target: zenoh-router.json5
+      - zenoh_users
     restart: unless-stopped
+    # not root, no capabilities: the router only listens on 7447 (> 1024) and reads its secrets
+    user: "10001:10001"
+    init: true
+    cap_drop: [ALL]
+    security_opt: ["no-new-privileges:true"]
 
   simulator:
     <<: *vfa-image
-    command: ["vfa-sim", "serve", "--scenario", "/opt/vfa/scenarios/seed-fig1.toml",
+    command: ["vfa-sim", "serve", "--scenario", "${VFA_SCENARIO:-/opt/vfa/scenarios/seed-fig1.toml}",
               "--link", "udp:0.0.0.0:14560", "--realtime"]
     environment:
       <<: *zenoh-client
@@ -62,13 +79,9 @@ services:
       VFA_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_sim_password
       VFA_MAVLINK_KEY_FILE: /run/secrets/mavlink_key
     secrets: [mavlink_key, zenoh_sim_password]
-    # real time: SCHED_FIFO (vfa-fsw/vfa-sim --rt-priority) needs CAP_SYS_NICE and an rtprio limit, memory
-    # locking an unlimited memlock; without them the process falls back to normal scheduling and says so
-    # (vfa.Status / vfa.Timing fallback_reasons, the run summary's "realtime")
-    cap_add: [SYS_NICE]
-    ulimits:
-      rtprio: 99
-      memlock: -1
+    # real time: the process asks for SCHED_FIFO and locked memory, and without them falls back to the
+    # default scheduler and says so (vfa.Timing / vfa.Status fallback_reasons). Both need the host's
+    # consent, so they are in the opt-in docker-compose.realtime.yml (README "Running it in containers")
     depends_on:
       zenoh-router:
         condition: service_started
@@ -93,13 +106,9 @@ services:
       VFA_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_fsw_password
       VFA_MAVLINK_KEY_FILE: /run/secrets/mavlink_key
     secrets: [mavlink_key, zenoh_fsw_password]
-    # real time: SCHED_FIFO (vfa-fsw/vfa-sim --rt-priority) needs CAP_SYS_NICE and an rtprio limit, memory
-    # locking an unlimited memlock; without them the process falls back to normal scheduling and says so
-    # (vfa.Status / vfa.Timing fallback_reasons, the run summary's "realtime")
-    cap_add: [SYS_NICE]
-    ulimits:
-      rtprio: 99
-      memlock: -1
+    # real time: the process asks for SCHED_FIFO and locked memory, and without them falls back to the
+    # default scheduler and says so (vfa.Timing / vfa.Status fallback_reasons). Both need the host's
+    # consent, so they are in the opt-in docker-compose.realtime.yml (README "Running it in containers")
     restart: on-failure
     depends_on:
       zenoh-router:
@@ -116,7 +125,7 @@ services:
   # each command applied by the flight software at its scenario time; then the simulator starts
   commander:
     <<: *vfa-image
-    command: ["vfa-ground", "play", "/opt/vfa/scenarios/seed-fig1.toml", "--timeout", "120"]
+    command: ["vfa-ground", "play", "${VFA_SCENARIO:-/opt/vfa/scenarios/seed-fig1.toml}", "--timeout", "120"]
     environment:
       <<: *zenoh-client
       VFA_ZENOH_USER: ground

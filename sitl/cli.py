@@ -233,8 +233,8 @@ def cmd_secrets(args) -> int:
 
     written = write_deployment_secrets(Path(args.out))
     print(json.dumps({"secrets": [str(path) for path in written]}))
-    print(f"vfa-sitl secrets: wrote {len(written)} files (mode 0600) to {args.out}; `docker compose up` reads them",
-          file=sys.stderr)
+    print(f"vfa-sitl secrets: wrote {len(written)} files to {args.out} (a 0700 directory; the files 0644, for the "
+          "containers' user); `docker compose up` reads them", file=sys.stderr)
     return EXIT_OK
 
 

@@ -10,6 +10,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
+import re
+import shutil
+import subprocess
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -25,14 +29,35 @@ COMPOSE_SPEC = REPO / "tests" / "data" / "compose-spec.json"
 ZENOH_IMAGE = "eclipse/zenoh"
 ZENOHD_FLAGS = {"-l", "--listen", "-e", "--connect", "--no-multicast-scouting", "--rest-http-port", "-c",
                 "--config", "--cfg", "--id", "--adminspace-permissions"}
+ROUTER_CONFIG_TARGET = "zenoh-router.json5"
+OFFLINE = "docker-compose.offline.yml"
+REALTIME = "docker-compose.realtime.yml"
 ONE_SHOT_SERVICE = "commander"   # plays the scenario's commands, then exits
 EXPECTED_SERVICES = {"zenoh-router", "simulator", "flight-software", "logger", "ground", "live"}
 ROLE_OF_SERVICE = {"simulator": "sim", "flight-software": "fsw", "logger": "logger", "ground": "ground",
                    "commander": "ground", "live": "logger"}
 
 
-def _compose() -> dict[str, Any]:
-    return yaml.safe_load((REPO / "docker-compose.yml").read_text())
+_VARIABLE = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(?::-([^}]*))?\}")
+
+
+def _raw(name: str = "docker-compose.yml") -> dict[str, Any]:
+    return yaml.safe_load((REPO / name).read_text())
+
+
+def _with_defaults(node: Any) -> Any:
+    """``node`` as compose reads it with none of its variables set: ``${NAME:-default}`` -> default."""
+    if isinstance(node, str):
+        return _VARIABLE.sub(lambda match: match.group(2) or "", node)
+    if isinstance(node, list):
+        return [_with_defaults(item) for item in node]
+    if isinstance(node, dict):
+        return {key: _with_defaults(value) for key, value in node.items()}
+    return node
+
+
+def _compose(name: str = "docker-compose.yml") -> dict[str, Any]:
+    return _with_defaults(_raw(name))
 
 
 def _console_scripts() -> dict[str, str]:
@@ -69,11 +94,92 @@ def _check_argv(argv: list[str]) -> None:
         pytest.fail(f"{' '.join(argv)}: rejected by {program}'s parser (exit {error.code})")
 
 
-def test_compose_file_is_valid_against_the_compose_spec() -> None:
+@pytest.mark.parametrize("name", ["docker-compose.yml", OFFLINE, REALTIME])
+def test_compose_file_is_valid_against_the_compose_spec(name: str) -> None:
     if not COMPOSE_SPEC.is_file():
         pytest.fail(f"compose specification not found at {COMPOSE_SPEC}")
     schema = json.loads(COMPOSE_SPEC.read_text())
-    jsonschema.validate(_compose(), schema, cls=jsonschema.Draft7Validator)
+    jsonschema.validate(_raw(name), schema, cls=jsonschema.Draft7Validator)
+    jsonschema.validate(_compose(name), schema, cls=jsonschema.Draft7Validator)
+
+
+@pytest.mark.parametrize("name", ["docker-compose.yml", OFFLINE, REALTIME])
+def test_only_features_both_compose_clis_read(name: str) -> None:
+    """docker-compose 1.29 (Debian's) refuses a top-level ``name`` and a ``version`` is obsolete in v2:
+    neither is used; the project name comes from .env, which both read."""
+    compose = _raw(name)
+    assert "name" not in compose and "version" not in compose
+    assert "COMPOSE_PROJECT_NAME=vfa-sitl" in (REPO / ".env").read_text().splitlines()
+
+
+def test_docker_compose_1_29_reads_the_files_with_the_overrides(tmp_path: Path) -> None:
+    """The v1 CLI's own parser, where it is installed (tests/test_compose_up.py runs the files for real)."""
+    from sitl.session import write_deployment_secrets
+
+    if shutil.which("docker-compose") is None:
+        pytest.skip("docker-compose is not installed here (the compose stage of .ci/run installs it)")
+    write_deployment_secrets(tmp_path / "secrets")
+    files = [argument for name in ("docker-compose.yml", OFFLINE, REALTIME) for argument in ("-f", str(REPO / name))]
+    result = subprocess.run(["docker-compose", *files, "config", "--quiet"], capture_output=True, text=True,
+                            timeout=60, env={**os.environ, "VFA_SECRETS_DIR": str(tmp_path / "secrets")})
+    assert result.returncode == 0, result.stderr
+
+
+def test_the_default_flies_the_seed_study_and_VFA_SCENARIO_chooses_another() -> None:
+    services = _raw()["services"]
+    default = "${VFA_SCENARIO:-/opt/vfa/scenarios/seed-fig1.toml}"
+    simulator, commander = services["simulator"]["command"], services[ONE_SHOT_SERVICE]["command"]
+    assert simulator[simulator.index("--scenario") + 1] == default
+    assert commander[2] == default   # the commands played are the scenario's own
+    assert (REPO / "scenarios" / "compose-smoke.toml").is_file()
+
+
+def test_the_image_takes_its_base_as_a_build_argument() -> None:
+    dockerfile = (REPO / "Dockerfile").read_text()
+    assert "ARG BASE_IMAGE=python:3.11-slim\nFROM ${BASE_IMAGE}\n" in dockerfile
+    for name, service in _raw()["services"].items():
+        if "build" in service:
+            assert service["build"]["args"]["BASE_IMAGE"] == "${VFA_BASE_IMAGE:-python:3.11-slim}", name
+    assert os.access(REPO / "docker" / "build-base-image.sh", os.X_OK)
+    # a host's CA certificates for pip go into a folder git ignores, never into the repository
+    assert "docker/extra-ca-certs/*.crt" in (REPO / ".gitignore").read_text()
+
+
+def test_every_service_is_unprivileged() -> None:
+    """Issue 14: every capability dropped and none added, no new privileges, tini as PID 1; the
+    project image runs as the user vfa, the upstream router as uid 10001."""
+    services = _compose()["services"]
+    dockerfile = (REPO / "Dockerfile").read_text()
+    assert "\nUSER vfa\n" in dockerfile
+    for name, service in services.items():
+        assert service["cap_drop"] == ["ALL"], name
+        assert "cap_add" not in service and not service.get("privileged"), name
+        assert service["security_opt"] == ["no-new-privileges:true"], name
+        assert service["init"] is True, name
+    assert services["zenoh-router"]["user"] == "10001:10001"
+
+
+def test_the_offline_override_runs_the_projects_router_with_the_same_configuration() -> None:
+    main, offline = _raw(), _raw(OFFLINE)
+    router = offline["services"]["zenoh-router"]
+    assert router["image"] == main["services"]["simulator"]["image"]
+    assert router["command"] == ["python3", "-m", "sitl.router", f"/run/secrets/{ROUTER_CONFIG_TARGET}"]
+    assert router["healthcheck"]["test"][0] == "CMD"
+    # the secrets, user, capabilities come from the main file: only the image, command and check change
+    assert set(router) == {"image", "build", "command", "healthcheck"}
+    clients = set(main["services"]) - {"zenoh-router", ONE_SHOT_SERVICE}
+    assert set(offline["services"]) - {"zenoh-router"} == clients
+    for name in clients:
+        assert offline["services"][name] == {"depends_on": {"zenoh-router": {"condition": "service_healthy"}}}, name
+
+
+def test_the_realtime_override_only_raises_limits() -> None:
+    """Real time through RLIMIT_RTPRIO / RLIMIT_MEMLOCK and real-time CPU time, not capabilities."""
+    services = _raw(REALTIME)["services"]
+    assert set(services) == {"simulator", "flight-software"}
+    for name, service in services.items():
+        assert set(service) == {"ulimits", "cpu_rt_runtime"}, name
+        assert service["ulimits"] == {"rtprio": 99, "memlock": -1}, name
 
 
 def test_services_are_router_simulator_flight_software_and_logger_each_with_a_health_check() -> None:
@@ -100,7 +206,9 @@ def test_router_runs_the_zenoh_image_with_zenohd_flags() -> None:
     assert router["image"].startswith(f"{ZENOH_IMAGE}:")
     flags = {argument for argument in router["command"] if argument.startswith("-")}
     assert flags <= ZENOHD_FLAGS, flags - ZENOHD_FLAGS
-    assert router["command"] == ["-c", "/run/secrets/zenoh_router_config"]
+    # Zenoh reads a configuration file by its extension: the secret is mounted as zenoh-router.json5
+    assert router["command"] == ["-c", f"/run/secrets/{ROUTER_CONFIG_TARGET}"]
+    assert {"source": "zenoh_router_config", "target": ROUTER_CONFIG_TARGET} in router["secrets"]
     assert "ports" not in router   # nothing is published on the host
     assert "--rest-http-port" not in router["command"]
 
@@ -108,7 +216,7 @@ def test_router_runs_the_zenoh_image_with_zenohd_flags() -> None:
 @pytest.mark.parametrize("service_name", sorted(EXPECTED_SERVICES - {"zenoh-router"}))
 def test_service_command_is_a_console_script_with_a_known_subcommand(service_name: str) -> None:
     service = _compose()["services"][service_name]
-    assert service["build"] == "." and (REPO / "Dockerfile").is_file()
+    assert service["build"]["context"] == "." and (REPO / "Dockerfile").is_file()
     _check_argv(service["command"])
 
 
