@@ -350,7 +350,8 @@ def run_log(args: argparse.Namespace) -> int:
 
     def log(session: Any, settings: ZenohSettings) -> int:
         logger = ZenohMcapLogger(session, Path(args.out), key_expr=args.key_expr, chunk_size=args.chunk_size,
-                                 flush_interval_s=args.flush_interval, namespace=settings.namespace)
+                                 flush_interval_s=args.flush_interval, namespace=settings.namespace,
+                                 zenoh_session=settings.describe())
         print(f"vfa-ground log: writing {logger.path} ({settings.describe()}, key {args.key_expr})",
               file=sys.stderr, flush=True)
         summary = logger.run(stop, duration_s=args.duration)

@@ -202,7 +202,7 @@ class ZenohMcapLogger:
 
     def __init__(self, session: zenoh.Session, out_dir: Path, key_expr: str = ALL_KEYS,
                  chunk_size: int = DEFAULT_CHUNK_SIZE, flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
-                 report: TextIO = sys.stderr, namespace: str | None = None) -> None:
+                 report: TextIO = sys.stderr, namespace: str | None = None, zenoh_session: str = "") -> None:
         out_dir.mkdir(parents=True, exist_ok=True)
         self.key_expr = key_expr
         self.namespace = namespace
@@ -225,6 +225,9 @@ class ZenohMcapLogger:
             "started_utc": self._started_utc,
             # the session's Zenoh key namespace (keys on the wire are NAMESPACE/vfa/...; topics here are vfa/...)
             "namespace": namespace or "",
+            # how the logger's own Zenoh session was opened (mode, router, user or "unauthenticated"):
+            # ZenohSettings.describe(), never the password
+            "zenoh_session": zenoh_session,
         })
         self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
 
