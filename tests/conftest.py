@@ -14,6 +14,17 @@ REPO = Path(__file__).resolve().parents[1]
 SEED_SCENARIO = REPO / "scenarios" / "seed-fig1.toml"
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The ``compose`` tests (tests/test_compose_up.py: a Docker engine, an image build, minutes) run only
+    when a marker expression names them, as ``.ci/run``'s compose stage does (``-m compose``)."""
+    if "compose" in (config.getoption("markexpr") or ""):
+        return
+    skip = pytest.mark.skip(reason="a compose test: run with -m compose (the compose stage of .ci/run)")
+    for item in items:
+        if "compose" in item.keywords:
+            item.add_marker(skip)
+
+
 @pytest.fixture(scope="session", autouse=True)
 def private_gain_table_cache(tmp_path_factory) -> Iterator[Path]:
     """Hermetic tests: the gain-table cache (fsw/gain_cache.py) of this session is a fresh temporary
