@@ -1,7 +1,10 @@
 # Opt-in real time for the simulator and the flight software (project issues 11 and 14), on top of the
 # main file (and the offline one, if used):
 #
-#   docker-compose -f docker-compose.yml [-f docker-compose.offline.yml] -f docker-compose.realtime.yml up -d
+#   VFA_SIM_CLOCK=realtime docker-compose -f docker-compose.yml [-f docker-compose.offline.yml] \
+#       -f docker-compose.realtime.yml up -d
+#
+# (VFA_SIM_CLOCK=realtime: the simulator paces by the wall clock instead of the default paced lockstep.)
 #
 # What the processes ask for (vfa-fsw run / vfa-sim serve, proto.realtime): SCHED_FIFO for the loop's
 # thread and locked memory. They run as the unprivileged user vfa, and Docker gives a non-root process no

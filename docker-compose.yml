@@ -1,5 +1,5 @@
 # The VFA SITL service as containers: `docker compose up` runs the seed study
-# (scenarios/seed-fig1.toml) in real time through the real processes and links:
+# (scenarios/seed-fig1.toml, or VFA_SCENARIO) at the wall clock's pace through the real processes and links:
 #
 #   simulator (vfa-sim serve) <-- MAVLink 2, UDP 14560, signed --> flight-software (vfa-fsw run)
 #        \                                                            /
@@ -69,10 +69,15 @@ services:
     cap_drop: [ALL]
     security_opt: ["no-new-privileges:true"]
 
+  # The clock: lockstep paced at 1x by default (--lockstep --speedup 1, the PX4 SITL convention): the plant
+  # advances when the flight software has answered, never faster than the wall clock, so the closed loop
+  # is the same however the host schedules the containers. VFA_SIM_CLOCK=realtime paces by the wall clock
+  # alone, which without SCHED_FIFO (docker-compose.realtime.yml) is at the mercy of the host's load
+  # (docs/compose.md, "Real time": on 2 cores, 2 of 5 such runs did not track).
   simulator:
     <<: *vfa-image
     command: ["vfa-sim", "serve", "--scenario", "${VFA_SCENARIO:-/opt/vfa/scenarios/seed-fig1.toml}",
-              "--link", "udp:0.0.0.0:14560", "--realtime"]
+              "--link", "udp:0.0.0.0:14560", "--${VFA_SIM_CLOCK:-lockstep}", "--speedup", "1"]
     environment:
       <<: *zenoh-client
       VFA_ZENOH_USER: sim
@@ -150,8 +155,10 @@ services:
       zenoh-router:
         condition: service_started
     healthcheck:
+      # a status query starts a Python process and a Zenoh session (about a second of CPU): every 30 s,
+      # not more, beside a real-time loop that has no SCHED_FIFO here (docs/compose.md, "Real time")
       test: ["CMD", "vfa-ground", "status", "--timeout", "3"]
-      interval: 10s
+      interval: 30s
       timeout: 8s
       retries: 3
       start_period: 20s

@@ -134,6 +134,16 @@ def test_the_default_flies_the_seed_study_and_VFA_SCENARIO_chooses_another() -> 
     assert (REPO / "scenarios" / "compose-smoke.toml").is_file()
 
 
+def test_the_default_clock_is_lockstep_paced_at_the_wall_clock() -> None:
+    """Paced lockstep by default (the closed loop does not depend on the host's scheduling);
+    VFA_SIM_CLOCK=realtime for the wall clock alone (docs/compose.md, "Real time")."""
+    raw = _raw()["services"]["simulator"]["command"]
+    assert "--${VFA_SIM_CLOCK:-lockstep}" in raw
+    command = _compose()["services"]["simulator"]["command"]
+    assert "--lockstep" in command and command[command.index("--speedup") + 1] == "1"
+    _check_argv([*command[:-3], "--realtime", "--speedup", "1"])   # the other choice parses too
+
+
 def test_the_image_takes_its_base_as_a_build_argument() -> None:
     dockerfile = (REPO / "Dockerfile").read_text()
     assert "ARG BASE_IMAGE=python:3.11-slim\nFROM ${BASE_IMAGE}\n" in dockerfile

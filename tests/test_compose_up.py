@@ -366,11 +366,16 @@ def _check_log(logs_dir: Path, ack: dict) -> None:
     assert np.all(az_cmd[time_s >= step_time_s] == AZ_STEP_FT_S2)
     settled = time_s >= step_time_s + SETTLED_AFTER_S
     assert settled.sum() > 100, (step_time_s, time_s[-1])
-    assert np.max(np.abs(az[settled] - AZ_STEP_FT_S2)) < AZ_TOLERANCE_FT_S2, \
-        (step_time_s, float(np.mean(az[settled])), float(np.max(np.abs(az[settled] - AZ_STEP_FT_S2))))
+    fsw_link = contents.messages[FSW_LINK_KEY][-1][1]
+    steps = np.diff(time_s)
+    timing = {"fsw_timeouts": int(fsw_link.timeouts), "repeated_steps": int(np.sum(steps == 0.0)),
+              "skipped_steps": int(np.sum(steps > 0.015))}
+    error = float(np.max(np.abs(az[settled] - AZ_STEP_FT_S2)))
+    print(f"compose flight: step at {step_time_s:.2f} s, A_z mean {float(np.mean(az[settled])):.4f} ft/s^2 and "
+          f"max error {error:.4f} from {step_time_s + SETTLED_AFTER_S:.1f} s; {timing}")
+    assert error < AZ_TOLERANCE_FT_S2, (step_time_s, float(np.mean(az[settled])), error, timing)
 
     sim_link = contents.messages[SIM_LINK_KEY][-1][1]
-    fsw_link = contents.messages[FSW_LINK_KEY][-1][1]
     for name, link in (("simulator", sim_link), ("flight software", fsw_link)):
         assert link.signing, f"{name}: signing off"
         assert link.rx_packets > 1000, f"{name}: {link.rx_packets} packets"
