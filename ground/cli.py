@@ -283,8 +283,8 @@ def run_status(args: argparse.Namespace) -> int:
             _print_json({"answered": True, "mode_name": mode_name, **fields})
         else:
             print(f"vfa-fsw answered: mode {mode_name}, sim t={status.sim_time_us / 1e6:.6f} s")
-            for field in status.DESCRIPTOR.fields:
-                print(f"  {field.name}: {fields[field.name]}")
+            for field in status.DESCRIPTOR.fields:   # a message field is absent when unset (realtime in lockstep)
+                print(f"  {field.name}: {fields.get(field.name, '(unset)')}")
         return EXIT_OK
 
     return _with_session(args, Role.GROUND, query)

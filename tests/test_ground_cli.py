@@ -117,6 +117,14 @@ def test_status_exits_zero_when_the_flight_software_answers(command_server) -> N
     assert status["answered"] is True and status["process"] == "vfa-fsw" and status["mode_name"] == "baseline"
 
 
+def test_status_prints_every_field_also_an_unset_message_field(command_server) -> None:
+    """The text form lists every Status field; ``realtime`` is unset in lockstep (it crashed on that)."""
+    _, zenoh_flags = command_server
+    result = run_ground("status", *zenoh_flags)
+    assert result.returncode == 0, result.stderr
+    assert "vfa-fsw answered: mode baseline" in result.stdout and "  realtime: (unset)" in result.stdout
+
+
 def test_status_fails_clearly_and_quickly_when_nothing_answers() -> None:
     silent_endpoint = loopback_endpoint(free_loopback_port())
     started = time.monotonic()
