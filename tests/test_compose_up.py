@@ -11,8 +11,9 @@ What the module does, in order (each step bounded in time):
    daemon it started.
 2. The image, built once for the module under its own tag: on ``python:3.11-slim`` if that image is
    already on the machine, else on the local Debian base of ``docker/build-base-image.sh`` (built if
-   missing). Nothing is pulled from Docker Hub. A CA bundle named by ``PIP_CERT`` (hosts behind a
-   TLS-inspecting proxy) is put into ``docker/extra-ca-certs/`` for the build and removed after it.
+   missing). Nothing is pulled from Docker Hub. The host's CA certificates (the bundles named by
+   ``PIP_CERT``, ``REQUESTS_CA_BUNDLE``, ``SSL_CERT_FILE`` and Debian's local CA folder: a
+   TLS-inspecting proxy's CA) go into ``docker/extra-ca-certs/`` for the build and are removed after it.
 3. Per compose CLI on the machine (``docker compose`` v2, ``docker-compose`` 1.29): a project of its
    own (name, network, volume, secrets, host port), with the offline router override
    (``docker-compose.offline.yml``) and the 60 s scenario ``scenarios/compose-smoke.toml``
@@ -21,8 +22,9 @@ What the module does, in order (each step bounded in time):
    simulator must end the scenario by itself; one Zenoh session with a wrong password is tried; ``stop`` must stop every
    service within its grace period; the MCAP is copied out of the volume and decoded: A_z follows
    the command, both MAVLink ends report signing with the unsigned packet dropped and counted, the
-   router counted the refused password, the logger's own session was authenticated. ``down -v``
-   must leave no container, network or volume of the project.
+   router counted the refused password, the logger's own session was authenticated; and the flight
+   equals, bit for bit, the host's lockstep flight (``vfa-sitl run``) of the same scenario, gain
+   table and command. ``down -v`` must leave no container, network or volume of the project.
 
 All traffic stays on this machine: the containers talk on the project's own bridge network, and the
 only published port is on the host's 127.0.0.1.
@@ -35,6 +37,7 @@ import os
 import shutil
 import socket
 import subprocess
+import sys
 import time
 import uuid
 from collections.abc import Iterator
@@ -45,7 +48,7 @@ import numpy as np
 import pytest
 
 from ground.plot import read_log
-from proto.topics import CONTROL_KEY, FSW_LINK_KEY, SIM_LINK_KEY
+from proto.topics import CONTROL_KEY, FSW_LINK_KEY, SIM_LINK_KEY, TRUTH_KEY
 from sitl.router import count_auth_refusals
 from sitl.session import write_deployment_secrets
 
@@ -58,6 +61,7 @@ LOCAL_BASE = "vfa-base:bookworm"
 SMOKE_SCENARIO = "/opt/vfa/scenarios/compose-smoke.toml"
 SMOKE_DURATION_S = 60.0
 EXTRA_CA_DIR = REPO / "docker" / "extra-ca-certs"
+LOCAL_CA_DIR = Path("/usr/local/share/ca-certificates")
 PROJECT_LABEL = "com.docker.compose.project"
 SERVICE_LABEL = "com.docker.compose.service"
 # the long-running services; the commander is one-shot and has exited before the simulator starts
@@ -66,6 +70,8 @@ AZ_STEP_FT_S2 = -1.0
 # A_z has settled 25 s after the step (the seed study's reference model; docs/compose.md has the trace)
 SETTLED_AFTER_S = 25.0
 AZ_TOLERANCE_FT_S2 = 0.1
+IMAGE_GAIN_TABLE = "/opt/vfa/gains/gain-table.json"
+HOST_RUN_TIMEOUT_S = 600
 APT_TIMEOUT_S = 600
 BUILD_TIMEOUT_S = 1800
 UP_TIMEOUT_S = 300
@@ -186,20 +192,31 @@ def image(engine: Engine, base_image: str) -> Iterator[str]:
         pytest.skip("compose tests: no compose CLI")
     tag = f"vfa-sitl:test-{uuid.uuid4().hex[:8]}"
     env = {**os.environ, "VFA_IMAGE": tag, "VFA_BASE_IMAGE": base_image, "VFA_SECRETS_DIR": "/nonexistent"}
-    copied: Path | None = None
-    ca_bundle = os.environ.get("PIP_CERT")
-    if ca_bundle and Path(ca_bundle).is_file():
-        copied = EXTRA_CA_DIR / f"test-build-{uuid.uuid4().hex[:8]}.pem"
-        shutil.copyfile(ca_bundle, copied)
+    copied = [_copy_ca(source) for source in _host_ca_files()]
     try:
         _ok(_run([*engine.clis[0], *_file_args(), "build", "zenoh-router"], BUILD_TIMEOUT_S, env=env))
     finally:
-        if copied is not None:
-            copied.unlink(missing_ok=True)
+        for path in copied:
+            path.unlink(missing_ok=True)
     try:
         yield tag
     finally:
         _run(["docker", "image", "rm", "--force", tag], 120)
+
+
+def _host_ca_files() -> list[Path]:
+    """The CA certificates this host's own tools trust for the package registry: the bundles named by
+    pip's and requests' variables, and Debian's local CA folder (a TLS-inspecting proxy's CA is there)."""
+    named = [os.environ.get(name) for name in ("PIP_CERT", "REQUESTS_CA_BUNDLE", "SSL_CERT_FILE")]
+    files = {Path(name) for name in named if name and Path(name).is_file()}
+    files |= set(LOCAL_CA_DIR.glob("*.crt")) if LOCAL_CA_DIR.is_dir() else set()
+    return sorted(files)
+
+
+def _copy_ca(source: Path) -> Path:
+    target = EXTRA_CA_DIR / f"test-build-{uuid.uuid4().hex[:8]}.pem"   # git ignores *.pem there
+    shutil.copyfile(source, target)
+    return target
 
 
 def _file_args() -> list[str]:
@@ -310,6 +327,9 @@ def test_compose_up_flies_the_smoke_scenario_and_down_leaves_nothing(
         _ok(_run(["docker", "cp", f"{project.container('logger')}:/logs", str(logs_dir)], 120))
         _check_log(logs_dir, ack)
         assert count_auth_refusals(router_log) >= 1, router_log[-3000:]
+        gains = tmp_path / "gain-table.json"
+        _ok(_run(["docker", "cp", f"{project.container('flight-software')}:{IMAGE_GAIN_TABLE}", str(gains)], 60))
+        _check_same_flight_as_the_host(tmp_path, logs_dir, gains, ack)
     finally:
         down = project.compose("down", "-v", "--remove-orphans", "--timeout", "20", timeout=STOP_TIMEOUT_S)
     _ok(down)
@@ -382,6 +402,29 @@ def _check_log(logs_dir: Path, ack: dict) -> None:
     assert sim_link.dropped_unsigned >= 1, sim_link   # the unsigned heartbeat of the test
     assert fsw_link.dropped_unsigned == 0 and fsw_link.dropped_bad_signature == 0, fsw_link
     assert "user=logger" in _metadata(logs[-1])["vfa.log"]["zenoh_session"]
+
+
+def _check_same_flight_as_the_host(tmp_path: Path, logs_dir: Path, gains: Path, ack: dict) -> None:
+    """The containers fly paced lockstep, so their flight is the host's lockstep flight of the same
+    scenario, gain table and command (``vfa-sitl run``, the A_z step at the simulation time the flight
+    software applied it): equal bit for bit, every control and truth sample."""
+    scenario = tmp_path / "compose-smoke-host.toml"
+    step_s = int(ack["effective_sim_time_us"]) / 1e6
+    scenario.write_text((REPO / "scenarios" / "compose-smoke.toml").read_text()
+                        + f"\n[[commands]]\ntime_s = {step_s!r}\naz = {AZ_STEP_FT_S2!r}\n")
+    host_dir = tmp_path / "host-run"
+    _ok(_run([sys.executable, "-m", "sitl.cli", "run", str(scenario), "--gains", str(gains), "--out", str(host_dir),
+              "--json"], HOST_RUN_TIMEOUT_S))
+    host = read_log(sorted(host_dir.glob("*.mcap"))[-1])
+    container = read_log(sorted(logs_dir.rglob("*.mcap"))[-1])
+    for topic, fields in ((CONTROL_KEY, lambda m: (m.az, m.eta, m.az_cmd, tuple(m.u_cmd))),
+                          (TRUTH_KEY, lambda m: (m.state.SerializeToString(), m.surfaces_actual.SerializeToString()))):
+        in_host = {m.sim_time_us: fields(m) for _, m in host.messages[topic]}
+        in_container = {m.sim_time_us: fields(m) for _, m in container.messages[topic]}
+        common = sorted(set(in_host) & set(in_container))
+        assert len(common) > 0.9 * len(in_host), (topic, len(common), len(in_host))
+        different = [t for t in common if in_host[t] != in_container[t]]
+        assert not different, f"{topic}: {len(different)} of {len(common)} samples differ, first at {different[0]} us"
 
 
 def _metadata(path: Path) -> dict[str, dict[str, str]]:
