@@ -11,7 +11,8 @@
 #   vfa-sitl secrets ./secrets     (MAVLink key, one Zenoh password per role, router config + users)
 # Only the Foxglove live view is published on the host, on 127.0.0.1:8765; the router listens inside the
 # compose network only, without its REST API (docs/security.md). Ground commands: `docker compose exec ground vfa-ground step az -1 --json`.
-# Logs: `docker compose cp logger:/logs ./logs`, then `vfa-ground plot logs/<file>.mcap -o fig.png`.
+# Logs, after `docker compose stop`: `docker cp $(docker compose ps -a -q logger):/logs ./logs`, then
+# `vfa-ground plot logs/<file>.mcap -o fig.png` (docs/compose.md).
 
 x-zenoh-client: &zenoh-client
   VFA_ZENOH_MODE: client
@@ -31,7 +32,7 @@ x-vfa-image: &vfa-image
   image: ${VFA_IMAGE:-vfa-sitl:local}
   # tini as PID 1 forwards SIGTERM, so `docker compose down` stops each process cleanly
   init: true
-  # the image runs as the unprivileged user vfa (uid 10001); no capability beyond those a service adds
+  # the image runs as the unprivileged user vfa (uid 10001), with no capability at all
   cap_drop: [ALL]
   security_opt: ["no-new-privileges:true"]
 
@@ -155,8 +156,8 @@ services:
       zenoh-router:
         condition: service_started
     healthcheck:
-      # a status query starts a Python process and a Zenoh session (about a second of CPU): every 30 s,
-      # not more, beside a real-time loop that has no SCHED_FIFO here (docs/compose.md, "Real time")
+      # a status query starts a Python process and opens a Zenoh session: every 30 s, not more, beside a
+      # control loop that has no SCHED_FIFO here (docs/compose.md, "Real time")
       test: ["CMD", "vfa-ground", "status", "--timeout", "3"]
       interval: 30s
       timeout: 8s

@@ -311,7 +311,7 @@ def test_compose_up_flies_the_smoke_scenario_and_down_leaves_nothing(
         assert fsw["ExitCode"] == 0, project.compose("logs", "--no-color", "flight-software").stdout[-3000:]
         # authentication: a Zenoh session with a wrong password is refused
         refused = project.compose("exec", "-T", "ground", "sh", "-c", WRONG_PASSWORD, timeout=60)
-        assert refused.returncode != 0, refused.stdout
+        assert refused.returncode != 0 and "cannot open zenoh" in refused.stdout + refused.stderr, refused
 
         router_log = project.compose("logs", "--no-color", "zenoh-router").stdout
         # every service stops on SIGTERM within its grace period: none is killed (exit 137)
