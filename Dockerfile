@@ -27,13 +27,17 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     MPLCONFIGDIR=/tmp/matplotlib \
     HOME=/tmp
 
+# The sources are installed from /tmp/src and removed: the processes, and the kernel warm-up below,
+# import the installed package only. (A copy in the working directory would shadow it for `python3 -m`,
+# and numba keys its cache by the source file: kernels compiled from that copy were a cache miss for
+# the console scripts, about 40 s of compiling at every container start.)
 WORKDIR /opt/vfa
-COPY pyproject.toml README.md ./
-COPY proto ./proto
-COPY simulator ./simulator
-COPY fsw ./fsw
-COPY ground ./ground
-COPY sitl ./sitl
+COPY pyproject.toml README.md /tmp/src/
+COPY proto /tmp/src/proto
+COPY simulator /tmp/src/simulator
+COPY fsw /tmp/src/fsw
+COPY ground /tmp/src/ground
+COPY sitl /tmp/src/sitl
 COPY scenarios ./scenarios
 COPY docker/extra-ca-certs /tmp/extra-ca-certs
 
@@ -46,11 +50,11 @@ RUN set -eu; \
         export PIP_CERT=/tmp/build-ca.pem; \
     done; \
     pip install --upgrade pip; \
-    pip install .; \
+    pip install /tmp/src; \
     rm -rf /tmp/build-ca.pem /tmp/extra-ca-certs; \
     mkdir -p /opt/vfa/gains /logs "$VFA_CACHE_DIR"; \
     vfa-fsw design --out /opt/vfa/gains/gain-table.json; \
-    python3 -m sitl.warm_kernels /opt/vfa/gains/gain-table.json; \
+    python3 -m sitl.warm_kernels /opt/vfa/gains/gain-table.json /opt/vfa/scenarios/seed-fig1.toml; \
     useradd --system --uid 10001 --no-create-home --home-dir /tmp --shell /usr/sbin/nologin vfa; \
     chown -R vfa /logs "$VFA_CACHE_DIR"; \
     rm -rf /tmp/* /root/.cache

@@ -1,10 +1,13 @@
-"""Compile the numba kernels of the plant and the controller once: ``python -m sitl.warm_kernels GAINS``.
+"""Compile the numba kernels of the plant and the controller once:
+``python -m sitl.warm_kernels GAINS SCENARIO [--require-cached]``.
 
 The container image runs this at build time (Dockerfile, project issue 14), so that the simulator
 and the flight software load their machine code from ``$VFA_CACHE_DIR`` (``proto.cache_dirs``)
 instead of compiling it at every container start. Both constructors already load or compile their
 kernels on scratch copies (``simulator.plant.Plant``, ``fsw.control.flight_controller``); this only
-builds them, in every controller mode, from the scenario's plant and the given gain table.
+builds them, in every controller mode, from the scenario's plant and the given gain table, and
+reports numba's cache hits and misses. ``--require-cached`` exits 1 on a miss: the compose test runs it
+in a container, so an image whose processes would compile at start-up fails.
 """
 
 from __future__ import annotations
@@ -13,10 +16,26 @@ import sys
 import time
 from pathlib import Path
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "seed-fig1.toml"
+EXIT_CACHE_MISS = 1
+KERNEL_MODULES = ("simulator.kernels", "fsw.control.kernels")
 
 
-def warm(gains: Path, scenario: Path = DEFAULT_SCENARIO) -> dict[str, float]:
+def cache_counts() -> tuple[int, int]:
+    """(hits, misses) of numba's on-disk cache over the kernels of the plant and the controller."""
+    import importlib
+
+    from numba.core.registry import CPUDispatcher
+
+    hits = misses = 0
+    for name in KERNEL_MODULES:
+        for value in vars(importlib.import_module(name)).values():
+            if isinstance(value, CPUDispatcher):
+                hits += sum(value.stats.cache_hits.values())
+                misses += sum(value.stats.cache_misses.values())
+    return hits, misses
+
+
+def warm(gains: Path, scenario: Path) -> dict[str, float]:
     """Build the compiled plant and a compiled controller per mode; the seconds each took."""
     from fsw.control.flight_controller import ControllerConfig, FlightController
     from fsw.gain_table import load_gain_table
@@ -33,17 +52,25 @@ def warm(gains: Path, scenario: Path = DEFAULT_SCENARIO) -> dict[str, float]:
         start = time.perf_counter()
         FlightController(points, ControllerConfig(rate_hz=100.0, mode=mode, engine="compiled"))
         seconds[f"controller {mode}"] = time.perf_counter() - start
+    hits, misses = cache_counts()
     print(f"sitl.warm_kernels: kernels in {jit_cache_dir()}: "
-          + ", ".join(f"{name} {value:.1f} s" for name, value in seconds.items()), file=sys.stderr)
-    return seconds
+          + ", ".join(f"{name} {value:.1f} s" for name, value in seconds.items())
+          + f"; cache hits {hits}, misses {misses}", file=sys.stderr)
+    return {**seconds, "cache_hits": hits, "cache_misses": misses}
 
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
-    if len(args) not in (1, 2):
-        print("usage: python -m sitl.warm_kernels GAIN_TABLE.json [SCENARIO.toml]", file=sys.stderr)
+    require_cached = "--require-cached" in args
+    paths = [arg for arg in args if arg != "--require-cached"]
+    if len(paths) != 2:
+        print("usage: python -m sitl.warm_kernels GAIN_TABLE.json SCENARIO.toml [--require-cached]", file=sys.stderr)
         return 2
-    warm(Path(args[0]), Path(args[1]) if len(args) == 2 else DEFAULT_SCENARIO)
+    result = warm(Path(paths[0]), Path(paths[1]))
+    if require_cached and result["cache_misses"]:
+        print(f"sitl.warm_kernels: {result['cache_misses']:g} kernels compiled, not loaded from the cache",
+              file=sys.stderr)
+        return EXIT_CACHE_MISS
     return 0
 
 

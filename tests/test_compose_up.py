@@ -67,7 +67,8 @@ SERVICE_LABEL = "com.docker.compose.service"
 # the long-running services; the commander is one-shot and has exited before the simulator starts
 SERVICES = ("zenoh-router", "flight-software", "simulator", "ground", "logger", "live")
 AZ_STEP_FT_S2 = -1.0
-# A_z has settled 25 s after the step (the seed study's reference model; docs/compose.md has the trace)
+# A_z has settled 25 s after the step (container and host flights: max error 0.035 ft/s^2 from there,
+# docs/compose.md, "Real time")
 SETTLED_AFTER_S = 25.0
 AZ_TOLERANCE_FT_S2 = 0.1
 IMAGE_GAIN_TABLE = "/opt/vfa/gains/gain-table.json"
@@ -294,6 +295,10 @@ def test_compose_up_flies_the_smoke_scenario_and_down_leaves_nothing(
         _ok(project.compose("up", "-d", "--no-build", timeout=UP_TIMEOUT_S))
         flying_since = time.monotonic()   # `up -d` returns once the simulator has started
         _check_hygiene(project)
+        # the kernels compiled at build time load from the image's cache: nothing compiles at start-up
+        cached = project.compose("exec", "-T", "ground", "python3", "-m", "sitl.warm_kernels", IMAGE_GAIN_TABLE,
+                                 SMOKE_SCENARIO, "--require-cached", timeout=300)
+        assert cached.returncode == 0, cached.stdout + cached.stderr
 
         # the ground CLI, in the ground container: an A_z step, accepted by the flight software
         step = _ok(project.compose("exec", "-T", "ground", "vfa-ground", "step", "az", str(AZ_STEP_FT_S2),
