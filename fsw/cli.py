@@ -7,6 +7,8 @@ is one more entry; `main` needs no change.
 - `design`: build the gain table (control-design.md "Gain scheduling"), `--out FILE` and/or `--json`.
 - `margins`: baseline singular-value margins at one dihedral (seed Fig. 3), `--json`, `--plot FILE.png`.
 - `uncertainty`: least-squares Theta, Lambda at an off-equilibrium point (seed Sec. V).
+- `fig1-scale`: the uncertainty scale of scenarios/seed-fig1.toml (fsw/design/fig1_scale.py: a stated factor
+  beyond the scale at which the t = 0 snapshot loop loses stability at every tau);
 - `calibrate-uncertainty`: scale of the seed's Theta_p* at which the t = 0 snapshot loop has the seed's
   margins ([-4.0, 4.6] dB, +-23.8 deg), fsw/design/calibration.py; `--json`.
 
@@ -308,6 +310,58 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# ---------------------------------------------------------------- fig1-scale
+
+def _add_fig1_scale_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--taus", type=float, nargs="+", default=[1.5, 4.0], metavar="S",
+                        help="true actuator time constants, s (default the seed's 1.5 4)")
+    parser.add_argument("--factor", type=float, default=1.1,
+                        help="the scale is FACTOR x the last stability boundary (default 1.1)")
+    parser.add_argument("--grid", type=float, default=0.05, help="rounded to the nearest GRID (default 0.05)")
+    parser.add_argument("--eta", type=float, default=10.0, help="trim dihedral, deg; the nearest table point "
+                                                                "is used (default 10)")
+    parser.add_argument("--table", help="take the design point from this gain table (default: design at --eta)")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    _add_design_options(parser)
+
+
+def _run_fig1_scale(args: argparse.Namespace) -> int:
+    import math
+
+    from fsw.design.errors import DesignCheckError
+    from fsw.design.fig1_scale import fig1_scale
+    from fsw.design.gain_table import build_gain_table
+    from fsw.gain_table import GainTableError, load_gain_table
+
+    bad = [f"--taus {t:g}" for t in args.taus if not (math.isfinite(t) and t > 0)]
+    if not math.isfinite(args.eta):
+        bad.append(f"--eta {args.eta:g}")
+    if bad:
+        print(f"vfa-fsw fig1-scale: must be finite and > 0: {', '.join(bad)}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        if args.table:
+            points = load_gain_table(args.table).points
+        else:
+            params = _design_params(args, eta_min_deg=args.eta, eta_max_deg=args.eta, eta_step_deg=1.0)
+            points = build_gain_table(params, _airframe(args)).points
+        result = fig1_scale(points, args.eta, args.taus, args.factor, args.grid)
+    except (DesignCheckError, GainTableError) as error:
+        print(f"vfa-fsw fig1-scale: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.json:
+        json.dump(result.to_json(), sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+        return EXIT_OK
+    print(f"eta = {result.eta_deg:g} deg; t = 0 snapshot loop (baseline, seed actuator form, Theta = scale x seed "
+          "Theta_p*, Lambda* = seed)")
+    for tau, bound, real in zip(result.taus_s, result.boundaries, result.max_real_at_scale, strict=True):
+        print(f"  tau {tau:g} s: loses stability at scale {bound:.4f}; at the chosen scale max Re {real:+.4f} 1/s "
+              f"(doubling time {math.log(2) / real:.0f} s)")
+    print(f"  scale = round({result.factor:g} x {result.boundary_all_taus:.4f}, {result.grid:g}) = {result.scale:g}")
+    return EXIT_OK
+
+
 SUBCOMMANDS: list[Subcommand] = [
     Subcommand("design", "build the gain table (every point SPR-certified)", _add_design_arguments, _run_design),
     Subcommand("margins", "baseline singular-value margins at the plant input", _add_margins_arguments,
@@ -316,6 +370,8 @@ SUBCOMMANDS: list[Subcommand] = [
                _run_uncertainty),
     Subcommand("calibrate-uncertainty", "scale of the seed's Theta_p* matching the seed's t = 0 snapshot margins",
                _add_calibrate_arguments, _run_calibrate),
+    Subcommand("fig1-scale", "uncertainty scale of the paper's Fig. 1 scenario: beyond the t = 0 loop's stability "
+               "boundary at every tau", _add_fig1_scale_arguments, _run_fig1_scale),
     Subcommand("run", process.RUN_HELP, process.add_run_arguments, process.run_command),  # fsw/process.py
 ]
 

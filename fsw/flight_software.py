@@ -32,7 +32,7 @@ from typing import Any
 import zenoh
 
 from fsw.commands import CommandServer
-from fsw.control.flight_controller import ControllerConfig, Measurement
+from fsw.control.flight_controller import ControllerConfig, Measurement, resolve_adaptation
 from fsw.core import CoreEvent, CycleResult, FlightSoftwareCore
 from fsw.gain_table import GainPoint
 from fsw.gcs import GcsLink
@@ -60,8 +60,9 @@ class FlightSoftwareProcess:
         self.period_us = control_period_us(options.rate_hz)
         self.period_s = self.period_us / 1e6
         try:
+            adaptation = resolve_adaptation(points, None, options.adaptation, "--adaptation")   # issue 23
             self.core = FlightSoftwareCore(points, ControllerConfig(rate_hz=options.rate_hz, mode=options.controller,
-                                                                    engine=options.engine),
+                                                                    engine=options.engine, adaptation=adaptation),
                                            options.failsafe_periods, options.az_cmd_ft_s2, options.eta_cmd_rad)
         except ValueError as error:
             raise RunConfigError(str(error)) from None

@@ -40,15 +40,15 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from fsw.control.laws import Rd1Gains, Rd2Gains
+from fsw.control.laws import AdaptationConfig, Rd1Gains, Rd2Gains
 
-FORMAT_VERSION = "vfa-gain-table/1"
+FORMAT_VERSION = "vfa-gain-table/2"   # /2: params.adaptation and params.adaptation_rule (project issue 23)
 #: The fictitious-input forms of Lemma 3 a table may be built with (control-design.md "Squaring-up").
 BS1_VARIANTS: tuple[str, ...] = ("relative-degree-one", "filtered-relative-degree-two")
 #: Relative tolerance of the Markov-parameter test of the stored relative degrees: the design's
@@ -152,6 +152,9 @@ class GainPoint:
     rd1: Rd1Gains
     baseline_margins: dict[str, Any] = field(default_factory=dict)
     lemma1_seed_uncertainty: dict[str, Any] = field(default_factory=dict)
+    # The table's designed adaptation parameters (params.adaptation, project issue 23): the same object at
+    # every point, set by the loader and the builder, so whoever flies the points flies the table's rates.
+    adaptation: AdaptationConfig | None = field(default=None, compare=False)
 
     @property
     def eta_rad(self) -> float:
@@ -188,6 +191,11 @@ class GainTable:
     @property
     def content_sha256(self) -> str:
         return str(self.provenance["content_sha256"])
+
+    @property
+    def adaptation(self) -> AdaptationConfig:
+        """The designed adaptation parameters (``params.adaptation``, project issue 23), validated at load."""
+        return AdaptationConfig.from_dict(self.params["adaptation"], "params.adaptation")
 
     def point_at(self, eta_deg: float, tol_deg: float = 1e-9) -> GainPoint:
         """The grid point at `eta_deg` (exact grid value; interpolation is the runtime's job)."""
@@ -444,6 +452,12 @@ def validate_document(document: Any, source: str = "gain table", verify_certific
             if getattr(p.rd2, key) != value:
                 raise GainTableError(f"{source}.points[{i}].{key}: {getattr(p.rd2, key)} differs from params "
                                      f"{_shown(value)}")
+    try:   # the adaptation parameters (project issue 23): every field present and valid
+        adaptation = AdaptationConfig.from_dict(_require(params, "adaptation", f"{source}.params"),
+                                                f"{source}.params.adaptation")
+    except ValueError as exc:
+        raise GainTableError(str(exc)) from None
+    points = tuple(replace(p, adaptation=adaptation) for p in points)
     if verify_certificates:
         for i, p in enumerate(points):
             r2, r1 = p.rd2, p.rd1

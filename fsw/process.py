@@ -97,6 +97,11 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE,
                         help="the controller step: the compiled kernel (default; numba, cached on disk) or the "
                         "pure-Python reference, the same numbers (tests/test_sitl_kernels.py)")
+    parser.add_argument("--adaptation", action="append", default=[], metavar="KEY=VALUE",
+                        help="override one of the gain table's adaptation parameters (repeatable; "
+                        "proto/adaptation.py: gamma_lambda, gamma_psi, gamma_m, rd1_gamma_lambda, rd1_gamma_psi, "
+                        "lambda_max, psi_max, modification, sigma, sigma_lambda, dead_zone, gamma_scale); "
+                        "the launcher passes a scenario's [adaptation] table this way")
     parser.add_argument("--summary-json", default=None, metavar="FILE", help="write the end-of-run counters here")
     parser.add_argument("--gcs", default=None, metavar="udp:HOST:PORT",
                         help="also a MAVLink ground-station endpoint: telemetry to HOST:PORT (QGroundControl, "
@@ -118,6 +123,17 @@ def _parse_bind(text: str) -> tuple[str, int]:
         return host or "0.0.0.0", int(port)
     except ValueError:
         raise RunConfigError(f"--bind: expected HOST:PORT, got {text!r}") from None
+
+
+def _adaptation_override(texts: list[str]) -> tuple:
+    """The ``--adaptation KEY=VALUE`` list as a validated override (RunConfigError naming the value)."""
+    from fsw.run_config import RunConfigError
+    from proto.adaptation import AdaptationError, parse_override_arg, parse_overrides
+
+    try:
+        return parse_overrides([parse_override_arg(text) for text in texts], "--adaptation")
+    except AdaptationError as error:
+        raise RunConfigError(str(error)) from None
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -151,7 +167,8 @@ def run_command(args: argparse.Namespace) -> int:
                              az_cmd_ft_s2=args.az_cmd,
                              eta_cmd_rad=None if args.eta_cmd is None else math.radians(args.eta_cmd),
                              connect_timeout_s=args.connect_timeout, peer_timeout_s=args.peer_timeout,
-                             summary_json=args.summary_json, engine=args.engine)
+                             summary_json=args.summary_json, engine=args.engine,
+                             adaptation=_adaptation_override(args.adaptation))
         signing_key = mavlink_link.signing_key_for_run(args.insecure)
         gcs_address = parse_gcs_address(args.gcs) if args.gcs else None
         gcs_key = gcs_signing_key_from_env() if args.gcs else None

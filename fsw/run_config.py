@@ -47,6 +47,8 @@ class RunOptions:
     summary_json: str | None = None
     zenoh_namespace: str | None = None         # the session's key namespace, announced in vfa.Status
     engine: str = DEFAULT_ENGINE               # the controller step: one of ENGINES
+    # --adaptation KEY=VALUE: overrides of the gain table's adaptation parameters (proto.adaptation)
+    adaptation: tuple = ()
 
 
 def control_period_us(rate_hz: float) -> int:

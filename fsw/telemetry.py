@@ -225,6 +225,8 @@ def run_summary(core: FlightSoftwareCore, schedule: RateGroupSchedule, endpoint:
         "telemetry_publish_max_us": telemetry.deferred_publish_max_us,
         "final_surfaces": [float(v) for v in last_output.surfaces] if last_output is not None else None,
         "failsafe_at_end": core.failsafe,
+        # the adaptation parameters flown: the gain table's, with any --adaptation override (issue 23)
+        "adaptation": core.controller.config.adaptation.to_dict(),
     }
 
 

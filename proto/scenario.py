@@ -13,7 +13,9 @@ import math
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
+from proto.adaptation import OVERRIDE_FIELDS, AdaptationError, parse_overrides
 from proto.channels import CHANNEL_BY_NAME, CHANNEL_BY_SCENARIO_KEY, CONTROLLER_MODES
 
 CONTROLLERS = CONTROLLER_MODES
@@ -75,6 +77,8 @@ class Scenario:
     description: str = ""
     sensor_latency_s: float = 0.0
     actuator_model: str = "seed"       # ACTUATOR_MODELS: "seed" = seed eq. (9), "unity-dc" = tau u_p' = u - u_p
+    # [adaptation]: overrides of the gain table's adaptation parameters (proto.adaptation), sorted pairs
+    adaptation: tuple[tuple[str, Any], ...] = ()
     extra: dict = field(default_factory=dict)
 
     def command_value_at(self, channel: str, time_s: float, default):
@@ -100,6 +104,7 @@ _KNOWN = {
     "sensors": {"noise_std", "bias", "seed", "latency_s"},
     "simulation": {"control_rate_hz", "internal_step_s"},
     "gust": {"start_s", "duration_s", "amplitude_ft_s"},
+    "adaptation": set(OVERRIDE_FIELDS),
     "commands": set(),
     "faults": set(),
 }
@@ -236,6 +241,11 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
         gust = GustSpec(_num(g, "start_s", "gust", lo=0.0), _num(g, "duration_s", "gust", positive=True),
                         _num(g, "amplitude_ft_s", "gust", lo=-50.0, hi=50.0))
 
+    try:
+        adaptation = parse_overrides(table.get("adaptation", {}), "adaptation")
+    except AdaptationError as exc:
+        raise ScenarioError(str(exc)) from None
+
     commands = []
     raw_cmds = table.get("commands", [])
     if not isinstance(raw_cmds, list):
@@ -293,6 +303,7 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
         noise_std=noise, bias=bias, noise_seed=seed, control_rate_hz=rate, internal_step_s=internal,
         commands=tuple(commands), faults=tuple(faults), gust=gust, source=source,
         description=str(sc.get("description", "")), sensor_latency_s=latency, actuator_model=actuator_model,
+        adaptation=adaptation,
     )
 
 
@@ -464,6 +475,11 @@ def scenario_to_toml(scenario: Scenario) -> str:
                   f"start_s = {f(s.gust.start_s, 'gust.start_s')}",
                   f"duration_s = {f(s.gust.duration_s, 'gust.duration_s')}",
                   f"amplitude_ft_s = {f(s.gust.amplitude_ft_s, 'gust.amplitude_ft_s')}"]
+    if s.adaptation:
+        lines += ["", "[adaptation]"]
+        for name, value in s.adaptation:
+            lines.append(f"{name} = " + (_toml_string(value, f"adaptation.{name}") if isinstance(value, str)
+                                         else f(value, f"adaptation.{name}")))
     for i, ev in enumerate(s.commands):
         where = f"commands[{i}]"
         spec = CHANNEL_BY_NAME.get(ev.channel) if isinstance(ev.channel, str) else None

@@ -54,6 +54,7 @@ RESULT_SCHEMA = pa.schema([
     ("campaign", pa.string()), ("mode", pa.string()), ("engine", pa.string()),
     ("controller", pa.string()), ("actuator_tau_s", pa.float64()), ("uncertainty_scale", pa.float64()),
     ("actuator_model", pa.string()), ("duration_s", pa.float64()),
+    ("gamma_scale", pa.float64()), ("modification", pa.string()),   # the scenario's [adaptation] (issue 23)
     ("theta_p_relative_perturbation_rms", pa.float64()), ("sensor_noise_std", pa.list_(pa.float64())),
     ("noise_seed", pa.int64()), ("gust_amplitude_ft_s", pa.float64()), ("gust_start_s", pa.float64()),
     ("gust_duration_s", pa.float64()),

@@ -30,7 +30,7 @@ STATUSES = ("ok", "diverged", "error")
 CONTROLLER_ORDER = ("baseline", "rd1", "rd2")
 CONTROLLER_COLORS = {"baseline": "tab:gray", "rd1": "tab:blue", "rd2": "tab:orange"}
 #: Short names of grid axes in the compact cell labels ("rd2 tau4 s0.3"); other axes: the initials of their words.
-AXIS_ABBREVIATIONS = {"actuator_tau_s": "tau", "uncertainty_scale": "s"}
+AXIS_ABBREVIATIONS = {"actuator_tau_s": "tau", "uncertainty_scale": "s", "gamma_scale": "G", "modification": "mod"}
 
 
 # ---------------------------------------------------------------------------------------------------- aggregation

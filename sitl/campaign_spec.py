@@ -12,6 +12,8 @@ optionally, Monte Carlo draws per grid cell::
     controller = ["baseline", "rd1", "rd2"]
     actuator_tau_s = [1.5, 4.0]
     uncertainty_scale = [0.1, 0.3, 0.5, 1.0]
+    gamma_scale = [0.3, 1.0, 3.0]      # a factor on the gain table's Gammas ([adaptation] gamma_scale)
+    modification = ["none", "dead-zone"]   # proto.adaptation.MODIFICATIONS
     [monte_carlo]                      # optional: random draws per grid cell
     runs = 20
     seed = 1
@@ -51,11 +53,14 @@ from pathlib import Path
 import numpy as np
 
 from fsw.run_config import DEFAULT_ENGINE, ENGINES
+from proto.adaptation import MODIFICATIONS, AdaptationError, merge_overrides
 from proto.scenario import ACTUATOR_MODELS, CONTROLLERS, GustSpec, Scenario, ScenarioError, load_scenario
 
 MODES = ("inprocess", "sitl")
 #: The parameters a grid can span (each is a field of the resolved scenario).
-GRID_AXES = ("controller", "actuator_tau_s", "uncertainty_scale", "actuator_model")
+GRID_AXES = ("controller", "actuator_tau_s", "uncertainty_scale", "actuator_model", "gamma_scale", "modification")
+#: The grid axes written into the scenario's [adaptation] override (proto.adaptation; issue 23).
+ADAPTATION_AXES = ("gamma_scale", "modification")
 MAX_RUNS = 1_000_000
 DEFAULT_GUST_DURATION_S = 5.0
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
@@ -142,6 +147,8 @@ class RunSpec:
             "mode": self.mode, "engine": self.engine, "controller": sc.controller,
             "actuator_tau_s": sc.actuator_tau_s[0], "uncertainty_scale": sc.uncertainty_scale,
             "actuator_model": sc.actuator_model, "duration_s": sc.duration_s,
+            "gamma_scale": dict(sc.adaptation).get("gamma_scale"),
+            "modification": dict(sc.adaptation).get("modification"),
             "theta_p_relative_perturbation_rms": (None if self.draw is None
                                                   else self.draw.theta_p_relative_perturbation_rms),
             "sensor_noise_std": list(sc.noise_std), "noise_seed": sc.noise_seed,
@@ -198,6 +205,10 @@ def _grid_values(axis: str, values) -> tuple:
         out = tuple(_string(item, key, "grid", CONTROLLERS) for item, key in items)
     elif axis == "actuator_model":
         out = tuple(_string(item, key, "grid", ACTUATOR_MODELS) for item, key in items)
+    elif axis == "modification":
+        out = tuple(_string(item, key, "grid", MODIFICATIONS) for item, key in items)
+    elif axis == "gamma_scale":
+        out = tuple(_number(item, key, "grid", positive=True, hi=1e4) for item, key in items)
     elif axis == "actuator_tau_s":
         out = tuple(_number(item, key, "grid", positive=True, hi=100.0) for item, key in items)
     else:   # uncertainty_scale
@@ -318,6 +329,12 @@ def resolve(campaign: Campaign, parameters: dict, the_draw: Draw | None) -> Scen
         changes["uncertainty_scale"] = parameters["uncertainty_scale"]
     if "actuator_model" in parameters:
         changes["actuator_model"] = parameters["actuator_model"]
+    adaptation = {axis: parameters[axis] for axis in ADAPTATION_AXES if axis in parameters}
+    if adaptation:   # over the scenario's own [adaptation] table (issue 23)
+        try:
+            changes["adaptation"] = merge_overrides(sc.adaptation, adaptation, "grid")
+        except AdaptationError as exc:
+            raise CampaignError(str(exc)) from None
     if the_draw is not None:
         mc = campaign.monte_carlo
         assert mc is not None

@@ -144,7 +144,7 @@ def cmd_map(args) -> int:
 
 def cmd_sensitivity(args) -> int:
     """rd2 over the scale for several sub-step counts and modifications (sitl/robustness.py)."""
-    from fsw.control.laws import MODIFICATIONS
+    from proto.adaptation import MODIFICATIONS
     from sitl.robustness import run_grid, sensitivity_markdown, sensitivity_runs
 
     scenario = load_scenario(args.scenario)

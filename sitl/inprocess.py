@@ -20,7 +20,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fsw.commands import AcceptedCommand, validate_command
-from fsw.control.flight_controller import ENGINES, ControllerConfig, ControlOutput, FlightController, Measurement
+from fsw.control.flight_controller import (
+    ENGINES,
+    ControllerConfig,
+    ControlOutput,
+    FlightController,
+    Measurement,
+    resolve_adaptation,
+)
 from fsw.core import FlightSoftwareCore
 from fsw.run_config import DEFAULT_FAILSAFE_PERIODS
 from ground.play import scenario_commands
@@ -67,7 +74,8 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
     compiled = engine == "compiled" and fallback is None
     plant = build_plant(scenario, actuator_tau_s, linear=linear_plant, engine="compiled" if compiled else "python")
     cfg = controller_config or ControllerConfig()
-    cfg = replace(cfg, rate_hz=scenario.control_rate_hz, mode=mode, engine="compiled" if compiled else cfg.engine)
+    cfg = replace(cfg, rate_hz=scenario.control_rate_hz, mode=mode, engine="compiled" if compiled else cfg.engine,
+                  adaptation=resolve_adaptation(points, cfg.adaptation, scenario.adaptation, "scenario.adaptation"))
     eta_trim = plant.trim.eta_rad
     core = FlightSoftwareCore(points, cfg, DEFAULT_FAILSAFE_PERIODS, az_cmd=0.0, eta_cmd=eta_trim)
     fc = core.controller
@@ -163,6 +171,8 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
         "uncertainty_scale": scenario.uncertainty_scale,
         "law_substeps": list(fc.substeps),
         "adaptation_modification": cfg.adaptation.modification,
+        "adaptation": cfg.adaptation.to_dict(),   # what this run flew (gain table + scenario [adaptation])
+        "adaptation_override": dict(scenario.adaptation),
         "engine": "compiled" if compiled else "python",
         "assumptions": check_assumptions(scenario, float(plant.config.actuator.time_constant_s[0]), cfg.adaptation),
     }

@@ -30,6 +30,7 @@ import numpy as np
 from fsw.control.laws import AdaptationConfig
 from fsw.gcs import DEFAULT_GCS_ADDRESS
 from ground.live import DEFAULT_PORT as DEFAULT_LIVE_PORT  # the Foxglove WebSocket convention
+from proto.adaptation import override_to_args
 from proto.exit_codes import EXIT_PEER_LOST
 from proto.scenario import Scenario
 from proto.topics import ADAPTATION_KEY, CONTROL_KEY, TRUTH_KEY
@@ -245,7 +246,8 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
     sim_args = [] if actuator_tau_s is None else ["--actuator-tau", f"{actuator_tau_s!r}"]
     pair = ProcessPair(Path(scenario_path), Path(gains_path), out_dir / "processes", lockstep=True,
                        sim_args=sim_args, insecure=insecure, session=session,
-                       fsw_args=["--controller", mode, "--eta-cmd", f"{scenario.eta0_deg!r}", "--az-cmd", "0"])
+                       fsw_args=["--controller", mode, "--eta-cmd", f"{scenario.eta0_deg!r}", "--az-cmd", "0",
+                                 *override_to_args(scenario.adaptation)])
     try:
         try:
             session.start()
@@ -315,9 +317,12 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
         "signing": bool(sim_summary.get("signing")) and bool(fsw_summary.get("signing")),
         "link_counters": {"sim": sim_summary.get("link_counters"), "fsw": fsw_summary.get("link_counters")},
         "actuator_model": scenario.actuator_model, "uncertainty_scale": scenario.uncertainty_scale,
-        # the fsw process runs the default adaptation configuration (fsw/control/laws.py)
+        # the adaptation parameters the fsw process flew (its summary: the gain table's + [adaptation])
+        "adaptation": fsw_summary.get("adaptation"),
+        "adaptation_override": dict(scenario.adaptation),
         "assumptions": check_assumptions(scenario, float(actuator_tau_s if actuator_tau_s is not None
-                                                         else scenario.actuator_tau_s[0]), AdaptationConfig()),
+                                                         else scenario.actuator_tau_s[0]),
+                                         AdaptationConfig.from_dict(fsw_summary["adaptation"], "fsw.adaptation")),
     }
     summary = json_safe(summary)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str, allow_nan=False))
@@ -349,7 +354,7 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
     live = None if live_port is None else LiveProcess(out_dir, session, live_port)
     pair = ProcessPair(Path(scenario_path), Path(gains_path), out_dir / "processes", lockstep=False,
                        fsw_args=["--controller", mode, "--eta-cmd", f"{scenario.eta0_deg!r}", "--az-cmd", "0",
-                                 *(("--gcs", gcs) if gcs else ())],
+                                 *override_to_args(scenario.adaptation), *(("--gcs", gcs) if gcs else ())],
                        connect_timeout_s=60.0, insecure=insecure, session=session)
     stop = {"signal": None}
 

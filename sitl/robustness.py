@@ -24,7 +24,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from fsw.control.flight_controller import ControllerConfig
-from fsw.control.laws import AdaptationConfig
+from proto.adaptation import merge_overrides
 from proto.channels import CONTROLLER_MODES
 from proto.scenario import Scenario
 from sitl.metrics import METRICS, tracks
@@ -44,26 +44,31 @@ class GridRun:
     law_substeps: int | None = None
     modification: str | None = None
     sigma: float | None = None
+    gamma_scale: float | None = None
 
     def label(self) -> dict:
         return {"controller": self.controller, "actuator_tau_s": self.tau_s, "uncertainty_scale": self.scale,
-                "law_substeps": self.law_substeps, "modification": self.modification, "sigma": self.sigma}
+                "law_substeps": self.law_substeps, "modification": self.modification, "sigma": self.sigma,
+                "gamma_scale": self.gamma_scale}
+
+    def adaptation_override(self) -> dict:
+        """The fields this run sets over the scenario's [adaptation] (None: the gain table's value)."""
+        return {name: value for name, value in (("modification", self.modification), ("sigma", self.sigma),
+                                                ("gamma_scale", self.gamma_scale)) if value is not None}
 
 
 def _controller_config(run: GridRun) -> ControllerConfig:
-    adaptation = AdaptationConfig()
-    if run.modification is not None:
-        adaptation = replace(adaptation, modification=run.modification)
-    if run.sigma is not None:
-        adaptation = replace(adaptation, sigma=run.sigma)
-    return ControllerConfig(adaptation=adaptation, law_substeps=run.law_substeps)
+    """The run's controller configuration: the adaptation parameters are the gain table's with the
+    scenario's [adaptation] and the run's override (``_run_one``), never a code default (issue 23)."""
+    return ControllerConfig(law_substeps=run.law_substeps)
 
 
 def _run_one(args: tuple[Scenario, list, GridRun]) -> dict:
     from sitl.inprocess import run_inprocess
 
     scenario, points, run = args
-    sc = replace(scenario, uncertainty_scale=run.scale)
+    sc = replace(scenario, uncertainty_scale=run.scale,
+                 adaptation=merge_overrides(scenario.adaptation, run.adaptation_override(), "grid run"))
     result = run_inprocess(sc, points, controller=run.controller, actuator_tau_s=run.tau_s,
                            controller_config=_controller_config(run))
     s = result.summary

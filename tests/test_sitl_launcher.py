@@ -83,6 +83,29 @@ def test_sitl_run_equals_inprocess_and_writes_a_standard_mcap(tmp_path: Path, sm
     assert (tmp_path / "sitl" / "tracking.png").stat().st_size > 1000
 
 
+def test_a_scenario_adaptation_override_flies_the_same_through_the_processes(tmp_path: Path,
+                                                                            small_gain_table_path: Path):
+    """Issue 23: the [adaptation] table reaches the flight-software process (``--adaptation``) and the
+    lockstep run equals the in-process run bit for bit with it; the override changes the flight."""
+    scenario = tmp_path / "override.toml"
+    scenario.write_text(SHORT.replace("scale = 0.15", "scale = 0.5")
+                        + '\n[adaptation]\ngamma_scale = 0.25\nmodification = "dead-zone"\ndead_zone = 0.0005\n')
+    plain = tmp_path / "plain.toml"
+    plain.write_text(SHORT.replace("scale = 0.15", "scale = 0.5"))
+    gains = ["--gains", str(small_gain_table_path), "--controller", "rd2", "--json"]
+    sitl = _run(["run", str(scenario), *gains, "--out", str(tmp_path / "sitl")], timeout=240)
+    assert sitl.returncode == 0, sitl.stderr
+    inproc = _run(["run", str(scenario), *gains, "--inprocess"], timeout=120)
+    base = _run(["run", str(plain), *gains, "--inprocess"], timeout=120)
+    assert inproc.returncode == 0 and base.returncode == 0, inproc.stderr + base.stderr
+    a, b, c = json.loads(sitl.stdout), json.loads(inproc.stdout), json.loads(base.stdout)
+    assert a["adaptation"] == b["adaptation"] and a["adaptation"]["modification"] == "dead-zone"
+    assert a["adaptation"]["gamma_m"] == pytest.approx(0.25 * c["adaptation"]["gamma_m"], rel=1e-15)
+    for key in ("az_rms_error", "eta_max_error_deg", "az_peak_error"):
+        assert a[key] == b[key], key        # bit for bit: the same numbers through the link
+    assert b["az_rms_error"] != c["az_rms_error"]
+
+
 def test_up_serves_the_ground_cli_live(tmp_path: Path, small_gain_table_path: Path):
     """`vfa-sitl up` with its ground tools on ports of this test's own: the Foxglove bridge on a free
     port, the MAVLink ground-station stream to a UDP socket the test listens on (issue 13)."""

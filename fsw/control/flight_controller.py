@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -82,7 +82,9 @@ RD1_INTEGRATOR_STATES = slice(6, 8)
 class ControllerConfig:
     rate_hz: float = DEFAULT_RATE_HZ
     mode: str = DEFAULT_CONTROLLER
-    adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)
+    # None: the gain table's designed adaptation parameters (GainPoint.adaptation, project issue 23);
+    # FlightController resolves it, so its config always holds the values it flies.
+    adaptation: AdaptationConfig | None = None
     surface_limit_rad: float | None = math.radians(30.0)    # |d_ao|, |d_ec| absolute
     surface_rate_limit_rad_s: float | None = None            # on the command
     trim_reference_rate_rad_s: float = math.radians(0.2)     # rate limit of the trim-schedule reference
@@ -115,12 +117,28 @@ class ControllerConfig:
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"controller.{name} must be > 0 or absent, got {v!r}")
-        self.adaptation.validate()
+        if self.adaptation is not None:
+            self.adaptation.validate()
         return self
 
     @property
     def step_s(self) -> float:
         return 1.0 / self.rate_hz
+
+
+def resolve_adaptation(points: Sequence[GainPoint], configured: AdaptationConfig | None = None,
+                       override: tuple = (), where: str = "adaptation") -> AdaptationConfig:
+    """The adaptation parameters a run flies (project issue 23): ``configured`` if given, else the gain
+    table's designed values (GainPoint.adaptation, params.adaptation), with a validated override
+    (proto.adaptation.parse_overrides: a scenario's [adaptation] table, ``--adaptation``) applied. Never a
+    code default: points without adaptation parameters and no ``configured`` raise."""
+    base = configured
+    if base is None:
+        if not points or points[0].adaptation is None:
+            raise ValueError("no adaptation parameters: the gain-table points carry none (params.adaptation) "
+                             "and ControllerConfig.adaptation is not given")
+        base = points[0].adaptation
+    return base.with_overrides(override, where) if override else base
 
 
 @dataclass(frozen=True)
@@ -279,9 +297,10 @@ class FlightController:
     """Fixed-step controller; call :meth:`step` once per control period."""
 
     def __init__(self, points: Sequence[GainPoint], config: ControllerConfig | None = None):
-        self.config = (config or ControllerConfig()).validate()
+        config = (config or ControllerConfig()).validate()
         if not points:
             raise ValueError("the gain table has no points")
+        self.config = replace(config, adaptation=resolve_adaptation(points, config.adaptation))
         a11 = {p.rd2.a1_1 for p in points}
         a10 = {p.rd2.a1_0 for p in points}
         if len(a11) != 1 or len(a10) != 1:

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from proto.adaptation import CONFIG_FIELDS, GAMMA_FIELDS, check_value
+
 
 @dataclass(frozen=True)
 class Rd2Gains:
@@ -150,7 +152,12 @@ class Rd1Gains:
     spr_margin: float | None = None        # decay sigma with G(s - sigma) still SPR (spr.certify_spr)
 
 
-MODIFICATIONS = ("none", "sigma", "e-modification", "dead-zone")
+#: Gammas of the spec's starting values (control-design.md "Relative-degree-two adaptive controller"),
+#: taken from a reference design whose outputs are NOT scaled: this design's y = [q, w_eta, w_Az / V0]
+#: makes the gradient S2 e_y smaller, so the flight software flies the gain table's Gammas, derived from
+#: these by fsw.design.adaptation_rates (project issue 23), never these directly.
+REFERENCE_GAMMAS = {"gamma_lambda": 2000.0, "gamma_psi": 0.2, "gamma_m": 400.0,
+                    "rd1_gamma_lambda": 2000.0, "rd1_gamma_psi": 0.2}
 
 
 @dataclass(frozen=True)
@@ -159,9 +166,9 @@ class AdaptationConfig:
     modification of the adaptive laws. The modification goes BEYOND THE SEED (its (35) has projection
     only); it is what fielded adaptive flight control adds (Lavretsky and Wise 2013, ch. 11):
 
-    - "none": the seed's (35) with projection only;
+    - "none" (default, project issue 23): the seed's (35) with projection only;
     - "sigma": sigma-modification, Psi_dot += -Gamma sigma (Psi - Psi_0);
-    - "e-modification" (default): Psi_dot += -Gamma sigma ||e_y|| (Psi - Psi_0) (Narendra and
+    - "e-modification": Psi_dot += -Gamma sigma ||e_y|| (Psi - Psi_0) (Narendra and
       Annaswamy 1987): the leakage scales with the tracking error, so it acts in a burst and fades
       when the loop tracks;
     - "dead-zone": no adaptation while ||e_y|| < dead_zone (y in the scaled design units).
@@ -170,8 +177,12 @@ class AdaptationConfig:
     rows: the Lambda estimate must be free to travel far from I when effectiveness is lost (its ideal
     value is Lambda_eff*^-1), so it leaks ten times more weakly. Psi_0 is the nominal start (Lambda = I,
     Psi_1 = Psi_2 = Psi_m = 0): the leakage pulls towards the baseline controller, never away from it.
-    The defaults were chosen by the sensitivity study (docs/controllers.md, "Robustness modification"):
-    with them the outcome over the uncertainty scale is monotone and repeatable in the sub-step count.
+    The leakage biases the estimate towards Psi_0 and, at the reference's rates, pinned it near its start
+    (docs/study/adaptation-sweep/): projection is the default robustness tool (issue 23).
+
+    The field defaults are the reference's Gammas (REFERENCE_GAMMAS) for the law's unit tests; the
+    designed values travel in the gain table (``params.adaptation``, :meth:`from_dict`) and a scenario
+    or campaign overrides them (:meth:`with_overrides`, proto.adaptation).
 
     Bounds: ``psi_max`` is the seed's Psi_max (Assumption 5) for Psi_1, Psi_2 and Psi_m; ``lambda_max``
     bounds ||Lambda estimate||_F. The Lambda estimate targets Lambda_eff*^-1, not Lambda* (sitl/ideal.py),
@@ -180,27 +191,54 @@ class AdaptationConfig:
     the ideal estimate lies inside it and that Assumption 6 holds (sitl/assumptions.py).
     """
 
-    gamma_lambda: float = 2000.0       # Gamma on the Lambda rows of Psi_Lambda
+    gamma_lambda: float = 2000.0       # Gamma on the Lambda rows of Psi_Lambda (REFERENCE_GAMMAS)
     gamma_psi: float = 0.2             # Gamma on the Psi_1 and Psi_2 rows
     gamma_m: float = 400.0             # Gamma_m of Psi_m
     lambda_max: float = 15.0           # ||Lambda estimate||_F bound (see the class docstring)
     psi_max: float = 30.0              # ||Psi_1||, ||Psi_2|| bound (Assumption 5); also used for Psi_m
     rd1_gamma_lambda: float = 2000.0   # relative-degree-one law: Gamma on Lambda
     rd1_gamma_psi: float = 0.2         # relative-degree-one law: Gamma on Psi
-    modification: str = "e-modification"   # MODIFICATIONS (class docstring)
+    modification: str = "none"         # MODIFICATIONS (class docstring)
     sigma: float = 0.1                 # leakage gain of "sigma" and "e-modification" (Psi rows)
     dead_zone: float = 1e-3            # ||e_y|| threshold of "dead-zone"
     sigma_lambda: float = 0.01         # leakage gain on the Lambda rows (0: projection only there)
 
-    def validate(self) -> AdaptationConfig:
-        if self.modification not in MODIFICATIONS:
-            raise ValueError(f"adaptation.modification must be one of {MODIFICATIONS}, got {self.modification!r}")
-        for name, value in self.__dict__.items():
-            if name == "modification" or (name == "sigma_lambda" and value == 0.0):
-                continue
-            if isinstance(value, bool) or not (np.isfinite(value) and value > 0.0):
-                raise ValueError(f"adaptation.{name} must be a finite number > 0, got {value!r}")
+    def validate(self, where: str = "adaptation") -> AdaptationConfig:
+        """Every field checked by the contract (proto.adaptation.check_value); raises naming it."""
+        for name in CONFIG_FIELDS:
+            check_value(name, getattr(self, name), where)
         return self
+
+    def to_dict(self) -> dict:
+        """The fields as the gain table's ``params.adaptation`` stores them."""
+        return {name: getattr(self, name) for name in CONFIG_FIELDS}
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "adaptation") -> AdaptationConfig:
+        """From a gain table's ``params.adaptation``: every field present and valid, nothing else."""
+        if not isinstance(data, dict):
+            raise ValueError(f"{where} must be an object, got {data!r}")
+        missing = [name for name in CONFIG_FIELDS if name not in data]
+        unknown = [name for name in data if name not in CONFIG_FIELDS]
+        if missing or unknown:
+            raise ValueError(f"{where}: missing field(s) {missing}, unknown field(s) {unknown} "
+                             f"(fields: {', '.join(CONFIG_FIELDS)})")
+        values = {name: check_value(name, data[name], where) for name in CONFIG_FIELDS}
+        return cls(**values).validate(where)
+
+    def with_overrides(self, override, where: str = "adaptation") -> AdaptationConfig:
+        """This configuration with a validated override (proto.adaptation.parse_overrides) applied: the
+        named fields replaced, then every Gamma multiplied by ``gamma_scale`` if it is given."""
+        values = self.to_dict()
+        scale = 1.0
+        for name, value in override:
+            if name == "gamma_scale":
+                scale = float(value)
+            else:
+                values[name] = value
+        for name in GAMMA_FIELDS:
+            values[name] = float(values[name]) * scale
+        return AdaptationConfig(**values).validate(where)
 
     def leakage(self, e_y: np.ndarray) -> float:
         """sigma_eff of the leakage term -Gamma sigma_eff (Psi - Psi_0) (0 for "none", "dead-zone")."""

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from fsw.control.laws import Rd1Gains, Rd2Gains
+from fsw.design.adaptation_rates import design_adaptation
 from fsw.design.design_model import (
     DESIGN_STATE_NAMES,
     MEASURED_OUTPUT_NAMES,
@@ -146,6 +147,8 @@ def build_gain_table(params: DesignParams | None = None, airframe: Any | None = 
             points.append(_gain_point(eta, trim_point.state, trim_point.input, rd2, rd1))
         except DesignCheckError as exc:
             raise DesignCheckError(f"gain table point eta = {eta:g} deg: {exc}") from exc
+    adaptation, adaptation_rule = design_adaptation(points, params)   # project issue 23
+    points = [replace(point, adaptation=adaptation) for point in points]
     elapsed = time.perf_counter() - started
     uniform = params.epsilon_policy != "per_point"
     table_params = {
@@ -166,6 +169,8 @@ def build_gain_table(params: DesignParams | None = None, airframe: Any | None = 
         "y_scaling": "y = y_scale * [q, w_eta, w_Az]; y_scale = [1, 1, 1/V0]" if params.scale_az_by_speed
         else "y = [q, w_eta, w_Az] (unscaled)",
         "eta_grid_deg": params.eta_grid_deg(),
+        "adaptation": adaptation.to_dict(),
+        "adaptation_rule": adaptation_rule,
     }
     import scipy
 

@@ -84,6 +84,14 @@ class DesignParams:
     # Assumptions 5-6 bounds (used for Psi_bar_max of (12) and by the runtime projection)
     lambda_max: float = 2.0
     psi_max: float = 30.0
+    # adaptation rates and robustness modification (project issue 23, fsw.design.adaptation_rates):
+    # "gradient-match" = the reference's Gammas times the factor that gives this design's gradient S2 e_y
+    # the size the reference's unscaled design gives it on the same errors; "reference" = the reference's
+    # Gammas unchanged (the rates before issue 23). The factor is rounded to adaptation_factor_digits
+    # significant figures. adaptation_modification: proto.adaptation.MODIFICATIONS.
+    adaptation_rate_rule: Literal["gradient-match", "reference"] = "gradient-match"
+    adaptation_factor_digits: int = 2
+    adaptation_modification: str = "none"
     # gain-scheduling grid ["Gain scheduling"] and flight condition (vfa-model.md)
     eta_min_deg: float = 8.0
     eta_max_deg: float = 14.0
@@ -129,6 +137,16 @@ class DesignParams:
             raise DesignCheckError(f"lemma1_tau_cases_s must be positive time constants, got {self.lemma1_tau_cases_s}")
         if self.s_choice not in ("polar", "transpose"):
             raise DesignCheckError(f"s_choice must be 'polar' or 'transpose', got {self.s_choice!r}")
+        if self.adaptation_rate_rule not in ("gradient-match", "reference"):
+            raise DesignCheckError(f"adaptation_rate_rule must be 'gradient-match' or 'reference', got "
+                                   f"{self.adaptation_rate_rule!r}")
+        if isinstance(self.adaptation_factor_digits, bool) or self.adaptation_factor_digits not in range(1, 7):
+            raise DesignCheckError(f"adaptation_factor_digits must be an integer in [1, 6], got "
+                                   f"{self.adaptation_factor_digits!r}")
+        from proto.adaptation import MODIFICATIONS
+        if self.adaptation_modification not in MODIFICATIONS:
+            raise DesignCheckError(f"adaptation_modification must be one of {MODIFICATIONS}, got "
+                                   f"{self.adaptation_modification!r}")
         if self.eta_max_deg < self.eta_min_deg:
             raise DesignCheckError(f"eta_max_deg {self.eta_max_deg} < eta_min_deg {self.eta_min_deg}")
 
