@@ -81,6 +81,11 @@ def _human(summary: dict) -> str:
 
 #: Scenarios the study also flies with the three controllers (issue 8).
 STUDY_EXTRA_SCENARIOS = ("scenarios/effectiveness-loss.toml", "scenarios/multi-trim.toml")
+#: Scenarios the study also flies with the snapshot margins (issue 23: the margins at both scales).
+STUDY_MARGIN_SCENARIOS = ("scenarios/seed-fig1-calibrated.toml",)
+#: rd1 at its best rates of the adaptation sweep (docs/study/adaptation-sweep/README.md: the gamma_scale,
+#: modification "none", with the lowest median A_z RMS error over the sweep's cells at the Fig. 1 scale).
+STUDY_RD1_BEST_OVERRIDE = (("gamma_scale", 3.0),)
 
 
 def cmd_study(args) -> int:
@@ -94,7 +99,10 @@ def cmd_study(args) -> int:
     out_dir = Path(args.out)
     extra = tuple(load_scenario(path) for path in (args.also if args.also is not None else STUDY_EXTRA_SCENARIOS))
     gains_path, table = resolve_gain_table(args.gains, out_dir, False)
-    result = run_study(scenario, table, list(table.points), out_dir, extra_scenarios=extra, engine=args.engine)
+    margins = tuple(load_scenario(path) for path in (args.margins_also if args.margins_also is not None
+                                                     else STUDY_MARGIN_SCENARIOS))
+    result = run_study(scenario, table, list(table.points), out_dir, extra_scenarios=extra, engine=args.engine,
+                       margin_scenarios=margins, rd1_override=STUDY_RD1_BEST_OVERRIDE)
     print((out_dir / "study.md").read_text())
     print(f"study written to {out_dir} (study.json, study.md, fig1-*.png, fig2-*.png, fig3-*.png, one PNG per "
           f"extra scenario); gains {gains_path}", file=sys.stderr)
@@ -344,6 +352,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override the scenario's Theta_p* scale (the seed's values are 1.0)")
     p.add_argument("--also", action="append", default=None, metavar="SCENARIO",
                    help="further scenarios to fly with the three controllers (default: effectiveness-loss, multi-trim)")
+    p.add_argument("--margins-also", action="append", default=None, metavar="SCENARIO",
+                   help="further scenarios to fly with the snapshot margins (default: seed-fig1-calibrated)")
     p.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE,
                    help="the compiled kernels (default) or the pure-Python reference (same numbers)")
     p.set_defaults(func=cmd_study)
@@ -376,7 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scales", default="0.1,0.2,0.3,0.5,0.75,1.0")
     p.add_argument("--taus", default="1.5,4")
     p.add_argument("--substeps", default="5,auto,40", help="comma-separated counts or 'auto'")
-    p.add_argument("--modifications", default="none,e-modification")
+    p.add_argument("--modifications", default="none,dead-zone,e-modification")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--gains", default=None)
     p.add_argument("--out", default="docs/study")

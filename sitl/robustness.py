@@ -70,7 +70,7 @@ def _run_one(args: tuple[Scenario, list, GridRun]) -> dict:
     sc = replace(scenario, uncertainty_scale=run.scale,
                  adaptation=merge_overrides(scenario.adaptation, run.adaptation_override(), "grid run"))
     result = run_inprocess(sc, points, controller=run.controller, actuator_tau_s=run.tau_s,
-                           controller_config=_controller_config(run))
+                           controller_config=_controller_config(run), engine="compiled")
     s = result.summary
     row = {**run.label(), "diverged": bool(s["diverged"]), "diverged_at_s": s.get("diverged_at_s"),
            "effective_substeps": s["law_substeps"][1 if run.controller == "rd1" else 0],

@@ -37,8 +37,12 @@ def _parse(**sections):
 def test_shipped_and_tiny_campaigns_load() -> None:
     shipped = load_campaign(SHIPPED)
     assert shipped.grid["controller"] == ("baseline", "rd1", "rd2")
-    assert shipped.n_runs == 3 * 2 * 5 * 4
+    assert shipped.n_runs == 3 * 2 * 6 * 4
     assert shipped.scenario.name == "seed-fig1"
+    sweep = load_campaign(REPO / "scenarios" / "campaign-adaptation-sweep.toml")
+    assert sweep.n_runs == 2 * 5 * 3 * 3 * 2 and sweep.grid["gamma_scale"][2] == 1.0
+    trade = load_campaign(REPO / "scenarios" / "campaign-modification-trade.toml")
+    assert trade.n_runs == 3 * 2 * 2 * 4
     tiny = load_campaign(TINY)
     assert tiny.n_runs == 8 and tiny.scenario.duration_s == 12.0
 
@@ -56,6 +60,8 @@ def test_shipped_and_tiny_campaigns_load() -> None:
     ({"grid": {"uncertainty_scale": [0.1, 0.1]}}, "grid.uncertainty_scale has repeated values"),
     ({"grid": {"uncertainty_scale": []}}, "grid.uncertainty_scale must be a non-empty array"),
     ({"grid": {"wind": [1.0]}}, "grid.wind"),
+    ({"grid": {"gamma_scale": [1.0, -2.0]}}, "grid.gamma_scale[1] must be > 0"),
+    ({"grid": {"modification": ["leaky"]}}, "grid.modification[0] must be one of"),
     ({"monte_carlo": {"seed": 1}}, "monte_carlo.runs is required"),
     ({"monte_carlo": {"runs": 0, "seed": 1}}, "monte_carlo.runs must be an integer"),
     ({"monte_carlo": {"runs": 2, "seed": 1, "theta_p_relative_std": -0.1}}, "monte_carlo.theta_p_relative_std"),
@@ -101,6 +107,23 @@ def test_runs_resolve_the_grid_and_the_draw_into_the_scenario() -> None:
         by_draw.setdefault(run.draw.index, set()).add((run.scenario.noise_seed, run.scenario.gust))
     assert all(len(v) == 1 for v in by_draw.values()) and len(by_draw) == 2
     assert len({run.key for run in runs}) == 8
+
+
+def test_adaptation_axes_resolve_into_the_scenario_adaptation_table() -> None:
+    """Issue 23: gamma_scale and modification are grid axes written into [adaptation], over the scenario's."""
+    table = _table(grid={"controller": ["rd2"], "gamma_scale": [0.5, 2.0], "modification": ["none", "dead-zone"]})
+    campaign = parse_campaign(table, TINY)
+    own = (("dead_zone", 0.002), ("gamma_scale", 9.0))   # the scenario's own [adaptation]
+    base = replace(campaign, scenario=replace(campaign.scenario, adaptation=own))
+    runs = expand(base, "a" * 64)
+    assert len(runs) == 4 and len({r.key for r in runs}) == 4
+    for run in runs:
+        override = dict(run.scenario.adaptation)
+        assert override == {"dead_zone": 0.002, "gamma_scale": run.parameters["gamma_scale"],
+                            "modification": run.parameters["modification"]}
+        row = run.parameter_row()
+        assert (row["gamma_scale"], row["modification"]) == (run.parameters["gamma_scale"],
+                                                             run.parameters["modification"])
 
 
 def test_run_keys_are_stable_and_follow_the_configuration() -> None:

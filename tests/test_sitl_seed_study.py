@@ -1,20 +1,21 @@
-"""Issue 8: regression tests for the seed study's findings as they hold on this model, with the
-default design and controller (docs/controllers.md has the evidence, `vfa-sitl study` the numbers).
-In-process runs of the shipped scenarios on the default gain table.
+"""Issues 8 and 23: regression tests for the seed study's findings as they hold on this model, with the
+default design (the gain table's adaptation rates) and controller (docs/controllers.md has the
+evidence, `vfa-sitl study` the numbers). In-process runs of the shipped scenarios on the default gain
+table, on the compiled engine (rd1, not compiled, runs in Python).
 
-What holds (asserted):
-- at the calibrated uncertainty (scenarios/seed-fig1.toml) rd2 meets its targets for tau 1.5 and 4 s
-  (az_rms_error <= 0.3 ft/s^2, eta_max_error <= 1 deg), rd1 tracks at tau 1.5 s, and at tau 4 s rd2's
-  peak A_z error is below rd1's;
+What holds (asserted), the paper's Fig. 1 (scenarios/seed-fig1.toml, scale 0.95 by vfa-fsw fig1-scale):
+- the fixed-gain baseline leaves the envelope at both tau (1.5 and 4 s);
+- rd2 meets its targets at both tau (az_rms_error <= 0.3 ft/s^2, eta_max_error <= 1 deg), rd1 tracks at
+  tau 1.5 s, and at tau 4 s rd2's peak A_z error is below rd1's;
+- with the reference's unscaled rates (gamma_scale 1/13) rd2 leaves the envelope there, and with the
+  e-modification it misses the A_z target at tau 4 s: the tests below fail if either comes back;
 - with lost effectiveness and slow actuators (scenarios/effectiveness-loss.toml) the baseline leaves
-  the envelope and both adaptive controllers fly;
-- at the seed's literal Theta_p* (scenarios/seed-fig1-literal.toml) the baseline diverges and neither
-  adaptive controller tracks, while rd2 frozen at the ideal matching parameters tracks there (a limit
-  of the adaptive law, not of the structure);
-- with the default robustness modification rd2's outcome (tracks or not) is monotone in the scale.
-What does not hold (asserted as the honest negative, so a change that alters it must update the docs):
-- at the calibrated scale the baseline tracks as well as rd2 (the seed's "the baseline fails" needs more
-  than its Theta_p* on this airframe).
+  the envelope and both adaptive controllers fly, rd2 best;
+- rd2 tracks at every scale from 0.1 to the seed's literal Theta_p* (1.0) at tau 4 s, where the
+  baseline diverges; frozen at the ideal matching parameters rd2 tracks there too.
+What does not hold as in the paper (asserted, so a change that alters it must update the docs):
+- at the margin-calibrated scale (seed-fig1-calibrated.toml, 0.3) the baseline tracks as well as rd2;
+- rd1, with the same rate rule, tracks at tau 4 s too (the paper's rd1 fails there).
 """
 
 from __future__ import annotations
@@ -25,31 +26,42 @@ from functools import cache
 import numpy as np
 import pytest
 
+from proto.adaptation import parse_overrides
 from proto.scenario import load_scenario
 from sitl.inprocess import run_inprocess
+from sitl.metrics import tracks
 from tests.conftest import REPO
 
 pytestmark = pytest.mark.slow
 
-
 @pytest.fixture(scope="module")
 def runs(default_points):
     @cache
-    def run(scenario: str, controller: str, tau: float | None = None, scale: float | None = None) -> dict:
+    def run(scenario: str, controller: str, tau: float | None = None, scale: float | None = None,
+            override: tuple = ()) -> dict:
         sc = load_scenario(REPO / "scenarios" / f"{scenario}.toml")
         if scale is not None:
             sc = dataclasses.replace(sc, uncertainty_scale=scale)
-        return run_inprocess(sc, default_points, controller=controller, actuator_tau_s=tau).summary
+        if override:
+            sc = dataclasses.replace(sc, adaptation=parse_overrides(override))
+        return run_inprocess(sc, default_points, controller=controller, actuator_tau_s=tau, engine="compiled").summary
 
     return run
 
 
 @pytest.mark.parametrize("tau", [1.5, 4.0])
-def test_rd2_meets_its_targets_at_the_calibrated_uncertainty(runs, tau):
+def test_the_baseline_fails_in_the_fig1_scenario(runs, tau):
+    s = runs("seed-fig1", "baseline", tau)
+    assert s["diverged"] and s["diverged_at_s"] < 150.0, s
+
+
+@pytest.mark.parametrize("tau", [1.5, 4.0])
+def test_rd2_meets_its_targets_in_the_fig1_scenario(runs, tau):
     s = runs("seed-fig1", "rd2", tau)
     assert not s["diverged"], s
     assert s["az_rms_error"] <= 0.3 and s["eta_max_error_deg"] <= 1.0, s
     assert s["assumptions"]["holds"], s["assumptions"]
+    assert s["adaptation"]["modification"] == "none" and s["adaptation_override"] == {}
 
 
 def test_rd1_tracks_with_fast_actuators(runs):
@@ -60,21 +72,34 @@ def test_rd1_tracks_with_fast_actuators(runs):
 def test_with_slow_actuators_rd2_peak_error_is_below_rd1s(runs):
     rd2, rd1 = runs("seed-fig1", "rd2", 4.0), runs("seed-fig1", "rd1", 4.0)
     assert rd2["az_peak_error"] < rd1["az_peak_error"], (rd2, rd1)
-    assert rd1["az_rms_error"] >= 3.0 * rd2["az_rms_error"], (rd2, rd1)
+    # The honest negative: with the same rate rule rd1 tracks at tau 4 s as well (docs/controllers.md).
+    assert tracks(rd1), rd1
 
 
 @pytest.mark.parametrize("tau", [1.5, 4.0])
-def test_the_baseline_tracks_at_the_calibrated_uncertainty(runs, tau):
-    """The honest negative: 'the baseline fails' does not appear at the calibrated scale."""
-    base, rd2 = runs("seed-fig1", "baseline", tau), runs("seed-fig1", "rd2", tau)
-    assert not base["diverged"] and base["az_rms_error"] < 3.0 * rd2["az_rms_error"], (base, rd2)
+def test_the_reference_rates_lose_the_fig1_scenario(runs, tau):
+    """The rates before issue 23 (the reference's unscaled Gammas): rd2 leaves the envelope."""
+    assert runs("seed-fig1", "rd2", tau, override=(("gamma_scale", 1 / 13),))["diverged"]
+
+
+def test_the_e_modification_misses_the_target_with_slow_actuators(runs):
+    """The leakage biases the estimates towards their start: A_z RMS about 0.7 against 0.19 without."""
+    s = runs("seed-fig1", "rd2", 4.0, override=(("modification", "e-modification"),))
+    assert not tracks(s), s
+
+
+@pytest.mark.parametrize("tau", [1.5, 4.0])
+def test_the_baseline_tracks_at_the_margin_calibrated_uncertainty(runs, tau):
+    """The honest negative: 'the baseline fails' does not appear at the margin-calibrated scale."""
+    base, rd2 = runs("seed-fig1-calibrated", "baseline", tau), runs("seed-fig1-calibrated", "rd2", tau)
+    assert not base["diverged"] and tracks(base) and tracks(rd2), (base, rd2)
 
 
 def test_effectiveness_loss_fails_the_baseline_and_not_the_adaptive_controllers(runs):
     base, rd1, rd2 = (runs("effectiveness-loss", c) for c in ("baseline", "rd1", "rd2"))
     assert base["diverged"], base
     assert not rd1["diverged"] and not rd2["diverged"], (rd1, rd2)
-    assert rd2["az_rms_error"] < rd1["az_rms_error"], (rd1, rd2)
+    assert rd2["az_rms_error"] < rd1["az_rms_error"] and tracks(rd2), (rd1, rd2)
     assert rd2["assumptions"]["holds"], rd2["assumptions"]
 
 
@@ -82,20 +107,10 @@ def test_the_baseline_diverges_at_the_literal_seed_uncertainty(runs):
     assert runs("seed-fig1-literal", "baseline", 4.0)["diverged"]
 
 
-@pytest.mark.parametrize("controller", ["rd1", "rd2"])
-def test_no_adaptive_controller_tracks_at_the_literal_seed_uncertainty(runs, controller):
-    """Whether they stay in the envelope there is the chaotic edge (docs/controllers.md); neither tracks."""
-    from sitl.metrics import tracks
-
-    assert not tracks(runs("seed-fig1-literal", controller, 4.0))
-
-
-def test_rd2_outcome_is_monotone_in_the_uncertainty_scale(runs):
-    """Tracks (sitl.metrics.tracks) up to some scale and at no larger one (sitl.robustness.is_monotone)."""
-    from sitl.metrics import tracks
-
-    outcomes = [tracks(runs("seed-fig1", "rd2", 4.0, scale)) for scale in (0.1, 0.3, 0.5, 0.75, 1.0)]
-    assert outcomes == sorted(outcomes, reverse=True) and outcomes[0] and not outcomes[-1], outcomes
+def test_rd2_tracks_over_the_uncertainty_scale_up_to_the_literal_seed_values(runs):
+    outcomes = {scale: tracks(runs("seed-fig1", "rd2", 4.0, scale)) for scale in (0.1, 0.3, 0.5, 0.75, 1.0)}
+    assert all(outcomes.values()), outcomes
+    assert tracks(runs("seed-fig1-literal", "rd2", 4.0))
 
 
 @pytest.mark.parametrize("tau", [1.5, 4.0])
