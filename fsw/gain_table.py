@@ -29,10 +29,16 @@ epsilon_min_seed_uncertainty, spr_margin, a1_1, a1_0, tau_nominal_s; then baseli
 lemma1_seed_uncertainty (SPR of {A* - L*C, Bbar*, SC} at the seed's uncertainty for each true
 actuator tau), and "rd1" with the 8-state design. Complex vectors are stored as [[re, im], ...].
 
+Table-wide, ``params.adaptation`` holds the designed adaptation parameters (every field of
+:class:`fsw.control.laws.AdaptationConfig`: the Gammas of both laws, the modification and its gains,
+the projection bounds; project issue 23) and ``params.adaptation_rule`` how they were derived
+(fsw.design.adaptation_rates). The loader hands them to every point (``GainPoint.adaptation``), so
+whoever flies the points flies the table's rates.
+
 The loader checks the version, the content hash, every field's presence, shape and finiteness, the
-B_s1 variant's structure (control-design.md "Squaring-up") and, by default, each point's stored KYP
-certificate (Lemma 1, `verify_kyp_matrix`); a bad file raises `GainTableError`
-naming the field.
+adaptation parameters, the B_s1 variant's structure (control-design.md "Squaring-up") and, by default,
+each point's stored KYP certificate (Lemma 1, `verify_kyp_matrix`); a bad file raises
+`GainTableError` naming the field.
 """
 
 from __future__ import annotations

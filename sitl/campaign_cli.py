@@ -86,6 +86,22 @@ def cmd_campaign_report(args) -> int:
     return EXIT_OK
 
 
+def cmd_sweep_report(args) -> int:
+    from sitl.sweep_report import write_sweep_report
+
+    out_dir = Path(args.dir)
+    if not (out_dir / "results.parquet").is_file():
+        raise ValueError(f"{out_dir} has no results.parquet (run vfa-sitl campaign "
+                         "scenarios/campaign-adaptation-sweep.toml first)")
+    summary = write_sweep_report(out_dir)
+    if args.json:
+        print(json.dumps(summary, default=str))
+    else:
+        print((out_dir / "sweep.md").read_text())
+        print(f"written: {out_dir / 'sweep.md'}, {out_dir / 'sweep.png'}, {out_dir / 'sweep.json'}")
+    return EXIT_OK
+
+
 def cmd_campaign_certs(args) -> int:
     """A self-signed certificate and key for a Dask cluster's TLS (scheduler, workers and client)."""
     from distributed.security import Security
@@ -127,6 +143,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--axes", default=None, help="as for campaign")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_campaign_report)
+    p = sub.add_parser("sweep-report", help="the adaptation sweep's table and heatmaps (sweep.md, sweep.png)")
+    p.add_argument("dir", help="the sweep campaign's --out directory")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_sweep_report)
     p = sub.add_parser("campaign-certs", help="a self-signed TLS certificate for a Dask cluster (ca/cert/key.pem)")
     p.add_argument("out", help="directory (created with mode 0700; files 0600)")
     p.set_defaults(func=cmd_campaign_certs)

@@ -85,7 +85,7 @@ STUDY_EXTRA_SCENARIOS = ("scenarios/effectiveness-loss.toml", "scenarios/multi-t
 STUDY_MARGIN_SCENARIOS = ("scenarios/seed-fig1-calibrated.toml",)
 #: rd1 at its best rates of the adaptation sweep (docs/study/adaptation-sweep/README.md: the gamma_scale,
 #: modification "none", with the lowest median A_z RMS error over the sweep's cells at the Fig. 1 scale).
-STUDY_RD1_BEST_OVERRIDE = (("gamma_scale", 3.0),)
+STUDY_RD1_BEST_OVERRIDE = (("gamma_scale", 0.3),)
 
 
 def cmd_study(args) -> int:
@@ -372,7 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_reference)
     p = sub.add_parser("map", help="robustness map: uncertainty scale x actuator tau x controller")
     p.add_argument("--scenario", default="scenarios/seed-fig1.toml")
-    p.add_argument("--scales", default="0.1,0.2,0.3,0.5,0.75,1.0", help="comma-separated Theta_p* scales")
+    p.add_argument("--scales", default="0.1,0.2,0.3,0.5,0.75,0.95,1.0", help="comma-separated Theta_p* scales")
     p.add_argument("--taus", default="1.5,4", help="comma-separated true actuator time constants (s)")
     p.add_argument("--controllers", default=",".join(CONTROLLER_MODES))
     p.add_argument("--duration", type=float, default=None, help="override the scenario's duration (s)")
@@ -383,7 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_map)
     p = sub.add_parser("sensitivity", help="rd2 over the scale for several law sub-step counts and modifications")
     p.add_argument("--scenario", default="scenarios/seed-fig1.toml")
-    p.add_argument("--scales", default="0.1,0.2,0.3,0.5,0.75,1.0")
+    p.add_argument("--scales", default="0.1,0.2,0.3,0.5,0.75,0.95,1.0")
     p.add_argument("--taus", default="1.5,4")
     p.add_argument("--substeps", default="5,auto,40", help="comma-separated counts or 'auto'")
     p.add_argument("--modifications", default="none,dead-zone,e-modification")

@@ -29,7 +29,7 @@ from proto.channels import CONTROLLER_MODES
 from proto.scenario import Scenario
 from sitl.metrics import METRICS, tracks
 
-MAP_SCALES = (0.1, 0.2, 0.3, 0.5, 0.75, 1.0)
+MAP_SCALES = (0.1, 0.2, 0.3, 0.5, 0.75, 0.95, 1.0)   # 0.3: seed-fig1-calibrated, 0.95: seed-fig1 (Fig. 1)
 MAP_TAUS = (1.5, 4.0)
 CONTROLLERS = CONTROLLER_MODES   # every controller mode; their order orders a map's columns
 

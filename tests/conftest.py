@@ -19,7 +19,10 @@ if os.environ.get("CI"):
     hypothesis_settings.load_profile("ci")
 
 REPO = Path(__file__).resolve().parents[1]
-SEED_SCENARIO = REPO / "scenarios" / "seed-fig1.toml"
+# The behaviour tests' common aircraft: the seed study at the margin-calibrated scale (0.3), where every
+# controller flies. The paper's Fig. 1 scenario (seed-fig1.toml, scale 0.95) fails the baseline by design;
+# tests/test_sitl_seed_study.py flies it.
+SEED_SCENARIO = REPO / "scenarios" / "seed-fig1-calibrated.toml"
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

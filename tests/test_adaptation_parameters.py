@@ -183,3 +183,24 @@ def test_fsw_cli_refuses_a_bad_adaptation_override(small_gain_table_path, tmp_pa
     assert done.returncode == 2, done
     assert "--adaptation.gamma_psi must be a finite number" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_the_sweep_report_finds_the_band_and_the_best_rate(tmp_path):
+    from sitl.campaign import write_results
+    from sitl.sweep_report import write_sweep_report
+
+    rows = []
+    for g, az in ((0.1, 0.5), (1.0, 0.2), (3.0, 0.25)):
+        for scale in (0.5, 0.95):
+            diverged = g == 0.1 and scale == 0.95
+            rows.append({"run_key": f"{g}-{scale}", "index": len(rows), "cell": len(rows), "controller": "rd2",
+                         "actuator_tau_s": 4.0, "uncertainty_scale": scale, "gamma_scale": g, "modification": "none",
+                         "status": "diverged" if diverged else "ok", "diverged": diverged,
+                         "diverged_at_s": 90.0 if diverged else None, "az_rms_error": None if diverged else az,
+                         "eta_max_error_deg": None if diverged else 0.4, "az_peak_error": 3.0})
+    write_results(tmp_path / "results.parquet", rows)
+    summary = write_sweep_report(tmp_path)["rd2/none"]
+    assert summary["band"] == [1.0, 3.0] and summary["best_gamma_scale"] == 1.0
+    text = (tmp_path / "sweep.md").read_text()
+    assert "DIV 90" in text and "**0.200**" in text and "| 0.500 |" in text
+    assert (tmp_path / "sweep.png").stat().st_size > 1000

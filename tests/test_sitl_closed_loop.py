@@ -158,18 +158,37 @@ def test_sensor_latency_delays_the_measurement(seed_scenario):
                         "sensors": {"latency_s": 0.015}}, "x.toml")
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("controller, tau", [("rd2", 1.5), ("baseline", 4.0)])
-def test_whole_flyable_seed_scenario_matches_continuous_reference(small_points, controller, tau):
-    """The whole 450 s scale-0.15 seed study (8 A_z steps of 1 ft/s^2): A_z RMS difference < 2 % of a step.
-    (rd2 at tau = 4 s, a lightly damped loop, is at 2.007 % at 100 Hz and 1.13 % at 200 Hz: docs/controllers.md.)"""
-    from tests.conftest import REPO
-
-    sc = load_scenario(REPO / "scenarios" / "seed-fig1.toml")
-    discrete = run_inprocess(sc, small_points, controller=controller, actuator_tau_s=tau)
+def _difference_to_reference(sc, points, controller: str, tau: float) -> float:
+    """A_z RMS difference (ft/s^2) of the fixed-step loop against its continuous-time (Radau) reference."""
+    discrete = run_inprocess(sc, points, controller=controller, actuator_tau_s=tau)
     assert not discrete.summary["diverged"]
     ref = run_continuous(sc, discrete.controller, controller, tau, rtol=1e-6, atol=1e-8)
     n = min(ref["az"].size, discrete.trace["az"].size)
-    assert n == 45001
-    rms = float(np.sqrt(np.mean((ref["az"][:n] - discrete.trace["az"][:n]) ** 2)))
+    assert n == round(sc.duration_s * sc.control_rate_hz) + 1
+    return float(np.sqrt(np.mean((ref["az"][:n] - discrete.trace["az"][:n]) ** 2)))
+
+
+@pytest.mark.slow
+def test_whole_flyable_seed_scenario_matches_continuous_reference(small_points):
+    """The whole 450 s margin-calibrated seed study (scale 0.3, 8 A_z steps of 1 ft/s^2), baseline at
+    tau 4 s: A_z RMS difference < 2 % of a step."""
+    from tests.conftest import REPO
+
+    sc = load_scenario(REPO / "scenarios" / "seed-fig1-calibrated.toml")
+    rms = _difference_to_reference(sc, small_points, "baseline", 4.0)
     assert rms < 0.02, rms
+
+
+@pytest.mark.slow
+def test_rd2_converges_to_its_continuous_reference_with_the_control_period(small_points):
+    """rd2 at the designed adaptation rates (issue 23), tau 1.5 s, the first 200 s of the margin-calibrated
+    study: the difference to the continuous loop is the 100 Hz sample-and-hold of y and u, first order in
+    the period (docs/controllers.md: 10.5 %, 4.6 %, 1.9 % of a step at 100, 200, 400 Hz on the default
+    table; it was 2 % at 100 Hz with the reference's slower rates), not the law's integration."""
+    from tests.conftest import REPO
+
+    sc = dataclasses.replace(load_scenario(REPO / "scenarios" / "seed-fig1-calibrated.toml"), duration_s=200.0)
+    at_100 = _difference_to_reference(sc, small_points, "rd2", 1.5)
+    at_200 = _difference_to_reference(dataclasses.replace(sc, control_rate_hz=200.0), small_points, "rd2", 1.5)
+    assert at_100 < 0.15, at_100
+    assert at_200 < 0.6 * at_100, (at_100, at_200)
