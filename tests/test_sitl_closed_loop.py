@@ -162,7 +162,8 @@ def _difference_to_reference(sc, points, controller: str, tau: float) -> float:
     """A_z RMS difference (ft/s^2) of the fixed-step loop against its continuous-time (Radau) reference."""
     discrete = run_inprocess(sc, points, controller=controller, actuator_tau_s=tau)
     assert not discrete.summary["diverged"]
-    ref = run_continuous(sc, discrete.controller, controller, tau, rtol=1e-6, atol=1e-8)
+    ref = run_continuous(sc, discrete.controller, controller, tau, rtol=1e-6, atol=1e-8,
+                         sample_step_s=1.0 / sc.control_rate_hz)
     n = min(ref["az"].size, discrete.trace["az"].size)
     assert n == round(sc.duration_s * sc.control_rate_hz) + 1
     return float(np.sqrt(np.mean((ref["az"][:n] - discrete.trace["az"][:n]) ** 2)))
