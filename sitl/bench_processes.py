@@ -39,7 +39,7 @@ from proto.zenoh_session import free_loopback_port
 from sitl.session import SitlSession
 
 REPO = Path(__file__).resolve().parents[1]
-# The benchmark flies the full 450 s of the seed study at the calibrated uncertainty (it stays in the envelope).
+# The benchmark flies the full 450 s of the paper's Fig. 1 scenario (rd2 stays in the envelope and tracks).
 SEED_SCENARIO = REPO / "scenarios" / "seed-fig1.toml"
 TARGET_SPEED_FACTOR = 100.0   # issue 11, item 2 (issue 5 asked for 20)
 

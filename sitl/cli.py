@@ -326,7 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("up", help="the SITL processes in real time, for the ground CLI")
     p.add_argument("scenario", nargs="?", default="scenarios/seed-fig1.toml",
-                   help="scenario (default: the seed study at the calibrated uncertainty)")
+                   help="scenario (default: the paper's Fig. 1 scenario, scenarios/seed-fig1.toml)")
     p.add_argument("--controller", choices=CONTROLLER_MODES, default=None)
     p.add_argument("--gains", default=None)
     p.add_argument("--duration", type=float, default=None, help="stop after S wall-clock seconds")

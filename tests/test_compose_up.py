@@ -67,10 +67,14 @@ SERVICE_LABEL = "com.docker.compose.service"
 # the long-running services; the commander is one-shot and has exited before the simulator starts
 SERVICES = ("zenoh-router", "flight-software", "simulator", "ground", "logger", "live")
 AZ_STEP_FT_S2 = -1.0
-# A_z has settled 25 s after the step (container and host flights: max error 0.035 ft/s^2 from there,
-# docs/compose.md, "Real time")
+# 25 s after the step A_z follows the command: its mean within AZ_MEAN_TOLERANCE_FT_S2 and every sample within
+# AZ_TOLERANCE_FT_S2. With the designed adaptation rates (issue 23) rd2 is still in its first step's learning
+# transient there: host and container flights both have a max error of 0.278 ft/s^2 (mean -1.013) from 25 s,
+# decaying below 0.1 after about 80 s (docs/compose.md, "Real time"; 0.035 at the reference's slower rates). A
+# command that is not flown misses by 1 ft/s^2; the bit-for-bit comparison with the host flight is below.
 SETTLED_AFTER_S = 25.0
-AZ_TOLERANCE_FT_S2 = 0.1
+AZ_TOLERANCE_FT_S2 = 0.35
+AZ_MEAN_TOLERANCE_FT_S2 = 0.05
 IMAGE_GAIN_TABLE = "/opt/vfa/gains/gain-table.json"
 HOST_RUN_TIMEOUT_S = 600
 APT_TIMEOUT_S = 600
@@ -401,7 +405,9 @@ def _check_log(logs_dir: Path, ack: dict) -> None:
     error = float(np.max(np.abs(az[settled] - AZ_STEP_FT_S2)))
     print(f"compose flight: step at {step_time_s:.2f} s, A_z mean {float(np.mean(az[settled])):.4f} ft/s^2 and "
           f"max error {error:.4f} from {step_time_s + SETTLED_AFTER_S:.1f} s; {timing}")
-    assert error < AZ_TOLERANCE_FT_S2, (step_time_s, float(np.mean(az[settled])), error, timing)
+    mean = float(np.mean(az[settled]))
+    assert abs(mean - AZ_STEP_FT_S2) < AZ_MEAN_TOLERANCE_FT_S2, (step_time_s, mean, error, timing)
+    assert error < AZ_TOLERANCE_FT_S2, (step_time_s, mean, error, timing)
 
     sim_link = contents.messages[SIM_LINK_KEY][-1][1]
     for name, link in (("simulator", sim_link), ("flight software", fsw_link)):
