@@ -20,6 +20,16 @@ x-zenoh-client: &zenoh-client
   VFA_ZENOH_CONNECT_TIMEOUT_MS: "30000"
   VFA_ZENOH_NAMESPACE: sitl/compose
 
+# The numerics' platform (docs/compose.md, "Determinism"): OpenBLAS picks its kernels by CPU detection unless
+# OPENBLAS_CORETYPE names them, and the kernels differ in the last bits; a host that sets it (and OpenBLAS's other
+# tuning variables) passes it to the processes that compute the flight, so containers fly what the host flies.
+# No value: taken from the host's environment, and left unset in the container where the host has none.
+x-numerics: &numerics
+  OPENBLAS_CORETYPE:
+  OPENBLAS_L2_SIZE:
+  OPENBLAS_NUM_THREADS:
+  OMP_NUM_THREADS:
+
 # simulator, flight software, logger and ground run the same image (Dockerfile); each says so, so
 # that any one of them can be built or started alone
 x-vfa-image: &vfa-image
@@ -80,7 +90,7 @@ services:
     command: ["vfa-sim", "serve", "--scenario", "${VFA_SCENARIO:-/opt/vfa/scenarios/seed-fig1.toml}",
               "--link", "udp:0.0.0.0:14560", "--${VFA_SIM_CLOCK:-lockstep}", "--speedup", "1"]
     environment:
-      <<: *zenoh-client
+      <<: [*zenoh-client, *numerics]
       VFA_ZENOH_USER: sim
       VFA_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_sim_password
       VFA_MAVLINK_KEY_FILE: /run/secrets/mavlink_key
@@ -107,7 +117,7 @@ services:
     command: ["vfa-fsw", "run", "--gains", "/opt/vfa/gains/gain-table.json",
               "--link", "udp:simulator:14560", "--rate", "100"]
     environment:
-      <<: *zenoh-client
+      <<: [*zenoh-client, *numerics]
       VFA_ZENOH_USER: fsw
       VFA_ZENOH_PASSWORD_FILE: /run/secrets/zenoh_fsw_password
       VFA_MAVLINK_KEY_FILE: /run/secrets/mavlink_key
