@@ -124,6 +124,7 @@ def design_adaptation(points: Sequence[GainPoint], params: DesignParams) -> tupl
         gamma_lambda=ref["gamma_lambda"] * factor_rd2, gamma_psi=ref["gamma_psi"] * factor_rd2,
         gamma_m=ref["gamma_m"] * factor_rd2, rd1_gamma_lambda=ref["rd1_gamma_lambda"] * factor_rd1,
         rd1_gamma_psi=ref["rd1_gamma_psi"] * factor_rd1, modification=params.adaptation_modification,
+        psi_max=params.psi_max,   # Assumption 5's Psi_max, the projection ball of the Psi rows
     ).validate("design adaptation")
     record = {
         "rule": params.adaptation_rate_rule,
