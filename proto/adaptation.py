@@ -44,20 +44,20 @@ class AdaptationError(ValueError):
 
 def check_value(name: str, value: Any, where: str = "adaptation") -> Any:
     """The value of one field, checked: ``modification`` one of MODIFICATIONS, every other a finite
-    number in (0, MAX_VALUE] (``sigma_lambda`` also 0). Raises AdaptationError naming ``where.name``."""
+    number in (0, MAX_VALUE] (``sigma_lambda`` also 0). Raises AdaptationError "where.name: why"."""
     if name not in OVERRIDE_FIELDS:
         raise AdaptationError(f"{where}: unknown field {name!r} (known: {', '.join(OVERRIDE_FIELDS)})")
     if name == "modification":
         if value not in MODIFICATIONS:
-            raise AdaptationError(f"{where}.modification must be one of {MODIFICATIONS}, got {value!r}")
+            raise AdaptationError(f"{where}.modification: must be one of {MODIFICATIONS}, got {value!r}")
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise AdaptationError(f"{where}.{name} must be a number, got {value!r}")
+        raise AdaptationError(f"{where}.{name}: must be a number, got {value!r}")
     number = float(value)
     low_ok = number >= 0.0 if name in MAY_BE_ZERO else number > 0.0
     if not (math.isfinite(number) and low_ok and number <= MAX_VALUE):
         bound = ">= 0" if name in MAY_BE_ZERO else "> 0"
-        raise AdaptationError(f"{where}.{name} must be a finite number {bound} and <= {MAX_VALUE:g}, got {value!r}")
+        raise AdaptationError(f"{where}.{name}: must be a finite number {bound} and <= {MAX_VALUE:g}, got {value!r}")
     return number
 
 
@@ -68,7 +68,7 @@ def parse_overrides(table: Mapping[str, Any] | Iterable[tuple[str, Any]],
     seen: dict[str, Any] = {}
     for name, value in items:
         if name in seen:
-            raise AdaptationError(f"{where}.{name} is given twice")
+            raise AdaptationError(f"{where}.{name}: given twice")
         seen[name] = check_value(name, value, where)
     return tuple(sorted(seen.items()))
 

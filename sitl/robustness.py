@@ -44,17 +44,15 @@ class GridRun:
     law_substeps: int | None = None
     modification: str | None = None
     sigma: float | None = None
-    gamma_scale: float | None = None
 
     def label(self) -> dict:
         return {"controller": self.controller, "actuator_tau_s": self.tau_s, "uncertainty_scale": self.scale,
-                "law_substeps": self.law_substeps, "modification": self.modification, "sigma": self.sigma,
-                "gamma_scale": self.gamma_scale}
+                "law_substeps": self.law_substeps, "modification": self.modification, "sigma": self.sigma}
 
     def adaptation_override(self) -> dict:
         """The fields this run sets over the scenario's [adaptation] (None: the gain table's value)."""
-        return {name: value for name, value in (("modification", self.modification), ("sigma", self.sigma),
-                                                ("gamma_scale", self.gamma_scale)) if value is not None}
+        return {name: value for name, value in (("modification", self.modification), ("sigma", self.sigma))
+                if value is not None}
 
 
 def _controller_config(run: GridRun) -> ControllerConfig:

@@ -39,8 +39,8 @@ def test_an_override_is_validated_sorted_and_names_a_bad_field():
                                                                            ("modification", "none"))
     for table, words in (({"gamma_lambda": -1.0}, "adaptation.gamma_lambda"),
                          ({"gamma_psi": float("nan")}, "adaptation.gamma_psi"),
-                         ({"gamma_m": True}, "adaptation.gamma_m must be a number"),
-                         ({"modification": "leaky"}, "adaptation.modification must be one of"),
+                         ({"gamma_m": True}, "adaptation.gamma_m: must be a number"),
+                         ({"modification": "leaky"}, "adaptation.modification: must be one of"),
                          ({"gamma": 1.0}, "unknown field 'gamma'"),
                          ({"sigma": 1e12}, "adaptation.sigma")):
         with pytest.raises(AdaptationError, match=words):
@@ -105,6 +105,11 @@ def test_the_gain_table_carries_validated_adaptation_parameters(small_gain_table
 
     bad["provenance"]["content_sha256"] = content_hash(bad)
     with pytest.raises(GainTableError, match="params.adaptation.gamma_lambda"):
+        validate_document(bad, verify_certificates=False)
+    # found by tests/test_fsw_fuzz_parsers.py: every loader message is "<source>.<field>: why"
+    bad["params"]["adaptation"]["gamma_lambda"] = [28000.0]
+    bad["provenance"]["content_sha256"] = content_hash(bad)
+    with pytest.raises(GainTableError, match=r"^gain table\.params\.adaptation\.gamma_lambda: must be a number"):
         validate_document(bad, verify_certificates=False)
     del bad["params"]["adaptation"]
     bad["provenance"]["content_sha256"] = content_hash(bad)
@@ -181,7 +186,7 @@ def test_fsw_cli_refuses_a_bad_adaptation_override(small_gain_table_path, tmp_pa
                            "--link", "udp:127.0.0.1:9", "--insecure", "--adaptation", "gamma_psi=-1"],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2, done
-    assert "--adaptation.gamma_psi must be a finite number" in done.stderr
+    assert "--adaptation.gamma_psi: must be a finite number" in done.stderr
     assert "Traceback" not in done.stderr
 
 

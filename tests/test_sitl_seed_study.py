@@ -7,7 +7,7 @@ What holds (asserted), the paper's Fig. 1 (scenarios/seed-fig1.toml, scale 0.95 
 - the fixed-gain baseline leaves the envelope at both tau (1.5 and 4 s);
 - rd2 meets its targets at both tau (az_rms_error <= 0.3 ft/s^2, eta_max_error <= 1 deg), rd1 tracks at
   tau 1.5 s, and at tau 4 s rd2's peak A_z error is below rd1's;
-- with the reference's unscaled rates (gamma_scale 1/13) rd2 leaves the envelope there, and with the
+- with the reference's unscaled rates (2000 / 0.2 / 400) rd2 leaves the envelope there, and with the
   e-modification it misses the A_z target at tau 4 s: the tests below fail if either comes back;
 - with lost effectiveness and slow actuators (scenarios/effectiveness-loss.toml) the baseline leaves
   the envelope and both adaptive controllers fly, rd2 best;
@@ -79,7 +79,11 @@ def test_with_slow_actuators_rd2_peak_error_is_below_rd1s(runs):
 @pytest.mark.parametrize("tau", [1.5, 4.0])
 def test_the_reference_rates_lose_the_fig1_scenario(runs, tau):
     """The rates before issue 23 (the reference's unscaled Gammas): rd2 leaves the envelope."""
-    assert runs("seed-fig1", "rd2", tau, override=(("gamma_scale", 1 / 13),))["diverged"]
+    from fsw.control.laws import REFERENCE_GAMMAS
+
+    s = runs("seed-fig1", "rd2", tau, override=tuple(sorted(REFERENCE_GAMMAS.items())))
+    assert s["adaptation"]["gamma_lambda"] == REFERENCE_GAMMAS["gamma_lambda"], s["adaptation"]
+    assert s["diverged"], s
 
 
 def test_the_e_modification_misses_the_target_with_slow_actuators(runs):

@@ -217,7 +217,7 @@ class AdaptationConfig:
     def from_dict(cls, data: dict, where: str = "adaptation") -> AdaptationConfig:
         """From a gain table's ``params.adaptation``: every field present and valid, nothing else."""
         if not isinstance(data, dict):
-            raise ValueError(f"{where} must be an object, got {data!r}")
+            raise ValueError(f"{where}: must be an object, got {data!r}")
         missing = [name for name in CONFIG_FIELDS if name not in data]
         unknown = [name for name in data if name not in CONFIG_FIELDS]
         if missing or unknown:

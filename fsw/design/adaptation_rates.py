@@ -37,11 +37,9 @@ import numpy as np
 from fsw.control.laws import REFERENCE_GAMMAS, AdaptationConfig
 from fsw.design.errors import DesignCheckError
 from fsw.design.parameters import DesignParams
-from fsw.design.transient import _step_response, seed_actuator_uncertain_plant, seed_transient_uncertainty
+from fsw.design.transient import UNIT_AZ_STEP, baseline_snapshot_loop, seed_transient_uncertainty, step_response
 from fsw.gain_table import GainPoint
 
-#: Unit A_z command step, z_cmd = [eta_cmd, A_z_cmd] (ft/s^2), as fsw.design.transient.
-UNIT_AZ_STEP = np.array([0.0, 1.0])
 #: Number of airframe states in x_p (vfa-model.md: [V, alpha, theta, q, eta, eta_dot]).
 N_AIRFRAME = 6
 
@@ -61,13 +59,10 @@ def _round_significant(value: float, digits: int) -> float:
 
 def snapshot_loop_matrix(point: GainPoint, theta_p_t: np.ndarray, lambda_star: np.ndarray,
                          tau_s: float) -> np.ndarray:
-    """The t = 0 snapshot closed loop in [x, x_m]: the uncertain plant (seed actuator form (9), true tau
-    ``tau_s`` on both surfaces) under the baseline observer-based controller u = -K x_m, seed (18), (20)."""
+    """The t = 0 snapshot closed loop of a table point's rd2 design (fsw.design.transient.baseline_snapshot_loop)."""
     r = point.rd2
-    m = r.B2.shape[1]
-    a_t, b_t = seed_actuator_uncertain_plant(r.A, r.B2, N_AIRFRAME, theta_p_t, lambda_star, np.full(m, tau_s),
-                                             r.tau_nominal_s)
-    return np.block([[a_t, -b_t @ r.K], [r.L @ r.C, r.A - r.B2 @ r.K - r.L @ r.C]])
+    return baseline_snapshot_loop(r.A, r.B2, r.C, r.K, r.L, N_AIRFRAME, theta_p_t, lambda_star, tau_s,
+                                  r.tau_nominal_s)
 
 
 def snapshot_errors(point: GainPoint, theta_p_t: np.ndarray, lambda_star: np.ndarray, tau_s: float,
@@ -80,9 +75,9 @@ def snapshot_errors(point: GainPoint, theta_p_t: np.ndarray, lambda_star: np.nda
         raise DesignCheckError(f"adaptation rates: the t = 0 snapshot loop at eta = {point.eta_deg:g} deg, "
                                f"tau {tau_s:g} s is unstable (max Re {max_real:.3g} 1/s): no error trajectory "
                                "to size the rates on")
-    b_cl = np.concatenate([r.Bz, r.Bz]) @ UNIT_AZ_STEP
+    b_cl = np.concatenate([r.Bz, r.Bz]) @ np.asarray(UNIT_AZ_STEP)
     times = np.arange(1, int(round(horizon_s / sample_s)) + 1) * sample_s
-    return _step_response(a_cl, b_cl, np.hstack([r.C, -r.C]), times)        # (21): e_y = y - C x_m
+    return step_response(a_cl, b_cl, np.hstack([r.C, -r.C]), times)        # (21): e_y = y - C x_m
 
 
 def gradient_ratio(s_rows: np.ndarray, s_rows_ref: np.ndarray, y_scale: np.ndarray, e_y: np.ndarray) -> float:

@@ -72,7 +72,17 @@ class StepTransient:
     closed_loop_max_real: float
 
 
-def _step_response(a_cl: np.ndarray, b_cl: np.ndarray, outputs: np.ndarray, times: np.ndarray) -> np.ndarray:
+def baseline_snapshot_loop(a: np.ndarray, b2: np.ndarray, c: np.ndarray, k: np.ndarray, l_gain: np.ndarray,
+                           n_p: int, theta_p_t: np.ndarray, lambda_star: np.ndarray, tau_s: float,
+                           tau_nominal_s: float) -> np.ndarray:
+    """A_cl of the t = 0 snapshot loop in [x, x_m]: the uncertain plant (seed actuator form (9), true tau
+    ``tau_s`` on both surfaces) under the baseline observer-based controller u = -K x_m, seed (18), (20)."""
+    m = b2.shape[1]
+    a_t, b_t = seed_actuator_uncertain_plant(a, b2, n_p, theta_p_t, lambda_star, np.full(m, tau_s), tau_nominal_s)
+    return np.block([[a_t, -b_t @ k], [l_gain @ c, a - b2 @ k - l_gain @ c]])       # (18), (20)
+
+
+def step_response(a_cl: np.ndarray, b_cl: np.ndarray, outputs: np.ndarray, times: np.ndarray) -> np.ndarray:
     """outputs @ x(t) for x' = A_cl x + b_cl (unit step, x(0) = 0), A_cl Hurwitz: x(t) =
     V diag((e^(lambda t) - 1)/lambda) V^-1 b_cl, checked against the matrix exponential at the
     sample nearest t = 1 s (the fast CRM poles make expm over the whole horizon needlessly costly)."""
@@ -98,8 +108,7 @@ def baseline_step_transient(a: np.ndarray, b2: np.ndarray, bz: np.ndarray, c: np
                             sample_s: float) -> StepTransient:
     """Peaks of the unit A_z step of the t = 0 snapshot loop (module docstring) for one true tau."""
     n, m = b2.shape
-    a_t, b_t = seed_actuator_uncertain_plant(a, b2, n_p, theta_p_t, lambda_star, np.full(m, tau_s), tau_nominal_s)
-    a_cl = np.block([[a_t, -b_t @ k], [l_gain @ c, a - b2 @ k - l_gain @ c]])       # (18), (20)
+    a_cl = baseline_snapshot_loop(a, b2, c, k, l_gain, n_p, theta_p_t, lambda_star, tau_s, tau_nominal_s)
     b_cl = np.concatenate([bz, bz]) @ np.asarray(UNIT_AZ_STEP)
     max_real = float(np.max(np.linalg.eigvals(a_cl).real))
     if not max_real < 0:
@@ -109,7 +118,7 @@ def baseline_step_transient(a: np.ndarray, b2: np.ndarray, bz: np.ndarray, c: np
     outputs[:m, n_p:n_p + m] = np.eye(m)          # u_p
     outputs[m, XP_ETA_INDEX] = 1.0                # eta (x_p = [V, alpha, theta, q, eta, eta_dot])
     times = np.arange(1, int(round(horizon_s / sample_s)) + 1) * sample_s
-    response = _step_response(a_cl, b_cl, outputs, times)
+    response = step_response(a_cl, b_cl, outputs, times)
     return StepTransient(tau_s=float(tau_s), peak_actuator_deg=math.degrees(float(np.max(np.abs(response[:m])))),
                          peak_eta_deg=math.degrees(float(np.max(np.abs(response[m])))),
                          closed_loop_max_real=max_real)
