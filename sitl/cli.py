@@ -325,8 +325,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--insecure", action="store_true", help=INSECURE_HELP)
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("up", help="the SITL processes in real time, for the ground CLI")
-    p.add_argument("scenario", nargs="?", default="scenarios/seed-fig1.toml",
-                   help="scenario (default: the paper's Fig. 1 scenario, scenarios/seed-fig1.toml)")
+    # The interactive default is the margin-calibrated study, flown by every controller: in real time a loaded
+    # host's overruns and failsafe entries (trim surfaces) are survivable there, and not at the Fig. 1 scale,
+    # where the t = 0 loop is unstable (issue 23: a -1.25 ft/s^2 step 2.4 s in, 88 overruns, 3 failsafe
+    # entries, left the envelope at 9.5 s). `vfa-sitl up scenarios/seed-fig1.toml` flies the Fig. 1 scenario.
+    p.add_argument("scenario", nargs="?", default="scenarios/seed-fig1-calibrated.toml",
+                   help="scenario (default: the margin-calibrated seed study, scenarios/seed-fig1-calibrated.toml, "
+                   "which every controller flies; scenarios/seed-fig1.toml is the paper's Fig. 1)")
     p.add_argument("--controller", choices=CONTROLLER_MODES, default=None)
     p.add_argument("--gains", default=None)
     p.add_argument("--duration", type=float, default=None, help="stop after S wall-clock seconds")
