@@ -303,6 +303,9 @@ def test_compose_up_flies_the_smoke_scenario_and_down_leaves_nothing(
         cached = project.compose("exec", "-T", "ground", "python3", "-m", "sitl.warm_kernels", IMAGE_GAIN_TABLE,
                                  SMOKE_SCENARIO, "--require-cached", timeout=300)
         assert cached.returncode == 0, cached.stdout + cached.stderr
+        # the floating-point platform the flight software computes on, against the host's (sitl/numerics.py)
+        in_container = json.loads(_ok(project.compose("exec", "-T", "flight-software", "python3", "-m",
+                                                      "sitl.numerics", "--json")).stdout)
 
         # the ground CLI, in the ground container: an A_z step, accepted by the flight software
         step = _ok(project.compose("exec", "-T", "ground", "vfa-ground", "step", "az", str(AZ_STEP_FT_S2),
@@ -338,7 +341,7 @@ def test_compose_up_flies_the_smoke_scenario_and_down_leaves_nothing(
         assert count_auth_refusals(router_log) >= 1, router_log[-3000:]
         gains = tmp_path / "gain-table.json"
         _ok(_run(["docker", "cp", f"{project.container('flight-software')}:{IMAGE_GAIN_TABLE}", str(gains)], 60))
-        _check_same_flight_as_the_host(tmp_path, logs_dir, gains, ack)
+        _check_same_flight_as_the_host(tmp_path, logs_dir, gains, ack, in_container)
     finally:
         down = project.compose("down", "-v", "--remove-orphans", "--timeout", "20", timeout=STOP_TIMEOUT_S)
     _ok(down)
@@ -418,10 +421,40 @@ def _check_log(logs_dir: Path, ack: dict) -> None:
     assert "user=logger" in _metadata(logs[-1])["vfa.log"]["zenoh_session"]
 
 
-def _check_same_flight_as_the_host(tmp_path: Path, logs_dir: Path, gains: Path, ack: dict) -> None:
+#: Where the container's numerics differ from the host's (another OpenBLAS kernel: sitl/numerics.py), the
+#: flights are compared within this, relative to each signal's largest value over the run: the measured
+#: last-bit difference was 1.1e-13 ft/s^2 in A_z (issue 24), a real difference in the flight is far larger.
+CROSS_PLATFORM_RELATIVE = 1e-9
+
+
+def _numbers(message) -> list[float]:
+    """Every numeric field of a protobuf message, flattened in field order."""
+    values: list[float] = []
+    for _, value in message.ListFields():
+        if hasattr(value, "ListFields"):
+            values += _numbers(value)
+        elif isinstance(value, int | float):
+            values.append(float(value))
+        else:
+            values += [float(v) for v in value]
+    return values
+
+
+def _check_same_flight_as_the_host(tmp_path: Path, logs_dir: Path, gains: Path, ack: dict,
+                                   container_numerics: dict) -> None:
     """The containers fly paced lockstep, so their flight is the host's lockstep flight of the same
     scenario, gain table and command (``vfa-sitl run``, the A_z step at the simulation time the flight
-    software applied it): equal bit for bit, every control and truth sample."""
+    software applied it): every control and truth sample equal bit for bit where the host computes the
+    same last bits as the container (equal numerics fingerprints, sitl/numerics.py: the compose file
+    passes the host's OpenBLAS settings through), else within CROSS_PLATFORM_RELATIVE; the test says
+    which comparison it made."""
+    from sitl.numerics import fingerprint
+
+    host_numerics = fingerprint()
+    bit_for_bit = host_numerics["digest"] == container_numerics["digest"]
+    comparison = "bit for bit" if bit_for_bit else f"within {CROSS_PLATFORM_RELATIVE:g} relative"
+    print(f"compose flight vs host flight, compared {comparison} (numerics: host {host_numerics}, "
+          f"container {container_numerics})")
     scenario = tmp_path / "compose-smoke-host.toml"
     step_s = int(ack["effective_sim_time_us"]) / 1e6
     scenario.write_text((REPO / "scenarios" / "compose-smoke.toml").read_text()
@@ -431,14 +464,23 @@ def _check_same_flight_as_the_host(tmp_path: Path, logs_dir: Path, gains: Path, 
               "--json"], HOST_RUN_TIMEOUT_S))
     host = read_log(sorted(host_dir.glob("*.mcap"))[-1])
     container = read_log(sorted(logs_dir.rglob("*.mcap"))[-1])
-    for topic, fields in ((CONTROL_KEY, lambda m: (m.az, m.eta, m.az_cmd, tuple(m.u_cmd))),
-                          (TRUTH_KEY, lambda m: (m.state.SerializeToString(), m.surfaces_actual.SerializeToString()))):
+    for topic, fields in ((CONTROL_KEY, lambda m: (m.az, m.eta, m.az_cmd, *m.u_cmd)),
+                          (TRUTH_KEY, lambda m: (*_numbers(m.state), *_numbers(m.surfaces_actual)))):
         in_host = {m.sim_time_us: fields(m) for _, m in host.messages[topic]}
         in_container = {m.sim_time_us: fields(m) for _, m in container.messages[topic]}
         common = sorted(set(in_host) & set(in_container))
         assert len(common) > 0.9 * len(in_host), (topic, len(common), len(in_host))
-        different = [t for t in common if in_host[t] != in_container[t]]
-        assert not different, f"{topic}: {len(different)} of {len(common)} samples differ, first at {different[0]} us"
+        if bit_for_bit:
+            different = [t for t in common if in_host[t] != in_container[t]]
+            assert not different, (f"{topic}: {len(different)} of {len(common)} samples differ, first at "
+                                   f"{different[0]} us (the numerics fingerprints are equal)")
+            continue
+        a = np.array([in_host[t] for t in common])
+        b = np.array([in_container[t] for t in common])
+        scale = np.maximum(np.max(np.abs(a), axis=0), 1e-300)
+        worst = float(np.max(np.abs(a - b) / scale))
+        assert worst <= CROSS_PLATFORM_RELATIVE, (f"{topic}: relative difference {worst:.3e} > "
+                                                  f"{CROSS_PLATFORM_RELATIVE:g} (the numerics fingerprints differ)")
 
 
 def _metadata(path: Path) -> dict[str, dict[str, str]]:
