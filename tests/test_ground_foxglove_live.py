@@ -477,7 +477,10 @@ def test_a_live_session_reaches_a_protocol_client(tmp_path: Path, small_gain_tab
         assert len(received) >= MESSAGES, f"{len(received)} messages in {elapsed:.2f} s"
     decoded = [client.decode(message) for message in received]
     sim_times = [message.sim_time_us for message in decoded]
-    assert all(b > a for a, b in zip(sim_times, sim_times[1:], strict=False)), sim_times
+    # Non-decreasing, not increasing: in real time a period whose sample is late is flown at the extrapolated
+    # time (fsw/realtime_loop.py: last step + one period), and the late sample, when it comes, at its own
+    # time, the same one. Seen on a loaded 2-core host (issue 24, a flake until then); seq is strict.
+    assert all(b >= a for a, b in zip(sim_times, sim_times[1:], strict=False)), sim_times
     assert all(b > a for a, b in zip([m.seq for m in decoded], [m.seq for m in decoded][1:], strict=False))
     offsets = {message.log_time_ns - value.sim_time_us * 1000 for message, value in zip(received, decoded, strict=True)}
     assert len(offsets) == 1, offsets   # log_time = run start + sim time, one constant start
@@ -545,7 +548,7 @@ def test_a_live_session_reaches_the_foxglove_ws_protocol_client(js_client_dir: P
                 node.wait()
     assert node.returncode == 0, f"{stdout}\n{stderr}\n{live.stderr}"
     result = json.loads(stdout.strip().splitlines()[-1])
-    assert result["ok"] and result["count"] == MESSAGES and result["sim_time_increasing"]
+    assert result["ok"] and result["count"] == MESSAGES and result["sim_time_non_decreasing"]   # see above
     assert result["subprotocol"] == SUBPROTOCOL_V1 and result["schema_name"] == "vfa.ControlTelemetry"
     assert result["server_name"] == "vfa-ground live" and result["last_sim_time_us"] > 0
     [offset] = result["log_time_minus_sim_time_ns"]   # log_time = run start + sim time

@@ -38,7 +38,7 @@ function finish(result) {
 
 const args = parseArgs(process.argv.slice(2));
 const result = { ok: false, url: args.url, topic: args.topic, subprotocol: null, server_name: null,
-                 schema_name: null, count: 0, last_sim_time_us: null, sim_time_increasing: true,
+                 schema_name: null, count: 0, last_sim_time_us: null, sim_time_non_decreasing: true,
                  log_time_minus_sim_time_ns: [], error: null };
 const timer = setTimeout(() => { result.error = `timeout after ${args.timeout} s`; finish(result); },
                          args.timeout * 1000);
@@ -73,14 +73,14 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
   const message = type.decode(new Uint8Array(data.buffer, data.byteOffset, data.byteLength));
   // Root.fromDescriptor keeps the .proto field names; a uint64 decodes to a Long (package long)
   const simTimeUs = BigInt(message.sim_time_us.toString());
-  if (previous !== null && simTimeUs <= previous) result.sim_time_increasing = false;
+  if (previous !== null && simTimeUs < previous) result.sim_time_non_decreasing = false;  // a late sample: equal times
   previous = simTimeUs;
   offsets.add((timestamp - simTimeUs * 1000n).toString());
   result.count += 1;
   result.last_sim_time_us = Number(simTimeUs);
   if (result.count >= args.count) {
     clearTimeout(timer);
-    result.ok = result.sim_time_increasing;
+    result.ok = result.sim_time_non_decreasing;
     result.log_time_minus_sim_time_ns = [...offsets];
     client.close();
     finish(result);
