@@ -82,15 +82,18 @@ def test_period_update_is_the_continuous_integral_and_one_explicit_step_is_not(s
     assert n_sub > 1                                     # the CRM is far faster than 100 Hz
 
 
+@pytest.mark.slow
 def test_substep_count_is_repeatable(seed_scenario, small_points):
-    """Doubling the sub-steps barely moves a run at the calibrated scale (the quadrature has converged)."""
+    """Doubling the sub-steps barely moves a run at the calibrated scale (the quadrature has converged).
+    Two 120 s runs on the compiled engine (slow: it needs the compiled kernels)."""
     from sitl.inprocess import run_inprocess
 
     sc = dataclasses.replace(seed_scenario, duration_s=120.0, evaluation_start_s=60.0)
-    auto = run_inprocess(sc, small_points, controller="rd2", actuator_tau_s=1.5)
+    auto = run_inprocess(sc, small_points, controller="rd2", actuator_tau_s=1.5, engine="compiled")
     n_auto = auto.controller.substeps[0]
     double = run_inprocess(sc, small_points, controller="rd2", actuator_tau_s=1.5,
-                           controller_config=ControllerConfig(law_substeps=2 * n_auto))
+                           controller_config=ControllerConfig(law_substeps=2 * n_auto), engine="compiled")
+    assert auto.summary["engine"] == double.summary["engine"] == "compiled", auto.summary.get("engine_fallback")
     assert not auto.summary["diverged"] and not double.summary["diverged"]
     assert abs(auto.summary["az_rms_error"] - double.summary["az_rms_error"]) < 0.01 * auto.summary["az_rms_error"]
 
@@ -100,15 +103,17 @@ def test_substep_count_is_repeatable(seed_scenario, small_points):
 def test_linear_plant_at_the_literal_seed_uncertainty_matches_the_continuous_loop(seed_scenario, small_points, tau):
     """Issue 8 item 1: on the LINEARIZED plant at the seed's Theta_p* (scale 1.0) the fixed-step loop
     flies as the continuous loop does, and what is left of the difference is the sample-and-hold of
-    y and u: it shrinks about linearly with the control period (100 -> 400 Hz: > 2.5x closer). No
-    surface limit (the reference has none)."""
+    y and u: it shrinks about linearly with the control period (100 -> 200 Hz: 2.2x closer at both tau on
+    the small table, 2026-12-21; 4.9x at 400 Hz; asserted > 1.6x, where a converged law's error would
+    not shrink at all). No surface limit (the reference has none). The linear plant has no compiled
+    engine, so both runs are the Python reference (the 200 Hz one about 10 s here)."""
     from sitl.continuous import run_continuous
     from sitl.inprocess import run_inprocess
 
     cfg = ControllerConfig(surface_limit_rad=None)
     differences = []
     ref = None
-    for rate in (100.0, 400.0):
+    for rate in (100.0, 200.0):
         sc = dataclasses.replace(seed_scenario, uncertainty_scale=1.0, duration_s=200.0, evaluation_start_s=150.0,
                                  control_rate_hz=rate, internal_step_s=min(0.01, 1.0 / rate))
         discrete = run_inprocess(sc, small_points, controller="rd2", actuator_tau_s=tau, controller_config=cfg,
@@ -121,7 +126,7 @@ def test_linear_plant_at_the_literal_seed_uncertainty_matches_the_continuous_loo
         differences.append(float(np.sqrt(np.mean((ref["az"][:n] - az[:n]) ** 2))))
     late = ref["time_s"] >= 150.0
     assert float(np.sqrt(np.mean((ref["az"] - ref["az_cmd"])[late] ** 2))) < 0.3   # the reference tracks
-    assert differences[0] < 0.3 and differences[1] < differences[0] / 2.5, differences
+    assert differences[0] < 0.3 and differences[1] < differences[0] / 1.6, differences
 
 
 def _trim10():

@@ -107,6 +107,7 @@ def test_missing_scenario_file_is_refused(tmp_path):
         load_scenario(tmp_path / "nope.toml")
 
 
+@pytest.mark.sitl   # starts a process
 def test_cli_inprocess_run_prints_the_summary(tmp_path, small_gain_table_path):
     scenario = tmp_path / "short.toml"
     scenario.write_text("""
@@ -159,9 +160,12 @@ def test_sensor_latency_delays_the_measurement(seed_scenario):
 
 
 def _difference_to_reference(sc, points, controller: str, tau: float) -> float:
-    """A_z RMS difference (ft/s^2) of the fixed-step loop against its continuous-time (Radau) reference."""
-    discrete = run_inprocess(sc, points, controller=controller, actuator_tau_s=tau)
+    """A_z RMS difference (ft/s^2) of the fixed-step loop, on the compiled engine the service flies (held
+    equal to the Python reference by tests/test_sitl_kernels.py), against its continuous-time (Radau)
+    reference."""
+    discrete = run_inprocess(sc, points, controller=controller, actuator_tau_s=tau, engine="compiled")
     assert not discrete.summary["diverged"]
+    assert discrete.summary["engine"] == "compiled", discrete.summary.get("engine_fallback")
     ref = run_continuous(sc, discrete.controller, controller, tau, rtol=1e-6, atol=1e-8,
                          sample_step_s=1.0 / sc.control_rate_hz)
     n = min(ref["az"].size, discrete.trace["az"].size)

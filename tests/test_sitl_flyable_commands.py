@@ -4,6 +4,8 @@ The default command limits (proto.channels, the registry: eta in [8, 14] deg, A_
 are what this verifies: each limit, stepped from trim, and the A_z swing from one limit to the other,
 flown by each controller on scenarios/seed-fig1-calibrated.toml (margin-calibrated uncertainty, tau 4 s)
 without leaving the envelope. Steps of +-3 ft/s^2 or more leave it with some controller (docs/controllers.md).
+On the compiled engine (held equal to the Python reference by tests/test_sitl_kernels.py; rd1, not compiled
+yet, falls back to Python and its summary says so).
 """
 
 from __future__ import annotations
@@ -49,6 +51,6 @@ def test_every_accepted_command_is_flown_inside_the_envelope(seed_scenario, defa
     commands = (CommandEvent(0.0, CHANNEL_ETA, math.radians(seed_scenario.eta0_deg)),
                 CommandEvent(0.0, CHANNEL_AZ, 0.0), *(CommandEvent(t, ch, v) for t, ch, v in CASES[case]))
     sc = dataclasses.replace(seed_scenario, duration_s=220.0, evaluation_start_s=200.0, commands=commands)
-    summary = run_inprocess(sc, default_points, controller=controller).summary
+    summary = run_inprocess(sc, default_points, controller=controller, engine="compiled").summary
     assert not summary["diverged"], summary["divergence_reason"]
     assert summary["sim_time_s"] == pytest.approx(220.0)

@@ -128,6 +128,8 @@ def test_frozen_ideal_parameters_track_at_the_literal_seed_uncertainty(default_g
     estimates = ideal_static_estimates(point, np.asarray(sc.uncertainty_theta_p_t),
                                        np.asarray(sc.uncertainty_lambda), tau, sc.actuator_model)
     sc = dataclasses.replace(sc, duration_s=250.0, commands=(CommandEvent(0.0, "adaptation", "freeze"), *sc.commands))
-    s = run_inprocess(sc, default_points, controller="rd2", actuator_tau_s=tau, initial_estimates=estimates).summary
+    s = run_inprocess(sc, default_points, controller="rd2", actuator_tau_s=tau, initial_estimates=estimates,
+                      engine="compiled").summary
+    assert s["engine"] == "compiled", s.get("engine_fallback")
     assert not s["diverged"], s
     assert s["az_rms_error"] <= 0.3 and s["eta_max_error_deg"] <= 1.0, s
