@@ -1,11 +1,18 @@
-"""Shared fixtures: a small verified gain table (9-11 deg) built once per test session, and a
-private gain-table cache directory for the session."""
+"""Shared fixtures: a small verified gain table (9-11 deg) and the default one, each built once per test
+run, and a private gain-table cache directory for the run.
+
+Under pytest-xdist (the lanes of ``python -m tests.lanes``) a run has several worker processes, each a
+pytest session of its own: what is expensive is built once for all of them, in the run's shared temporary
+directory, under a file lock (:func:`built_once`), and the others load it."""
 
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import os
-from collections.abc import Iterator
+import subprocess
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -36,10 +43,67 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(skip)
 
 
+def run_shared_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The temporary directory of the whole run: under pytest-xdist the workers' base directories
+    (``popen-gw0``, ...) share their parent; without it, the session's own."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
+@contextmanager
+def run_lock(tmp_path_factory: pytest.TempPathFactory, name: str) -> Iterator[Path]:
+    """An exclusive lock, across the run's worker processes, on ``name`` in the run's shared directory."""
+    directory = run_shared_dir(tmp_path_factory) / name
+    directory.mkdir(parents=True, exist_ok=True)
+    with open(directory / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield directory
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def built_once(tmp_path_factory: pytest.TempPathFactory, name: str, build: Callable[[Path], None]) -> Path:
+    """``name``'s file in the run's shared directory, made by ``build(path)`` by the first worker that
+    asks (under the run lock); the others wait for it and get the same file."""
+    with run_lock(tmp_path_factory, name) as directory:
+        path = directory / name
+        if not path.exists():
+            temporary = directory / f".{name}.{os.getpid()}.tmp"
+            build(temporary)
+            os.replace(temporary, path)
+        return path
+
+
+class ProcessBoundaryError(AssertionError):
+    """A test not marked ``sitl`` tried to start a process."""
+
+
+@pytest.fixture(autouse=True)
+def markers_say_the_truth(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 24, item 6: every test that crosses a process boundary is marked ``sitl`` (or ``compose``), so
+    the fast lane is what it says. In any other test, starting a process (``subprocess``, ``os.fork``,
+    ``os.posix_spawn``, and so ``multiprocessing`` and Dask) fails the test, naming it. The time side of
+    the rule (a fast test takes under a few seconds) is checked by ``python -m tests.marker_check``."""
+    if request.node.get_closest_marker("sitl") or request.node.get_closest_marker("compose"):
+        return
+    nodeid = request.node.nodeid
+
+    def refuse(*_args, **_kwargs):
+        raise ProcessBoundaryError(f"{nodeid} starts a process but is not marked sitl: mark it "
+                                   "@pytest.mark.sitl (pyproject.toml's markers), or keep it in one process")
+
+    monkeypatch.setattr(subprocess.Popen, "_execute_child", refuse)
+    monkeypatch.setattr(os, "fork", refuse)
+    monkeypatch.setattr(os, "posix_spawn", refuse)
+    monkeypatch.setattr(os, "posix_spawnp", refuse)
+
+
 @pytest.fixture(scope="session", autouse=True)
 def private_gain_table_cache(tmp_path_factory) -> Iterator[Path]:
-    """Hermetic tests: the gain-table cache (fsw/gain_cache.py) of this session is a fresh temporary
-    directory, set in os.environ so the subprocesses the tests start use it too."""
+    """Hermetic tests: the gain-table cache (fsw/gain_cache.py) of this run is a fresh temporary
+    directory (shared by the run's xdist workers: its writes are atomic), set in os.environ so the
+    subprocesses the tests start use it too."""
     from fsw.gain_cache import CACHE_DIR_ENV
     from proto.cache_dirs import JIT_CACHE_DIR_ENV, cache_root
 
@@ -47,7 +111,8 @@ def private_gain_table_cache(tmp_path_factory) -> Iterator[Path]:
     # share the user's, so that a session does not compile them again.
     os.environ.setdefault(JIT_CACHE_DIR_ENV, str(cache_root() / "jit"))
     previous = os.environ.get(CACHE_DIR_ENV)
-    directory = tmp_path_factory.mktemp("vfa-cache")
+    directory = run_shared_dir(tmp_path_factory) / "vfa-cache"
+    directory.mkdir(exist_ok=True)
     os.environ[CACHE_DIR_ENV] = str(directory)
     yield directory
     if previous is None:
@@ -63,16 +128,22 @@ def small_gain_table_path(tmp_path_factory) -> Path:
     from fsw.gain_table import write_gain_table
 
     params = dataclasses.replace(DesignParams(), eta_min_deg=9.0, eta_max_deg=11.0, eta_step_deg=0.5)
-    path = tmp_path_factory.mktemp("gains") / "gain-table-9-11.json"
-    write_gain_table(build_gain_table(params), path)
-    return path
+    return built_once(tmp_path_factory, "gain-table-9-11.json", lambda path: write_gain_table(build_gain_table(params),
+                                                                                             path))
 
 
 @pytest.fixture(scope="session")
-def small_points(small_gain_table_path):
+def small_gain_table(small_gain_table_path):
+    """The small table (9-11 deg), loaded: a verified default design on a narrower grid, for the unit tests
+    that need a table but not the default one (which the fast lane does not build)."""
     from fsw.gain_table import load_gain_table
 
-    return list(load_gain_table(small_gain_table_path).points)
+    return load_gain_table(small_gain_table_path)
+
+
+@pytest.fixture(scope="session")
+def small_points(small_gain_table):
+    return list(small_gain_table.points)
 
 
 @pytest.fixture(scope="session")
@@ -92,11 +163,13 @@ def seed_scenario():
 
 
 @pytest.fixture(scope="session")
-def default_gain_table():
-    """The default design (8-14 deg every 0.5 deg), as `vfa-sitl run` builds it."""
-    from fsw.design.gain_table import build_gain_table
+def default_gain_table(tmp_path_factory, private_gain_table_cache):
+    """The default design (8-14 deg every 0.5 deg), as `vfa-sitl run` gets it: from the run's gain-table
+    cache, built there by the first worker that asks (the others wait for it under the run lock)."""
+    from fsw.gain_cache import cached_gain_table
 
-    return build_gain_table()
+    with run_lock(tmp_path_factory, "default-gain-table"):
+        return cached_gain_table(quiet=True)[1]
 
 
 @pytest.fixture(scope="session")

@@ -181,6 +181,7 @@ def test_the_fig1_scale_is_beyond_the_t0_stability_boundary_at_every_tau(small_p
     assert shipped.uncertainty_scale == result.scale, "scenarios/seed-fig1.toml flies the criterion's scale"
 
 
+@pytest.mark.sitl   # starts a process
 def test_fsw_cli_refuses_a_bad_adaptation_override(small_gain_table_path, tmp_path):
     done = subprocess.run([sys.executable, "-m", "fsw.cli", "run", "--gains", str(small_gain_table_path),
                            "--link", "udp:127.0.0.1:9", "--insecure", "--adaptation", "gamma_psi=-1"],

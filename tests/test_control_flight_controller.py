@@ -91,7 +91,7 @@ def test_bad_controller_configuration_is_refused(small_points):
         FlightController(small_points, ControllerConfig(mode="lqg"))
 
 
-def test_anti_windup_holds_both_integrators_after_any_saturated_period(default_points) -> None:
+def test_anti_windup_holds_both_integrators_after_any_saturated_period(small_points) -> None:
     """The rule the module docstring states (fsw/control/flight_controller.py): after a period in which
     either surface command hit its limit, both integrators hold, whatever the direction of the error;
     after an unsaturated period both integrate. A per-channel, direction-aware rule fails this test."""
@@ -99,10 +99,10 @@ def test_anti_windup_holds_both_integrators_after_any_saturated_period(default_p
 
     from fsw.control.flight_controller import Commands, ControllerConfig, FlightController
 
-    middle = default_points[len(default_points) // 2]
+    middle = small_points[len(small_points) // 2]
     trim_deflection = max(abs(float(middle.trim_input[1])), abs(float(middle.trim_input[2])))
     limit = trim_deflection + _math.radians(1.0)
-    fc = FlightController(default_points, ControllerConfig(mode="baseline", surface_limit_rad=limit))
+    fc = FlightController(small_points, ControllerConfig(mode="baseline", surface_limit_rad=limit))
     eta0 = middle.eta_rad
     held = integrated = 0
     previous_saturated = False

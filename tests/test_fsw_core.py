@@ -29,11 +29,11 @@ def _sample(points) -> Measurement:
     return Measurement(0.0, points[len(points) // 2].eta_rad, 0.0)
 
 
-def test_commands_apply_in_order_with_their_events(default_points) -> None:
-    core = _core(default_points)
+def test_commands_apply_in_order_with_their_events(small_points) -> None:
+    core = _core(small_points)
     commands = [_accepted("az", value=-1.0), _accepted("mode", mode="rd1"), _accepted("mode", mode="rd1"),
                 _accepted("adaptation", adaptation="freeze"), _accepted("eta", value=math.radians(10.0))]
-    result = core.cycle(0, _sample(default_points), commands)
+    result = core.cycle(0, _sample(small_points), commands)
     assert core.setpoints.az_cmd == -1.0 and core.setpoints.eta_cmd == math.radians(10.0)
     assert core.controller.mode == "rd1" and not core.setpoints.adaptation_enabled and core.adaptation_frozen
     codes = [event.code for event in result.events]
@@ -41,22 +41,22 @@ def test_commands_apply_in_order_with_their_events(default_points) -> None:
     assert codes.count("command.applied") == 5 and "adaptation.freeze" in codes
     assert core.counters.commands_applied == 5 and core.counters.steps == 1 and core.counters.samples_used == 1
     assert result.output.telemetry.adapting is False           # frozen by the command
-    assert core.cycle(10_000, _sample(default_points)).events == ()
+    assert core.cycle(10_000, _sample(small_points)).events == ()
 
 
-def test_first_measured_eta_becomes_the_command_unless_given(default_points) -> None:
-    core = _core(default_points)
+def test_first_measured_eta_becomes_the_command_unless_given(small_points) -> None:
+    core = _core(small_points)
     assert core.setpoints.eta_cmd is None
     core.cycle(0, Measurement(0.0, 0.171, 0.0))
     assert core.setpoints.eta_cmd == 0.171
-    given = _core(default_points, eta_cmd=0.17)
+    given = _core(small_points, eta_cmd=0.17)
     given.cycle(0, Measurement(0.0, 0.171, 0.0))
     assert given.setpoints.eta_cmd == 0.17
 
 
-def test_watchdog_holds_then_fails_safe_then_recovers(default_points) -> None:
-    core = _core(default_points)
-    first = core.cycle(0, _sample(default_points))
+def test_watchdog_holds_then_fails_safe_then_recovers(small_points) -> None:
+    core = _core(small_points)
+    first = core.cycle(0, _sample(small_points))
     held = core.cycle(10_000, None)
     np.testing.assert_array_equal(held.surfaces, first.surfaces)     # period 1 without a sample: hold
     assert core.cycle(20_000, None).events == ()                       # period 2: hold
@@ -65,20 +65,20 @@ def test_watchdog_holds_then_fails_safe_then_recovers(default_points) -> None:
     assert "no sensor sample for 3 control periods (30 ms)" in core.failsafe_reason
     assert entered.output.telemetry.failsafe
     core.cycle(40_000, None)
-    back = core.cycle(50_000, _sample(default_points))
+    back = core.cycle(50_000, _sample(small_points))
     assert not core.failsafe and [e.code for e in back.events] == ["failsafe.exit"] and core.failsafe_reason == ""
     c = core.counters
     assert (c.steps, c.samples_used, c.steps_without_sample) == (6, 2, 4)
     assert (c.failsafe_entries, c.failsafe_exits, c.failsafe_steps) == (1, 1, 2)
 
 
-def test_eta_limits_are_narrowed_to_the_table(default_points) -> None:
-    core = _core(default_points)
-    etas = [math.degrees(p.eta_rad) for p in default_points]
+def test_eta_limits_are_narrowed_to_the_table(small_points) -> None:
+    core = _core(small_points)
+    etas = [math.degrees(p.eta_rad) for p in small_points]
     assert core.limits.of(CHANNEL_ETA) == (max(8.0, min(etas)), min(14.0, max(etas)))
     outside = CommandLimits({CHANNEL_ETA: (max(etas) + 1.0, max(etas) + 2.0)})
     with pytest.raises(CoreConfigError, match="dihedral range"):
-        _core(default_points, base_limits=outside)
+        _core(small_points, base_limits=outside)
 
 
 def test_the_process_stays_a_shell_around_the_core() -> None:
@@ -101,27 +101,27 @@ def test_the_process_stays_a_shell_around_the_core() -> None:
         "validate_command", "setpoints", "apply", "set_mode", "_handlers"}
 
 
-def test_compiled_periods_are_counted_as_cycles_would_count_them(default_points) -> None:
+def test_compiled_periods_are_counted_as_cycles_would_count_them(small_points) -> None:
     """The compiled in-process engine hands its periods back to the core (sitl.compiled_loop)."""
-    core, reference = _core(default_points), _core(default_points)
+    core, reference = _core(small_points), _core(small_points)
     assert not core.can_compile_next_period()                 # before the first sample
-    core.cycle(0, _sample(default_points))
-    reference.cycle(0, _sample(default_points))
+    core.cycle(0, _sample(small_points))
+    reference.cycle(0, _sample(small_points))
     assert core.can_compile_next_period()
-    later = [reference.cycle(10_000 * k, _sample(default_points)) for k in range(1, 4)]
-    core.record_compiled_periods(3, _sample(default_points), later[-1].output)
+    later = [reference.cycle(10_000 * k, _sample(small_points)) for k in range(1, 4)]
+    core.record_compiled_periods(3, _sample(small_points), later[-1].output)
     assert core.counters == reference.counters
     assert core.watchdog.last_output is later[-1].output and core.missed_samples == 0
     core.cycle(40_000, None)                                    # a missed sample ends compiled flight
     assert not core.can_compile_next_period()
-    rd1 = FlightSoftwareCore(default_points, ControllerConfig(mode="rd1"), failsafe_periods=3)
-    rd1.cycle(0, _sample(default_points))
+    rd1 = FlightSoftwareCore(small_points, ControllerConfig(mode="rd1"), failsafe_periods=3)
+    rd1.cycle(0, _sample(small_points))
     assert not rd1.can_compile_next_period()                   # rd1 has no compiled law
 
 
-def test_adaptation_frozen_is_decided_once(default_points) -> None:
-    core = _core(default_points)
-    adapting = core.cycle(0, _sample(default_points)).output.telemetry
+def test_adaptation_frozen_is_decided_once(small_points) -> None:
+    core = _core(small_points)
+    adapting = core.cycle(0, _sample(small_points)).output.telemetry
     assert adapting.adapting and not core.adaptation_frozen_for(adapting)
     core.apply(_accepted("adaptation", adaptation="freeze"), 10_000)
     assert core.adaptation_frozen and core.adaptation_frozen_for(adapting)

@@ -31,15 +31,15 @@ def cache_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 @pytest.fixture
-def builds(monkeypatch: pytest.MonkeyPatch, default_gain_table: GainTable) -> list[DesignParams]:
+def builds(monkeypatch: pytest.MonkeyPatch, small_gain_table: GainTable) -> list[DesignParams]:
     """The parameters of every build, in order (the builder returns the prebuilt default table)."""
     calls: list[DesignParams] = []
 
     def build(params: DesignParams, airframe) -> GainTable:
         calls.append(params)
-        provenance = {**default_gain_table.provenance, "design_params": params.to_dict(),
+        provenance = {**small_gain_table.provenance, "design_params": params.to_dict(),
                       "model_params": airframe.to_dict()}
-        return dataclasses.replace(default_gain_table, provenance=provenance)
+        return dataclasses.replace(small_gain_table, provenance=provenance)
 
     monkeypatch.setattr(gain_cache, "build_gain_table", build)
     return calls
@@ -128,12 +128,12 @@ def test_a_bad_entry_is_reported_and_rebuilt(cache_dir: Path, builds: list[Desig
 
 
 def test_an_entry_for_other_parameters_is_rebuilt(cache_dir: Path, builds: list[DesignParams],
-                                                 default_gain_table: GainTable,
+                                                 small_gain_table: GainTable,
                                                  capsys: pytest.CaptureFixture[str]) -> None:
     path = gain_cache.cache_entry_path(DesignParams(), load_params())
     path.parent.mkdir(parents=True)
-    other = {**default_gain_table.provenance, "design_params": {**DesignParams().to_dict(), "epsilon_margin": 9.0}}
-    write_gain_table(dataclasses.replace(default_gain_table, provenance=other), path)   # valid, but not these inputs
+    other = {**small_gain_table.provenance, "design_params": {**DesignParams().to_dict(), "epsilon_margin": 9.0}}
+    write_gain_table(dataclasses.replace(small_gain_table, provenance=other), path)   # valid, but not these inputs
     gain_cache.cached_gain_table(quiet=True)
     assert len(builds) == 1
     assert "provenance.design_params: not the requested parameters" in capsys.readouterr().err
@@ -148,7 +148,7 @@ def test_the_build_is_announced_unless_quiet(cache_dir: Path, builds: list[Desig
 
 
 def test_a_failed_write_leaves_neither_an_entry_nor_a_temporary_file(
-        cache_dir: Path, default_gain_table: GainTable, monkeypatch: pytest.MonkeyPatch) -> None:
+        cache_dir: Path, small_gain_table: GainTable, monkeypatch: pytest.MonkeyPatch) -> None:
     def write_half_then_fail(table: GainTable, path) -> str:
         Path(path).write_text('{"format_version": ')
         raise RuntimeError("disk full")
@@ -156,7 +156,7 @@ def test_a_failed_write_leaves_neither_an_entry_nor_a_temporary_file(
     monkeypatch.setattr(gain_cache, "write_gain_table", write_half_then_fail)
     entry = cache_dir / "gain-table-x.json"
     with pytest.raises(RuntimeError, match="disk full"):
-        gain_cache._store_atomically(default_gain_table, entry)
+        gain_cache._store_atomically(small_gain_table, entry)
     assert list(cache_dir.iterdir()) == []
 
 

@@ -17,6 +17,10 @@ from fsw.commands import CommandServer
 from proto.generated import vfa_pb2
 from proto.zenoh_session import free_loopback_port, loopback_endpoint, open_session, peer_settings
 
+# Every test here starts a process (issue 24: crossing a process boundary makes a test sitl).
+pytestmark = pytest.mark.sitl
+
+
 REPO = Path(__file__).resolve().parents[1]
 EFFECTIVE_SIM_TIME_US = 4_560_000
 

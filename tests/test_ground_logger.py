@@ -28,6 +28,10 @@ from proto.zenoh_session import (
     peer_settings,
 )
 
+# Every test here starts a process (issue 24: crossing a process boundary makes a test sitl).
+pytestmark = pytest.mark.sitl
+
+
 REPO = Path(__file__).resolve().parents[1]
 STEP_US = 10_000
 

@@ -53,6 +53,7 @@ def test_generated_files_are_byte_for_byte_what_the_generators_produce() -> None
     assert generate.differing_files() == []
 
 
+@pytest.mark.sitl   # starts a process
 def test_generate_check_command_passes() -> None:
     result = subprocess.run([sys.executable, "-m", "proto.generate", "--check"], cwd=REPO, capture_output=True,
                             text=True, timeout=120)

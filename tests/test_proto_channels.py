@@ -39,7 +39,7 @@ def test_bad_command_limits_name_the_field(values: dict[str, object], named: str
         CommandLimits.from_mapping(values)
 
 
-def test_every_channel_is_well_formed_and_handled_by_the_core(default_points) -> None:
+def test_every_channel_is_well_formed_and_handled_by_the_core(small_points) -> None:
     assert len({c.name for c in CHANNELS}) == len(CHANNELS)
     assert len({c.scenario_key for c in CHANNELS}) == len(CHANNELS)
     for spec in CHANNELS:
@@ -51,10 +51,10 @@ def test_every_channel_is_well_formed_and_handled_by_the_core(default_points) ->
             assert spec.choices
     from fsw.control.flight_controller import ControllerConfig
 
-    FlightSoftwareCore(default_points, ControllerConfig(), 5)   # refuses a channel without a handler
+    FlightSoftwareCore(small_points, ControllerConfig(), 5)   # refuses a channel without a handler
 
 
-def test_a_channel_added_to_the_registry_flows_through_loader_validator_and_core(tmp_path, default_points) -> None:
+def test_a_channel_added_to_the_registry_flows_through_loader_validator_and_core(tmp_path, small_points) -> None:
     """The eta_rate channel (added with issue 9 as a two-file change: registry + core handler) is
     loaded from a scenario, validated by its limits, sent by `play`, applied by the core."""
     spec = CHANNEL_BY_NAME[CHANNEL_ETA_RATE]
@@ -71,7 +71,7 @@ def test_a_channel_added_to_the_registry_flows_through_loader_validator_and_core
     assert accepted.describe() == "eta command rate 0.5 deg/s"
     from fsw.control.flight_controller import ControllerConfig
 
-    core = FlightSoftwareCore(default_points, ControllerConfig(), 5)
+    core = FlightSoftwareCore(small_points, ControllerConfig(), 5)
     core.apply(accepted, 1_000_000)
     assert core.controller.config.trim_reference_rate_rad_s == pytest.approx(math.radians(0.5))
     too_fast = vfa_pb2.Command(channel=CHANNEL_ETA_RATE, value=spec.to_wire(2.0))
@@ -85,13 +85,13 @@ def test_a_channel_added_to_the_registry_flows_through_loader_validator_and_core
 
 
 @pytest.mark.parametrize("spec", [c for c in CHANNELS if c.numeric], ids=lambda c: c.name)
-def test_every_numeric_channel_loads_validates_and_applies(tmp_path, default_points, spec) -> None:
+def test_every_numeric_channel_loads_validates_and_applies(tmp_path, small_points, spec) -> None:
     """Generic over the registry, so a channel added there is tested here without a test change:
     its scenario key loads at both limits and is refused outside them, the validator accepts the
     limits and rejects beyond them naming the field, and the core applies it."""
     from fsw.control.flight_controller import ControllerConfig
 
-    core = FlightSoftwareCore(default_points, ControllerConfig(), 5)
+    core = FlightSoftwareCore(small_points, ControllerConfig(), 5)
     low, high = core.limits.of(spec.name)
     for value in (low, high):
         path = tmp_path / "s.toml"

@@ -9,6 +9,10 @@ from pathlib import Path
 
 import pytest
 
+# Every test here starts a process (issue 24: crossing a process boundary makes a test sitl).
+pytestmark = pytest.mark.sitl
+
+
 REPO = Path(__file__).resolve().parents[1]
 # A path that leaves the repository: the workspace's shared folder, or an absolute path into the
 # machine this was written on.

@@ -152,12 +152,14 @@ def test_full_normal_acceleration_output_would_lose_controllability():
         (["linearize", "--eta", "10", "--altitude", "90000"], "outside the atmosphere model"),
     ],
 )
+@pytest.mark.sitl   # starts a process
 def test_cli_rejects_bad_flight_conditions(args, message):
     proc = subprocess.run([sys.executable, "-m", "simulator.cli", *args], capture_output=True, text=True)
     assert proc.returncode != 0
     assert message in proc.stderr
 
 
+@pytest.mark.sitl   # starts a process
 def test_cli_rejects_unknown_parameter(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[aero]\ncl_alfa = 6.0\n")
@@ -178,6 +180,7 @@ def test_parameter_validation_names_field():
         trim(10.0, speed_ft_s=float("inf"))
 
 
+@pytest.mark.sitl   # starts a process
 def test_cli_trim_and_linearize_json_shape():
     out = json.loads(subprocess.run([sys.executable, "-m", "simulator.cli", "trim", "--eta", "11", "--json"],
                                     capture_output=True, text=True, check=True).stdout)

@@ -175,6 +175,7 @@ def test_results_round_trip_through_parquet_with_missing_values(tmp_path: Path) 
     assert not list(tmp_path.glob(".*tmp"))
 
 
+@pytest.mark.slow   # a campaign run flies the compiled kernels: a minute to compile on a cold numba cache
 def test_a_run_that_raises_is_an_error_row_naming_the_cause(small_gain_table_path: Path) -> None:
     run = expand(load_campaign(TINY), "a" * 64)[0]
     row = execute_run(run, "{not json", "tiny")

@@ -48,6 +48,7 @@ def _plant_pair(seed_scenario, **actuator) -> tuple[Plant, Plant]:
     {"model": "unity-dc", "time_constant_s": (1.5, 4.0)},
     {"position_limit_rad": math.radians(6.0), "rate_limit_rad_s": math.radians(5.0)},
 ])
+@pytest.mark.slow   # the compiled kernels: about a minute to compile on a cold numba cache
 def test_compiled_plant_step_equals_the_reference(seed_scenario, actuator):
     """RK4 with the aircraft, uncertainty, actuators (both forms, limits) and a gust, large surface
     commands; then an actuator degradation mid-run (the parameter vector is rebuilt)."""
@@ -68,6 +69,7 @@ def test_compiled_plant_step_equals_the_reference(seed_scenario, actuator):
                             abs_tol=1e-12)
 
 
+@pytest.mark.slow   # the compiled kernels: about a minute to compile on a cold numba cache
 def test_compiled_plant_refuses_what_it_does_not_model(seed_scenario):
     reference = build_plant(seed_scenario)
     with pytest.raises(PlantConfigError, match="engine must be one of"):
@@ -79,6 +81,7 @@ def test_compiled_plant_refuses_what_it_does_not_model(seed_scenario):
 
 
 @pytest.mark.parametrize("modification", ["none", "sigma", "e-modification", "dead-zone"])
+@pytest.mark.slow   # the compiled kernels: about a minute to compile on a cold numba cache
 def test_compiled_controller_step_equals_the_reference(default_points, modification):
     """Random large measurements, adaptation toggled, mode switches to the baseline and back, a tight
     surface limit and a rate limit (saturation, conditional integration, frozen adaptation)."""
@@ -163,6 +166,7 @@ def test_compiled_run_with_gust_noise_and_faults_equals_the_reference(seed_scena
     _assert_same_run(reference, compiled)
 
 
+@pytest.mark.slow   # the compiled kernels: about a minute to compile on a cold numba cache
 def test_compiled_engine_reports_its_fallbacks(seed_scenario, default_points):
     """What the compiled engine does not fly runs in Python, and the summary says why."""
     short = replace(seed_scenario, duration_s=0.5)
@@ -189,6 +193,7 @@ def test_jit_cache_is_keyed_by_the_kernel_sources(tmp_path, monkeypatch):
 
 
 
+@pytest.mark.slow   # the compiled kernels: about a minute to compile on a cold numba cache
 def test_bench_reports_the_figures_a_user_compares(seed_scenario, small_points):
     """``vfa-sitl bench --json`` keys (issue 11, item 4) on a short run; the table prints them."""
     from sitl.bench import format_table, run_benchmark
