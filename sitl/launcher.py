@@ -82,6 +82,11 @@ class _GroundClientProcess:
     def _stderr(self) -> str:
         return self.stderr_path.read_text(errors="replace") if self.stderr_path.exists() else ""
 
+    @property
+    def stderr(self) -> str:
+        """What the process wrote to stderr so far (its file)."""
+        return self._stderr()
+
 
 class LoggerProcess(_GroundClientProcess):
     """`vfa-ground log` as the session's ``logger`` role (subscribe only)."""

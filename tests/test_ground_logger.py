@@ -106,6 +106,21 @@ def _streamed_sequences(path: Path) -> tuple[list[int], str]:
     return sequences, ending
 
 
+def _wait_for_logged(out_dir: Path, count: int, logger: LoggerProcess, timeout_s: float = 20.0,
+                     exclude: Path | None = None) -> Path:
+    """Wait until the logger's file in ``out_dir`` (other than ``exclude``) holds at least ``count``
+    messages in finished chunks (it flushes every 0.2 s here): a condition, not a fixed sleep, so a
+    loaded machine makes the test slower, never wrong (issue 24, item 8). The file."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        assert logger.process.poll() is None, f"logger exited: {logger.stderr}"
+        files = [f for f in out_dir.glob("*.mcap") if f != exclude]
+        if files and len(_streamed_sequences(files[0])[0]) >= count:
+            return files[0]
+        assert time.monotonic() < deadline, f"fewer than {count} messages logged within {timeout_s:g} s: {files}"
+        time.sleep(0.05)
+
+
 def test_logger_writes_decodable_indexed_mcap_and_reports_gaps(tmp_path: Path, publisher_session) -> None:
     session, port = publisher_session
     out_dir = tmp_path / "logs"
@@ -122,7 +137,11 @@ def test_logger_writes_decodable_indexed_mcap_and_reports_gaps(tmp_path: Path, p
         truth.put(vfa_pb2.Truth(sim_time_us=seq * STEP_US, seq=seq,
                                 state=vfa_pb2.PlantState(eta=0.17, v=68.0)).SerializeToString())
     session.put("vfa/not/a/topic", b"ignored")
-    time.sleep(0.5)
+    _wait_for_logged(out_dir, 2 * len(sent_control), logger)       # every control and truth message
+    deadline = time.monotonic() + 20.0                              # and the unknown key, reported
+    while "ignoring key vfa/not/a/topic" not in logger.stderr:
+        assert time.monotonic() < deadline, logger.stderr
+        time.sleep(0.05)
     assert logger.stop() == 0, logger.stderr
 
     assert "sequence gap on vfa/fsw/control: seq 3 -> 6 (2 missing)" in logger.stderr
@@ -172,7 +191,7 @@ def test_killed_logger_loses_at_most_the_last_chunk_and_a_restart_writes_a_new_f
     _wait_for_subscriber(control, first)
     for seq in range(40):
         control.put(_control(seq))
-    time.sleep(0.8)  # several flush intervals: everything so far is in finished chunks
+    _wait_for_logged(out_dir, 40, first)  # everything so far is in finished chunks
     for seq in range(40, 45):
         control.put(_control(seq))
     first.kill()
@@ -189,7 +208,7 @@ def test_killed_logger_loses_at_most_the_last_chunk_and_a_restart_writes_a_new_f
     _wait_for_subscriber(control, second, timeout_s=15)
     for seq in range(45, 60):
         control.put(_control(seq))
-    time.sleep(0.5)
+    _wait_for_logged(out_dir, 15, second, exclude=killed_file)
     assert second.stop() == 0, second.stderr
     summary = json.loads(second.stdout)
     new_file = Path(summary["file"])

@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 
+from proto.aircraft_state import INPUT_D_EC, STATE_ETA, STATE_Q
 from simulator.model import ModelConstants, derivatives
 from simulator.params import ParameterError, load_params, params_from_mapping
 from simulator.sweep import dihedral_sweep, phugoid_real_part
@@ -192,3 +193,21 @@ def test_cli_trim_and_linearize_json_shape():
     assert np.array(lin["A"]).shape == (7, 7) and np.array(lin["B"]).shape == (7, 5)
     assert np.array(lin["C_az"]).shape == (1, 7) and np.array(lin["D_az"]).shape == (1, 5)
     assert lin["state_names"] == ["V", "alpha", "h", "theta", "q", "eta", "eta_dot"]
+
+
+def test_ideal_sensors_report_the_true_outputs_in_their_order_and_sign(seed_scenario):
+    """The measurement the flight software gets is (q, eta, A_z) of the plant, A_z positive down
+    (vfa-model.md): with ideal sensors exactly the truth, on a state off trim (a d_ec step held 2 s).
+    The mutation check's A_z-sensor-sign mutant (issue 24) was caught only by the engine-equality
+    tests before this one."""
+    from simulator.scenario_plant import build_plant
+
+    plant = build_plant(seed_scenario)
+    assert plant.ideal_sensors
+    command = list(plant.trim.input)
+    command[INPUT_D_EC] += math.radians(2.0)
+    for _ in range(200):
+        plant.advance(command, 0.01)
+    q, eta, az = plant.sensors()
+    assert (q, eta, az) == (plant.state[STATE_Q], plant.state[STATE_ETA], plant.vertical_acceleration())
+    assert abs(az) > 0.05 and abs(q) > 0.0   # off trim: a sign error would show

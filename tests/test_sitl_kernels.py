@@ -111,6 +111,38 @@ def test_compiled_controller_step_equals_the_reference(default_points, modificat
     assert compiled.steps == reference.steps
 
 
+@pytest.mark.slow   # the compiled kernels: about a minute to compile on a cold numba cache
+def test_projection_holds_every_estimate_in_its_ball_on_both_engines(default_points):
+    """Assumptions 5-6's projection (control-design.md; the rates at the sample, the clip after the
+    period's quadrature): with small balls and large random errors, every block of Psi_Lambda and Psi_m
+    reaches its bound and never leaves it, on both engines, which agree. Without the projection the
+    estimates grow far beyond (the mutation check's projection-removed mutants, issue 24)."""
+    lambda_max, psi_max = 1.5, 5e-4          # Lambda starts at I (norm sqrt 2); the Psi blocks at 0
+    adaptation = replace(AdaptationConfig(), lambda_max=lambda_max, psi_max=psi_max)
+    config = ControllerConfig(adaptation=adaptation)
+    reference = FlightController(default_points, config)
+    compiled = FlightController(default_points, replace(config, engine="compiled"))
+    m, n = reference.m, reference.n
+    rng = np.random.default_rng(11)
+    reached = np.zeros(4)
+    for k in range(300):
+        measurement = Measurement(0.05 * rng.standard_normal(), math.radians(10.0 + 2.0 * rng.standard_normal()),
+                                  3.0 * rng.standard_normal())
+        commands = Commands(-2.0 if k % 50 < 25 else 0.0, math.radians(10.0), True)
+        reference.step(measurement, commands)
+        compiled.step(measurement, commands)
+        for fc in (reference, compiled):
+            psi_lambda, psi_m = fc.rd2_state.psi_lambda, fc.rd2_state.psi_m
+            norms = np.array([np.linalg.norm(psi_lambda[:m]), np.linalg.norm(psi_lambda[m:m + n]),
+                              np.linalg.norm(psi_lambda[m + n:]), np.linalg.norm(psi_m)])
+            bounds = np.array([lambda_max, psi_max, psi_max, psi_max])
+            assert np.all(norms <= bounds * (1.0 + 1e-12)), f"step {k} ({fc.config.engine}): norms {norms}"
+            reached = np.maximum(reached, norms / bounds)
+        assert_close(reference.rd2_state.psi_lambda, compiled.rd2_state.psi_lambda, f"Psi_Lambda at step {k}")
+        assert_close(reference.rd2_state.psi_m, compiled.rd2_state.psi_m, f"Psi_m at step {k}")
+    assert np.all(reached > 0.999), reached   # every block was held on its bound, not left alone
+
+
 def _both_engines(scenario, points, **options):
     reference = run_inprocess(scenario, points, engine="python", **options)
     compiled = run_inprocess(scenario, points, engine="compiled", **options)

@@ -120,7 +120,8 @@ def test_forged_telemetry_from_the_ground_never_reaches_the_mcap(tmp_path: Path,
                 ground.put(TRUTH_KEY, forged_truth.SerializeToString())
                 time.sleep(0.005)
             codes = pair.wait(120.0)
-        assert logger.stop() in (0, -signal.SIGINT, 130)
+        code = logger.stop()
+        assert code in (0, -signal.SIGINT, 130), f"logger exit {code} at stop:\n{logger.stderr[-3000:]}"
     assert codes == (0, 0), pair.stderr("sim") + pair.stderr("fsw")
     from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
