@@ -64,6 +64,8 @@ def command(lane: Lane, workers: str) -> list[str]:
     if lane.pytest_markers is None:
         return [sys.executable, "-m", "ruff", "check", "."]
     argv = [sys.executable, "-m", "pytest", "-q", "-m", lane.pytest_markers, "--durations=25"]
+    if lane.name == "compose":
+        argv.append("-rP")   # its passed test's output too: which comparison with the host flight it made
     count = (os.cpu_count() or 1) + lane.extra_workers if workers == "auto" else int(workers)
     if lane.parallel and count > 1:
         # --dist worksteal: an idle worker takes tests queued on a busy one (the long behaviour runs would
@@ -95,7 +97,9 @@ def main(argv: list[str] | None = None) -> int:
         # The kernels compile beside the fast lane, once, instead of in every rest-lane worker at once.
         print("== compiling the numba kernels beside the first lanes (python -m tests.warm_jit)", flush=True)
         warming = subprocess.Popen([sys.executable, "-m", "tests.warm_jit"], cwd=REPO, env=os.environ.copy())
+    run_started = time.monotonic()
     for lane in lanes:
+        start = time.monotonic()   # a lane's time includes waiting for the kernels it needs
         if lane.name == "rest" and warming is not None:
             if warming.wait() != 0:
                 print(f"== tests.warm_jit failed (exit {warming.returncode}): the rest lane compiles the kernels "
@@ -103,7 +107,6 @@ def main(argv: list[str] | None = None) -> int:
             warming = None
         argv_lane = command(lane, args.workers)
         print(f"== lane {lane.name}: {lane.what}\n   {' '.join(argv_lane)}", flush=True)
-        start = time.monotonic()
         rc = subprocess.call(argv_lane, cwd=REPO, env=os.environ.copy())
         elapsed = time.monotonic() - start
         times.append((lane.name, elapsed, rc))
@@ -115,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
         warming.terminate()
         warming.wait()
     print("== lanes: " + ", ".join(f"{name} {elapsed:.1f} s{'' if rc == 0 else ' FAILED'}"
-                                   for name, elapsed, rc in times), flush=True)
+                                   for name, elapsed, rc in times)
+          + f"; {time.monotonic() - run_started:.1f} s in all", flush=True)
     if status:
         skipped = [lane.name for lane in lanes[len(times):]]
         if skipped:

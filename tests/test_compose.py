@@ -112,6 +112,7 @@ def test_only_features_both_compose_clis_read(name: str) -> None:
     assert "COMPOSE_PROJECT_NAME=vfa-sitl" in (REPO / ".env").read_text().splitlines()
 
 
+@pytest.mark.sitl   # runs docker-compose where it is installed (a process)
 def test_docker_compose_1_29_reads_the_files_with_the_overrides(tmp_path: Path) -> None:
     """The v1 CLI's own parser, where it is installed (tests/test_compose_up.py runs the files for real)."""
     from sitl.session import write_deployment_secrets
