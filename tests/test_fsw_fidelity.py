@@ -106,7 +106,7 @@ def test_linear_plant_at_the_literal_seed_uncertainty_matches_the_continuous_loo
     y and u: it shrinks about linearly with the control period (100 -> 200 Hz: 2.2x closer at both tau on
     the small table, 2026-12-21; 4.9x at 400 Hz; asserted > 1.6x, where a converged law's error would
     not shrink at all). No surface limit (the reference has none). The linear plant has no compiled
-    engine, so both runs are the Python reference (the 200 Hz one about 10 s here)."""
+    engine, so both runs are the Python reference (at 400 Hz one run took 20 s here, at 100 Hz 5.4 s)."""
     from sitl.continuous import run_continuous
     from sitl.inprocess import run_inprocess
 

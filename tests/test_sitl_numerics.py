@@ -13,8 +13,7 @@ def test_the_fingerprint_is_repeatable_and_names_the_blas_environment(monkeypatc
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     first, second = numerics.fingerprint(), numerics.fingerprint()
     assert first == second and len(first["digest"]) == 64
-    assert first["environment"] == {**{k: v for k, v in first["environment"].items() if k != "OPENBLAS_CORETYPE"},
-                                    "OPENBLAS_CORETYPE": "Haswell"}
+    assert first["environment"]["OPENBLAS_CORETYPE"] == "Haswell"
     assert "OMP_NUM_THREADS" not in first["environment"] and first["numpy"] == np.__version__
 
 

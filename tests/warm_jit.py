@@ -7,7 +7,8 @@ worker of the rest lane at the same time (about a minute of both cores). It comp
 fly: the in-process compiled loop (``sitl.jit.prepare_kernels``, rd2 and baseline) and the processes'
 plant and controller kernels in every mode (``sitl.warm_kernels``), on a one-point gain table (10 deg;
 the kernels' types do not depend on the table's size). The cache is content-addressed by the kernels'
-source (``proto.cache_dirs``), so a warm cache makes this a load (a few seconds).
+source (``proto.cache_dirs``), so a warm cache makes this a load (2.0 s here; 59.7 s to compile on an
+empty cache, 2026-12-21).
 """
 
 from __future__ import annotations
