@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import multiprocessing.util
 import os
 import subprocess
 from collections.abc import Callable, Iterator
@@ -83,7 +84,7 @@ class ProcessBoundaryError(AssertionError):
 def markers_say_the_truth(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
     """Issue 24, item 6: every test that crosses a process boundary is marked ``sitl`` (or ``compose``), so
     the fast lane is what it says. In any other test, starting a process (``subprocess``, ``os.fork``,
-    ``os.posix_spawn``, and so ``multiprocessing`` and Dask) fails the test, naming it. The time side of
+    ``os.posix_spawn``, multiprocessing's spawn, and so Dask) fails the test, naming it. The time side of
     the rule (a fast test takes under a few seconds) is checked by ``python -m tests.marker_check``."""
     if request.node.get_closest_marker("sitl") or request.node.get_closest_marker("compose"):
         return
@@ -94,6 +95,7 @@ def markers_say_the_truth(request: pytest.FixtureRequest, monkeypatch: pytest.Mo
                                    "@pytest.mark.sitl (pyproject.toml's markers), or keep it in one process")
 
     monkeypatch.setattr(subprocess.Popen, "_execute_child", refuse)
+    monkeypatch.setattr(multiprocessing.util, "spawnv_passfds", refuse)   # spawn and forkserver start methods
     monkeypatch.setattr(os, "fork", refuse)
     monkeypatch.setattr(os, "posix_spawn", refuse)
     monkeypatch.setattr(os, "posix_spawnp", refuse)
