@@ -21,6 +21,7 @@ import json
 import os
 import platform
 import sys
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -53,6 +54,36 @@ def fingerprint() -> dict[str, Any]:
     return {"digest": digest.hexdigest(), "numpy": np.__version__, "scipy": scipy.__version__,
             "machine": platform.machine(),
             "environment": {name: os.environ[name] for name in BLAS_ENVIRONMENT if name in os.environ}}
+
+
+#: Where two platforms' fingerprints differ, flights are compared within this, relative to each signal's
+#: largest value over the run: 10,000 times the last-bit difference measured between such platforms
+#: (1.1e-13 ft/s^2 in A_z, issue 24), 1e-9 of a signal's range, far below anything a flight shows.
+CROSS_PLATFORM_RELATIVE = 1e-9
+
+
+def flight_differences(reference: Mapping[int, Sequence[float]], other: Mapping[int, Sequence[float]],
+                       bit_for_bit: bool, relative: float = CROSS_PLATFORM_RELATIVE) -> str | None:
+    """Two flights' samples (simulation time in us -> the sample's values), compared at the times both
+    have: bit for bit, or within ``relative`` of each value's largest magnitude over the run. None when
+    they agree, else what differs (a sentence)."""
+    common = sorted(set(reference) & set(other))
+    if not common:
+        return "no simulation time in common"
+    if bit_for_bit:
+        different = [t for t in common if tuple(reference[t]) != tuple(other[t])]
+        if different:
+            return f"{len(different)} of {len(common)} samples differ bit for bit, first at {different[0]} us"
+        return None
+    a = np.array([reference[t] for t in common], dtype=float)
+    b = np.array([other[t] for t in common], dtype=float)
+    scale = np.maximum(np.max(np.abs(a), axis=0), 1e-300)
+    worst = np.abs(a - b) / scale
+    if float(np.max(worst)) > relative:
+        row, column = np.unravel_index(int(np.argmax(worst)), worst.shape)
+        return (f"relative difference {float(worst[row, column]):.3e} > {relative:g} at {common[row]} us "
+                f"(value {column})")
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -421,17 +421,13 @@ def _check_log(logs_dir: Path, ack: dict) -> None:
     assert "user=logger" in _metadata(logs[-1])["vfa.log"]["zenoh_session"]
 
 
-#: Where the container's numerics differ from the host's (another OpenBLAS kernel: sitl/numerics.py), the
-#: flights are compared within this, relative to each signal's largest value over the run: the measured
-#: last-bit difference was 1.1e-13 ft/s^2 in A_z (issue 24), a real difference in the flight is far larger.
-CROSS_PLATFORM_RELATIVE = 1e-9
-
-
 def _numbers(message) -> list[float]:
-    """Every numeric field of a protobuf message, flattened in field order."""
+    """Every numeric field of a protobuf message, flattened in the descriptor's order, zeros included
+    (``ListFields`` would leave out a field at its default, so two samples could differ in length)."""
     values: list[float] = []
-    for _, value in message.ListFields():
-        if hasattr(value, "ListFields"):
+    for field in message.DESCRIPTOR.fields:
+        value = getattr(message, field.name)
+        if field.message_type is not None and not hasattr(value, "__len__"):
             values += _numbers(value)
         elif isinstance(value, int | float):
             values.append(float(value))
@@ -448,7 +444,7 @@ def _check_same_flight_as_the_host(tmp_path: Path, logs_dir: Path, gains: Path, 
     same last bits as the container (equal numerics fingerprints, sitl/numerics.py: the compose file
     passes the host's OpenBLAS settings through), else within CROSS_PLATFORM_RELATIVE; the test says
     which comparison it made."""
-    from sitl.numerics import fingerprint
+    from sitl.numerics import CROSS_PLATFORM_RELATIVE, fingerprint, flight_differences
 
     host_numerics = fingerprint()
     bit_for_bit = host_numerics["digest"] == container_numerics["digest"]
@@ -468,19 +464,10 @@ def _check_same_flight_as_the_host(tmp_path: Path, logs_dir: Path, gains: Path, 
                           (TRUTH_KEY, lambda m: (*_numbers(m.state), *_numbers(m.surfaces_actual)))):
         in_host = {m.sim_time_us: fields(m) for _, m in host.messages[topic]}
         in_container = {m.sim_time_us: fields(m) for _, m in container.messages[topic]}
-        common = sorted(set(in_host) & set(in_container))
+        common = set(in_host) & set(in_container)
         assert len(common) > 0.9 * len(in_host), (topic, len(common), len(in_host))
-        if bit_for_bit:
-            different = [t for t in common if in_host[t] != in_container[t]]
-            assert not different, (f"{topic}: {len(different)} of {len(common)} samples differ, first at "
-                                   f"{different[0]} us (the numerics fingerprints are equal)")
-            continue
-        a = np.array([in_host[t] for t in common])
-        b = np.array([in_container[t] for t in common])
-        scale = np.maximum(np.max(np.abs(a), axis=0), 1e-300)
-        worst = float(np.max(np.abs(a - b) / scale))
-        assert worst <= CROSS_PLATFORM_RELATIVE, (f"{topic}: relative difference {worst:.3e} > "
-                                                  f"{CROSS_PLATFORM_RELATIVE:g} (the numerics fingerprints differ)")
+        difference = flight_differences(in_host, in_container, bit_for_bit)
+        assert difference is None, f"{topic}: {difference} (compared {comparison})"
 
 
 def _metadata(path: Path) -> dict[str, dict[str, str]]:

@@ -32,7 +32,7 @@ def cache_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 @pytest.fixture
 def builds(monkeypatch: pytest.MonkeyPatch, small_gain_table: GainTable) -> list[DesignParams]:
-    """The parameters of every build, in order (the builder returns the prebuilt default table)."""
+    """The parameters of every build, in order (the builder returns the prebuilt small table)."""
     calls: list[DesignParams] = []
 
     def build(params: DesignParams, airframe) -> GainTable:

@@ -30,3 +30,17 @@ def test_a_last_bit_difference_changes_the_digest(monkeypatch):
 
     monkeypatch.setattr(numerics, "_operations", one_ulp_off)
     assert numerics.fingerprint()["digest"] != reference
+
+
+def test_flights_compare_bit_for_bit_or_within_the_cross_platform_tolerance():
+    """The compose stage's comparison (tests/test_compose_up.py): a last-bit difference fails bit for bit
+    and passes within the tolerance; a real difference fails both, naming the time and the value."""
+    host = {10_000 * k: (1.0 + 0.01 * k, -0.5, 0.0) for k in range(100)}
+    last_bit = {t: (np.nextafter(v[0], np.inf), *v[1:]) for t, v in host.items()}
+    assert numerics.flight_differences(host, dict(host), bit_for_bit=True) is None
+    assert "100 of 100 samples differ bit for bit, first at 0 us" in numerics.flight_differences(host, last_bit, True)
+    assert numerics.flight_differences(host, last_bit, bit_for_bit=False) is None
+    real = {**host, 500_000: (host[500_000][0], -0.5 + 1e-6, 0.0)}
+    message = numerics.flight_differences(host, real, bit_for_bit=False)
+    assert message is not None and "at 500000 us (value 1)" in message, message
+    assert numerics.flight_differences(host, {1: (0.0, 0.0, 0.0)}, True) == "no simulation time in common"
