@@ -6,11 +6,16 @@ robustness map, the design margins, the trim sweep) are drawn where they are com
 feed it:
 
 * ``vfa-ground plot`` (:mod:`ground.plot`) decodes an MCAP log into a :class:`RunSeries` and calls
-  :func:`plot_run`: one PNG of four panels against simulation time (eta, A_z, u_p, adaptive parameter
-  norms), failsafe intervals shaded and controller mode changes marked;
+  :func:`plot_run`: one PNG of panels against simulation time (eta, A_z, u_p, then one panel per
+  adaptive parameter norm), failsafe intervals shaded and controller mode changes marked;
 * the SITL runners (``sitl.cli``, ``sitl.launcher``, ``sitl.study``) pass their traces, dicts of arrays, to
   :func:`plot_tracking` (Fig. 1: eta and A_z with their commands, one column per run label) and
-  :func:`plot_adaptation` (Fig. 2: the adaptive parameter norms, one panel per run label).
+  :func:`plot_adaptation` (Fig. 2: the adaptive parameter norms, one panel per parameter group, one line
+  per run label).
+
+The adaptive parameter norms differ by orders of magnitude (||Lambda|| near 1, the Psi norms often near
+1e-3), so each group has its own panel and y scale (issue 25, item 16); :data:`NORM_LABELS` names them.
+:func:`adaptation_figure` and :func:`run_figure` build the figures without saving them.
 
 A trace has the arrays ``time_s`` (s), ``eta``, ``eta_cmd`` (rad), ``az``, ``az_cmd`` (ft/s^2) and, for
 :func:`plot_adaptation`, any of ``lambda_norm``, ``psi1_norm``, ``psi2_norm``, ``psi_m_norm`` (NaN where
@@ -33,6 +38,14 @@ Trace = Mapping[str, np.ndarray]
 
 NORM_KEYS = ("lambda_norm", "psi1_norm", "psi2_norm", "psi_m_norm")
 """The adaptive parameter norms (Frobenius) a trace or log may carry: Lambda, Psi_1, Psi_2, Psi_m."""
+
+NORM_LABELS = {
+    "lambda_norm": "||Lambda||_F\n(unitless)",     # multiplies the baseline input: no unit
+    "psi1_norm": "||Psi_1||_F\n(mixed units)",     # rd1: its single Psi; the rows act on states of several units
+    "psi2_norm": "||Psi_2||_F\n(mixed units)",
+    "psi_m_norm": "||Psi_m||_F\n(mixed units)",    # acts on the output errors [A_z ft/s^2, eta rad, ...]
+}
+"""The y label of each norm's panel: the quantity, that it is a Frobenius norm, and its unit."""
 
 
 @dataclass(frozen=True)
@@ -104,6 +117,27 @@ def mode_changes(time_s: Sequence[float] | np.ndarray, mode: Sequence[str]) -> l
     return changes
 
 
+def _draw_norms(axes: Sequence[Axes], runs: Sequence[tuple[str | None, np.ndarray, Mapping[str, np.ndarray]]],
+                missing: str) -> None:
+    """One panel per :data:`NORM_KEYS` entry, in order, each on its own y scale (issue 25, item 16). ``runs``
+    are (legend label or None, time (s), norms by key); NaN samples (the law not adapting) are left out. A
+    panel no run has data for says ``missing``."""
+    for axis, key in zip(axes, NORM_KEYS, strict=True):
+        drawn = False
+        for index, (label, time_s, norms) in enumerate(runs):
+            values = norms.get(key)
+            if values is None:
+                continue
+            values = np.asarray(values, dtype=float)
+            ok = np.isfinite(values)
+            if np.any(ok):
+                axis.plot(np.asarray(time_s)[ok], values[ok], lw=1.0, color=f"C{index}", label=label)
+                drawn = True
+        if not drawn:
+            axis.text(0.5, 0.5, missing, ha="center", va="center", transform=axis.transAxes)
+        axis.set_ylabel(NORM_LABELS[key])
+
+
 # --- trace front end: the SITL runners ---------------------------------------------------------------
 
 def plot_tracking(traces: Mapping[str, Trace], path: str | Path, title: str = "") -> Path:
@@ -136,43 +170,39 @@ def plot_tracking(traces: Mapping[str, Trace], path: str | Path, title: str = ""
     return _save(figure, path, dpi=100)
 
 
-def plot_adaptation(traces: Mapping[str, Trace], path: str | Path, title: str = "") -> Path:
-    """Fig. 2 style: norms of Lambda, Psi_1, Psi_2, Psi_m over time, one panel per run label."""
-    labels = list(traces)
-    figure = _figure((5.2 * len(labels), 3.8))
-    axes = figure.subplots(1, len(labels), squeeze=False)
-    names = dict(zip(NORM_KEYS, ("||Lambda||", "||Psi_1||", "||Psi_2||", "||Psi_m||"), strict=True))
-    for j, label in enumerate(labels):
-        tr = traces[label]
-        ax = axes[0, j]
-        t = tr["time_s"]
-        for key in NORM_KEYS:
-            vals = tr.get(key)
-            if vals is None:
-                continue
-            ok = np.isfinite(vals)
-            if np.any(ok):
-                ax.plot(t[ok], vals[ok], lw=1.0, label=names[key])
-        ax.set_title(label)
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel("Frobenius norm")
-        _finish(ax, 8)
+def adaptation_figure(traces: Mapping[str, Trace], title: str = "") -> Figure:
+    """Fig. 2 style: the norms of Lambda, Psi_1, Psi_2 and Psi_m over time, one panel per parameter group
+    (stacked, sharing the time axis, each on its own y scale: issue 25, item 16), one line per run label."""
+    figure = _figure((8.0, 9.0))
+    axes = figure.subplots(len(NORM_KEYS), 1, sharex=True, squeeze=False)[:, 0]
+    _draw_norms(axes, [(label, tr["time_s"], tr) for label, tr in traces.items()], "no data")
+    axes[-1].set_xlabel("time (s)")
+    for axis in axes:
+        _finish(axis, 8)
+    figure.align_ylabels(axes)
     if title:
         figure.suptitle(title)
     figure.tight_layout()
-    return _save(figure, path, dpi=100)
+    return figure
+
+
+def plot_adaptation(traces: Mapping[str, Trace], path: str | Path, title: str = "") -> Path:
+    """Draw :func:`adaptation_figure` into the PNG ``path``; return it."""
+    return _save(adaptation_figure(traces, title), path, dpi=100)
 
 
 # --- log front end: vfa-ground plot ------------------------------------------------------------------
 
-def plot_run(run: RunSeries, path: str | Path, title: str, norms_missing: str = "no adaptation data") -> Path:
-    """Four panels against simulation time: eta and its command (deg, with the plant truth when there is
-    one), A_z and its command (ft/s^2), the commanded u_p = [d_ao, d_ec] (deg from trim) and the adaptive
-    parameter norms (``norms_missing`` is written in that panel when there are none). Failsafe intervals
-    are shaded, mode changes marked, and the title gets the controller modes appended."""
-    figure = _figure((10, 11), layout="constrained")
-    axes = figure.subplots(4, 1, sharex=True)
-    eta_axis, az_axis, input_axis, norm_axis = axes
+def run_figure(run: RunSeries, title: str, norms_missing: str = "no adaptation data") -> Figure:
+    """Panels against simulation time: eta and its command (deg, with the plant truth when there is one),
+    A_z and its command (ft/s^2), the commanded u_p = [d_ao, d_ec] (deg from trim), then one panel per
+    adaptive parameter norm, each on its own y scale (issue 25, item 16; ``norms_missing`` is written in a
+    norm's panel when the run has none). Failsafe intervals are shaded, mode changes marked, and the title
+    gets the controller modes appended."""
+    figure = _figure((10, 15), layout="constrained")
+    axes = figure.subplots(3 + len(NORM_KEYS), 1, sharex=True,
+                           gridspec_kw={"height_ratios": [3, 3, 3] + [2] * len(NORM_KEYS)})
+    eta_axis, az_axis, input_axis, *norm_axes = axes
 
     eta_axis.plot(run.time_s, np.degrees(run.eta), label="eta (measured)")
     eta_axis.plot(run.time_s, np.degrees(run.eta_cmd), "--", label="eta command")
@@ -188,15 +218,9 @@ def plot_run(run: RunSeries, path: str | Path, title: str, norms_missing: str = 
         input_axis.plot(run.time_s, np.degrees(run.u_cmd[:, index]), label=f"{name} command (from trim)")
     input_axis.set_ylabel("u_p (deg)")
 
-    if run.norms:
-        names = dict(zip(NORM_KEYS, ("||Lambda||", "||Psi1||", "||Psi2||", "||Psi_m||"), strict=True))
-        for key in NORM_KEYS:
-            if key in run.norms:
-                norm_axis.plot(run.norms_time_s, run.norms[key], label=names[key])
-    else:
-        norm_axis.text(0.5, 0.5, norms_missing, ha="center", va="center", transform=norm_axis.transAxes)
-    norm_axis.set_ylabel("adaptive parameter norms")
-    norm_axis.set_xlabel("simulation time (s)")
+    _draw_norms(norm_axes, [(None, run.norms_time_s, run.norms)], norms_missing if not run.norms else "no data")
+    norm_axes[-1].set_xlabel("simulation time (s)")
+    figure.align_ylabels(axes)
 
     failsafe = intervals(run.time_s, run.failsafe)
     changes = mode_changes(run.time_s, run.mode)
@@ -208,4 +232,9 @@ def plot_run(run: RunSeries, path: str | Path, title: str, norms_missing: str = 
         _finish(axis, "small")
     modes = ", ".join(f"{name} from {time_s:.1f} s" for time_s, name in changes)
     eta_axis.set_title(f"{title}\ncontroller: {modes}" + (", failsafe shaded" if failsafe else ""))
-    return _save(figure, path, dpi=110)
+    return figure
+
+
+def plot_run(run: RunSeries, path: str | Path, title: str, norms_missing: str = "no adaptation data") -> Path:
+    """Draw :func:`run_figure` into the PNG ``path``; return it."""
+    return _save(run_figure(run, title, norms_missing), path, dpi=110)

@@ -3,8 +3,14 @@
 
 A scenario gives the initial trim, duration, controller, actuator truth, uncertainty, sensor
 errors, gusts, faults on a timeline and the command sequence. Loading validates every field and
-refuses a bad file with a message that names the field and the value; nothing is half-applied.
-Units in the file are the user's (deg, s, ft/s^2); the loaded object carries model units (rad).
+refuses a bad file with one message in one form, ``FILE: section.field must be ..., got VALUE``
+(issue 25, item 17): it names the file, the field (``[i]`` for an element of an array) and the
+value, an array described by its shape and shown compactly; nothing is half-applied. Units in the
+file are the user's (deg, s, ft/s^2); the loaded object carries model units (rad).
+
+``uncertainty.scale`` multiplies the seed's Theta_p* (seed eq. 8, direction kept) and lies in
+[0, :data:`UNCERTAINTY_SCALE_MAX`]; :func:`check_uncertainty_scale` is the check, for the command-line
+overrides of the scale too.
 """
 
 from __future__ import annotations
@@ -24,7 +30,8 @@ FAULT_KINDS = ("link_drop", "sensor_freeze", "actuator_degradation")
 
 
 class ScenarioError(ValueError):
-    """The scenario is invalid; the message names the field."""
+    """The scenario is invalid; the message names the file (from :func:`load_scenario`), the field and
+    the value."""
 
 
 @dataclass(frozen=True)
@@ -96,6 +103,22 @@ SEED_LAMBDA = ((0.79, 0.52), (0.53, 0.91))
 NO_THETA = ((0.0,) * 6, (0.0,) * 6)
 IDENTITY = ((1.0, 0.0), (0.0, 1.0))
 
+#: The largest ``uncertainty.scale`` (issue 25, item 17). The scale multiplies the seed's Theta_p*: 0 is no
+#: matched uncertainty, 1 the seed's literal values (scenarios/seed-fig1-literal.toml; the shipped scenarios
+#: fly 0.3-1.0, the studies scan 0-1 and the Fig. 1 criterion's stability scan stops at 10). 100 is the
+#: largest factor the seed's literature puts on these values (a later paper prints columns 100x larger,
+#: docs/spec/vfa-model.md "Actuators and uncertainty") and the bound the campaign grid already applies to
+#: its uncertainty_scale axis (sitl/campaign_spec.py), so a scenario file, a grid value and a command-line
+#: override are held to one range. Scale 100 puts ||Theta_p*||_2 near 510, far outside Assumption 5
+#: (Psi_max 30, left at scale ~5.9: sitl/assumptions.py warns there and does not refuse). A negative scale
+#: would flip the seed's direction: give that Theta_p* explicitly as uncertainty.theta_p.
+UNCERTAINTY_SCALE_MAX = 100.0
+
+#: (name, unit) of the elements of sensors.noise_std and sensors.bias, in order.
+SENSOR_COMPONENTS = (("q", "rad/s"), ("eta", "rad"), ("A_z", "ft/s^2"))
+#: (name, unit) of the elements of a fault's effectiveness: multipliers on the controlled surfaces u_p.
+SURFACE_MULTIPLIERS = (("d_ao", "unitless"), ("d_ec", "unitless"))
+
 _KNOWN = {
     "scenario": {"name", "description", "duration_s", "evaluation_start_s", "controller"},
     "trim": {"eta_deg", "speed_ft_s", "altitude_ft", "alpha_deg"},
@@ -110,14 +133,63 @@ _KNOWN = {
 }
 
 
+def _compact(value: object, limit: int = 60) -> str:
+    """``value`` written the way the file writes it (TOML arrays and numbers), cut at ``limit`` characters."""
+    def text(v: object) -> str:
+        if isinstance(v, list):
+            return "[" + ", ".join(text(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{k} = {text(x)}" for k, x in v.items()) + "}"
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        return repr(v)
+    out = text(value)
+    return out if len(out) <= limit else out[:limit - 3] + "..."
+
+
+def _shown(value: object) -> str:
+    """A file's value as a person reads it in an error (issue 25, item 17): an array or table says what
+    it is (``an array of 2 numbers [0.0, 0.0]``, ``an array of 1 array [[0.0, 0.0]]``), a scalar is itself."""
+    if isinstance(value, list):
+        if not value:
+            return "an empty array []"
+        if all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
+            kind = "number"
+        elif all(isinstance(x, list) for x in value):
+            kind = "array"
+        else:
+            kind = "item"
+        return f"an array of {len(value)} {kind}{'s' if len(value) != 1 else ''} {_compact(value)}"
+    if isinstance(value, dict):
+        return f"a table {_compact(value)}"
+    return _compact(value)
+
+
+def _is_number(value: object) -> bool:
+    return not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+
+
+def check_uncertainty_scale(value: object, field: str = "uncertainty.scale") -> float:
+    """``value`` as a Theta_p* scale: a finite number in [0, UNCERTAINTY_SCALE_MAX] (see that constant for
+    why); else ScenarioError naming ``field`` (a file field, or an option such as ``--uncertainty-scale``)
+    and the value. Issue 25, item 17."""
+    if not _is_number(value):
+        raise ScenarioError(f"{field} must be a finite number, got {_shown(value)}")
+    scale = float(value)
+    if not 0.0 <= scale <= UNCERTAINTY_SCALE_MAX:
+        raise ScenarioError(f"{field} must be in [0, {UNCERTAINTY_SCALE_MAX:g}] (a factor on the seed's Theta_p*, "
+                            f"unitless), got {scale!r}")
+    return scale
+
+
 def _num(table: dict, key: str, where: str, default=None, *, lo=None, hi=None, positive=False) -> float:
     if key not in table:
         if default is None:
             raise ScenarioError(f"{where}.{key} is required")
         return default
     v = table[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ScenarioError(f"{where}.{key} must be a finite number, got {v!r}")
+    if not _is_number(v):
+        raise ScenarioError(f"{where}.{key} must be a finite number, got {_shown(v)}")
     v = float(v)
     if positive and v <= 0:
         raise ScenarioError(f"{where}.{key} must be > 0, got {v!r}")
@@ -129,50 +201,68 @@ def _num(table: dict, key: str, where: str, default=None, *, lo=None, hi=None, p
 
 
 def _matrix(value, rows: int, cols: int, where: str) -> tuple[tuple[float, ...], ...]:
-    if not isinstance(value, list) or len(value) != rows or any(not isinstance(r, list) or len(r) != cols
-                                                                 for r in value):
-        raise ScenarioError(f"{where} must be a {rows}x{cols} array of numbers, got {value!r}")
+    shape = f"{where} must be a {rows}x{cols} array of numbers ({rows} arrays of {cols})"
+    if not isinstance(value, list) or len(value) != rows:
+        raise ScenarioError(f"{shape}, got {_shown(value)}")
     out = []
     for i, row in enumerate(value):
+        if not isinstance(row, list) or len(row) != cols:
+            raise ScenarioError(f"{shape}: {where}[{i}] must be an array of {cols} numbers, got {_shown(row)}")
         for j, x in enumerate(row):
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-                raise ScenarioError(f"{where}[{i}][{j}] must be a finite number, got {x!r}")
+            if not _is_number(x):
+                raise ScenarioError(f"{where}[{i}][{j}] must be a finite number, got {_shown(x)}")
         out.append(tuple(float(x) for x in row))
     return tuple(out)
 
 
-def _vector(value, n: int, where: str, nonneg: bool = False) -> tuple[float, ...]:
-    if not isinstance(value, list):
-        raise ScenarioError(f"{where} must be an array of {n} numbers, got {value!r}")
-    row = _matrix([value], 1, n, where)[0]
-    if nonneg and any(x < 0 for x in row):
-        raise ScenarioError(f"{where} must be >= 0, got {value!r}")
-    return row
+def _vector(value, components: tuple[tuple[str, str], ...], where: str, nonneg: bool = False) -> tuple[float, ...]:
+    """An array of one number per component; ``components`` are their (name, unit)."""
+    n = len(components)
+    if not isinstance(value, list) or len(value) != n:
+        layout = ", ".join(f"{name} {unit}" for name, unit in components)
+        raise ScenarioError(f"{where} must be an array of {n} numbers [{layout}], got {_shown(value)}")
+    for i, x in enumerate(value):
+        name, unit = components[i]
+        if not _is_number(x):
+            raise ScenarioError(f"{where}[{i}] ({name}, {unit}) must be a finite number, got {_shown(x)}")
+        if nonneg and x < 0:
+            raise ScenarioError(f"{where}[{i}] ({name}) must be >= 0, got {x!r} {unit}")
+    return tuple(float(x) for x in value)
 
 
 def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
+    """The scenario of a decoded scenario file; ScenarioError ``SOURCE: field ...`` when it is invalid."""
+    try:
+        return _parse_table(table, source)
+    except ScenarioError as error:   # every message in one form, naming the file (issue 25, item 17)
+        raise ScenarioError(f"{source}: {error}") from None
+
+
+def _parse_table(table: dict, source: str = "<scenario>") -> Scenario:
+    """:func:`parse_scenario` without the file name in its messages (``source`` is Scenario.source and
+    gives the default name)."""
     for section, value in table.items():
         if section not in _KNOWN:
-            raise ScenarioError(f"{source}: unknown section [{section}] (known: {', '.join(sorted(_KNOWN))})")
+            raise ScenarioError(f"unknown section [{section}] (known: {', '.join(sorted(_KNOWN))})")
         if section in ("commands", "faults"):
             continue
         if not isinstance(value, dict):
-            raise ScenarioError(f"{source}: [{section}] must be a table")
+            raise ScenarioError(f"[{section}] must be a table, got {_shown(value)}")
         for key in value:
             if key not in _KNOWN[section]:
-                raise ScenarioError(f"{source}: unknown field {section}.{key} "
-                                    f"(known: {', '.join(sorted(_KNOWN[section]))})")
+                raise ScenarioError(f"unknown field {section}.{key} (known: {', '.join(sorted(_KNOWN[section]))})")
     sc = table.get("scenario", {})
     name = sc.get("name", Path(source).stem)
     if not isinstance(name, str) or not name:
-        raise ScenarioError(f"scenario.name must be a non-empty string, got {name!r}")
+        raise ScenarioError(f"scenario.name must be a non-empty string, got {_shown(name)}")
     duration = _num(sc, "duration_s", "scenario", positive=True, hi=86_400.0)
     eval_start = _num(sc, "evaluation_start_s", "scenario", 0.0, lo=0.0)
     if eval_start >= duration:
-        raise ScenarioError(f"scenario.evaluation_start_s ({eval_start}) must be < scenario.duration_s ({duration})")
+        raise ScenarioError(f"scenario.evaluation_start_s must be < scenario.duration_s ({duration!r} s), "
+                            f"got {eval_start!r} s")
     controller = sc.get("controller", "rd2")
     if controller not in CONTROLLERS:
-        raise ScenarioError(f"scenario.controller must be one of {CONTROLLERS}, got {controller!r}")
+        raise ScenarioError(f"scenario.controller must be one of {CONTROLLERS}, got {_shown(controller)}")
 
     tr = table.get("trim", {})
     eta0 = _num(tr, "eta_deg", "trim", lo=0.0, hi=20.0)
@@ -184,8 +274,10 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
     tau_raw = act.get("time_constant_s", 1.0)
     if isinstance(tau_raw, list):
         if len(tau_raw) != 2:
-            raise ScenarioError(f"actuator.time_constant_s must be a number or [d_ao, d_ec], got {tau_raw!r}")
-        taus = tuple(_num({"v": t}, "v", "actuator.time_constant_s", positive=True) for t in tau_raw)
+            raise ScenarioError(f"actuator.time_constant_s must be a number or an array of 2 numbers [d_ao; d_ec] "
+                                f"(s), got {_shown(tau_raw)}")
+        taus = tuple(_num({f"time_constant_s[{i}]": t}, f"time_constant_s[{i}]", "actuator", positive=True)
+                     for i, t in enumerate(tau_raw))
     else:
         t = _num(act, "time_constant_s", "actuator", 1.0, positive=True)
         taus = (t, t)
@@ -195,12 +287,12 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
     rate_lim = None if rate_lim is None else math.radians(_num(act, "rate_limit_deg_s", "actuator", positive=True))
     actuator_model = act.get("model", "seed")
     if actuator_model not in ACTUATOR_MODELS:
-        raise ScenarioError(f"actuator.model must be one of {ACTUATOR_MODELS}, got {actuator_model!r}")
+        raise ScenarioError(f"actuator.model must be one of {ACTUATOR_MODELS}, got {_shown(actuator_model)}")
 
     un = table.get("uncertainty", {})
     preset = un.get("preset", "none")
     if preset not in ("seed", "none"):
-        raise ScenarioError(f"uncertainty.preset must be 'seed' or 'none', got {preset!r}")
+        raise ScenarioError(f"uncertainty.preset must be 'seed' or 'none', got {_shown(preset)}")
     theta = SEED_THETA_P_T if preset == "seed" else NO_THETA
     lam = SEED_LAMBDA if preset == "seed" else IDENTITY
     # Explicit matrices override the preset. theta_p: Theta_p*^T, 2x6, rows [d_ao, d_ec], columns
@@ -215,14 +307,14 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
     lambda_key = "lambda" if "lambda" in un else "lambda_star"
     if lambda_key in un:
         lam = _matrix(un[lambda_key], 2, 2, f"uncertainty.{lambda_key}")
-    scale = _num(un, "scale", "uncertainty", 1.0)
+    scale = check_uncertainty_scale(un["scale"]) if "scale" in un else 1.0   # issue 25, item 17
 
     se = table.get("sensors", {})
-    noise = _vector(se.get("noise_std", [0.0, 0.0, 0.0]), 3, "sensors.noise_std", nonneg=True)
-    bias = _vector(se.get("bias", [0.0, 0.0, 0.0]), 3, "sensors.bias")
+    noise = _vector(se.get("noise_std", [0.0, 0.0, 0.0]), SENSOR_COMPONENTS, "sensors.noise_std", nonneg=True)
+    bias = _vector(se.get("bias", [0.0, 0.0, 0.0]), SENSOR_COMPONENTS, "sensors.bias")
     seed = se.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ScenarioError(f"sensors.seed must be an integer >= 0, got {seed!r}")
+        raise ScenarioError(f"sensors.seed must be an integer >= 0, got {_shown(seed)}")
 
     latency = _num(se, "latency_s", "sensors", 0.0, lo=0.0, hi=10.0)
     sim = table.get("simulation", {})
@@ -231,9 +323,11 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
     period = 1.0 / rate
     steps_per_period = period / internal   # inf for a subnormal internal_step_s: not a divisor either
     if not math.isfinite(steps_per_period) or abs(round(steps_per_period) * internal - period) > 1e-9:
-        raise ScenarioError(f"simulation.internal_step_s ({internal}) must divide the control period ({period} s)")
+        raise ScenarioError(f"simulation.internal_step_s must divide the control period ({period!r} s), "
+                            f"got {internal!r} s")
     if abs(round(latency * rate) - latency * rate) > 1e-6:
-        raise ScenarioError(f"sensors.latency_s ({latency}) must be a whole number of control periods ({period} s)")
+        raise ScenarioError(f"sensors.latency_s must be a whole number of control periods ({period!r} s), "
+                            f"got {latency!r} s")
 
     gust = None
     if "gust" in table:
@@ -249,11 +343,11 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
     commands = []
     raw_cmds = table.get("commands", [])
     if not isinstance(raw_cmds, list):
-        raise ScenarioError("commands must be an array of tables [[commands]]")
+        raise ScenarioError(f"commands must be an array of tables [[commands]], got {_shown(raw_cmds)}")
     for i, c in enumerate(raw_cmds):
         where = f"commands[{i}]"
         if not isinstance(c, dict):
-            raise ScenarioError(f"{where} must be a table")
+            raise ScenarioError(f"{where} must be a table, got {_shown(c)}")
         keys = tuple(CHANNEL_BY_SCENARIO_KEY)   # proto/channels.py: one key per command channel
         unknown = set(c) - {"time_s", *keys}
         if unknown:
@@ -261,7 +355,8 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
         t = _num(c, "time_s", where, lo=0.0, hi=duration)
         present = [k for k in keys if k in c]
         if len(present) != 1:
-            raise ScenarioError(f"{where} must set exactly one of {', '.join(keys)}; got {present}")
+            raise ScenarioError(f"{where} must set exactly one of {', '.join(keys)}, got "
+                                f"{', '.join(present) if present else 'none'}")
         spec = CHANNEL_BY_SCENARIO_KEY[present[0]]
         if spec.numeric:
             value = _num(c, spec.scenario_key, where, lo=spec.minimum, hi=spec.maximum)
@@ -269,29 +364,31 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
         else:
             if c[spec.scenario_key] not in spec.choices:
                 raise ScenarioError(f"{where}.{spec.scenario_key} must be one of {spec.choices}, "
-                                    f"got {c[spec.scenario_key]!r}")
+                                    f"got {_shown(c[spec.scenario_key])}")
             commands.append(CommandEvent(t, spec.name, c[spec.scenario_key]))
     times = [c.time_s for c in commands]
     if times != sorted(times):
-        raise ScenarioError(f"commands must be in time order, got times {times}")
+        raise ScenarioError(f"commands must be in time order, got times_s {_compact(times)}")
 
     faults = []
     raw_faults = table.get("faults", [])
     if not isinstance(raw_faults, list):
-        raise ScenarioError("faults must be an array of tables [[faults]]")
+        raise ScenarioError(f"faults must be an array of tables [[faults]], got {_shown(raw_faults)}")
     for i, f in enumerate(raw_faults):
         where = f"faults[{i}]"
         if not isinstance(f, dict):
-            raise ScenarioError(f"{where} must be a table")
+            raise ScenarioError(f"{where} must be a table, got {_shown(f)}")
         unknown = set(f) - {"time_s", "kind", "duration_s", "effectiveness"}
         if unknown:
-            raise ScenarioError(f"{where}: unknown field(s) {sorted(unknown)}")
+            raise ScenarioError(f"{where}: unknown field(s) {sorted(unknown)} (known: duration_s, effectiveness, "
+                                "kind, time_s)")
         kind = f.get("kind")
         if kind not in FAULT_KINDS:
-            raise ScenarioError(f"{where}.kind must be one of {FAULT_KINDS}, got {kind!r}")
+            raise ScenarioError(f"{where}.kind must be one of {FAULT_KINDS}, got {_shown(kind)}")
         eff = (1.0, 1.0)
         if kind == "actuator_degradation":
-            eff = _vector(f.get("effectiveness", [1.0, 1.0]), 2, f"{where}.effectiveness", nonneg=True)
+            eff = _vector(f.get("effectiveness", [1.0, 1.0]), SURFACE_MULTIPLIERS, f"{where}.effectiveness",
+                          nonneg=True)
         faults.append(FaultEvent(_num(f, "time_s", where, lo=0.0, hi=duration),
                                  kind, _num(f, "duration_s", where, positive=True), eff))
 
@@ -313,11 +410,11 @@ def load_scenario(path: str | Path) -> Scenario:
         with path.open("rb") as f:
             table = tomllib.load(f)
     except FileNotFoundError as exc:
-        raise ScenarioError(f"scenario file {path} does not exist") from exc
+        raise ScenarioError(f"{path}: the scenario file does not exist") from exc
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"scenario file {path} is not valid TOML: {exc}") from exc
+        raise ScenarioError(f"{path}: the scenario file is not valid TOML: {exc}") from exc
     except UnicodeDecodeError as exc:   # tomllib decodes the bytes itself: not a TOMLDecodeError
-        raise ScenarioError(f"scenario file {path} is not valid TOML: not UTF-8 text ({exc})") from exc
+        raise ScenarioError(f"{path}: the scenario file is not valid TOML: not UTF-8 text ({exc})") from exc
     return parse_scenario(table, str(path))
 
 
@@ -504,7 +601,7 @@ def scenario_to_toml(scenario: Scenario) -> str:
                                 f"actuator_degradation fault carries one (the loader gives {fault.kind} (1.0, 1.0))")
     text = "\n".join(lines) + "\n"
 
-    back = parse_scenario(tomllib.loads(text), s.source)   # an invalid scenario raises here, naming the field
+    back = _parse_table(tomllib.loads(text), s.source)   # an invalid scenario raises here, naming the field
     differ = [fl.name for fl in fields(Scenario) if fl.name != "source"
               and not _same(getattr(s, fl.name), getattr(back, fl.name))]
     if differ:

@@ -17,10 +17,13 @@ from proto.channels import CHANNELS, CONTROLLER_MODES
 from proto.scenario import (
     ACTUATOR_MODELS,
     FAULT_KINDS,
+    UNCERTAINTY_SCALE_MAX,
     CommandEvent,
     FaultEvent,
     GustSpec,
     Scenario,
+    ScenarioError,
+    check_uncertainty_scale,
     load_scenario,
     parse_scenario,
     scenario_to_toml,
@@ -233,7 +236,7 @@ def _scenarios(draw) -> Scenario:
         actuator_model=draw(st.sampled_from(ACTUATOR_MODELS)),
         uncertainty_theta_p_t=draw(st.tuples(*[st.tuples(*[_finite()] * 6)] * 2)),
         uncertainty_lambda=draw(st.tuples(*[st.tuples(_finite(), _finite())] * 2)),
-        uncertainty_scale=draw(_finite()),
+        uncertainty_scale=draw(_finite(min_value=0.0, max_value=UNCERTAINTY_SCALE_MAX)),
         noise_std=draw(st.tuples(*[_finite(min_value=0.0)] * 3)), bias=draw(st.tuples(*[_finite()] * 3)),
         noise_seed=draw(st.integers(0, 2**63 - 1)), sensor_latency_s=latency,
         control_rate_hz=rate, internal_step_s=period / n,
@@ -264,3 +267,99 @@ def test_numeric_command_values_round_trip_exactly(data, spec):
     unit_value = data.draw(_finite(min_value=spec.minimum, max_value=spec.maximum))
     scenario = dataclasses.replace(BASE, commands=(CommandEvent(0.0, spec.name, spec.to_wire(unit_value)),))
     _round_trip(scenario)
+
+
+# --- Bad scenario files: one message naming the file, the field and the value (issue 25, item 17) ------------
+
+_MINIMAL = '[scenario]\nduration_s = 10.0\n[trim]\neta_deg = 10.0\n'
+
+# (what the file adds to a minimal scenario, the field the message names, the value as the message shows it)
+BAD_FILES = [
+    ("[uncertainty]\nscale = -1\n", "uncertainty.scale", "got -1.0"),
+    ("[uncertainty]\nscale = 1e6\n", "uncertainty.scale", "got 1000000.0"),
+    ("[uncertainty]\nscale = 100.5\n", "uncertainty.scale", "got 100.5"),
+    ("[uncertainty]\nscale = nan\n", "uncertainty.scale", "got nan"),
+    ('[uncertainty]\nscale = "1"\n', "uncertainty.scale", "got '1'"),
+    ("[sensors]\nnoise_std = [0.0, 0.0]\n", "sensors.noise_std", "got an array of 2 numbers [0.0, 0.0]"),
+    ("[sensors]\nnoise_std = [[0.0, 0.0, 0.0]]\n", "sensors.noise_std",
+     "got an array of 1 array [[0.0, 0.0, 0.0]]"),
+    ("[sensors]\nnoise_std = [0.0, -0.5, 0.0]\n", "sensors.noise_std[1] (eta)", "got -0.5 rad"),
+    ('[sensors]\nbias = [0.0, 0.0, "x"]\n', "sensors.bias[2] (A_z, ft/s^2)", "got 'x'"),
+    ("[sensors]\nbias = 0.1\n", "sensors.bias", "got 0.1"),
+    ("[uncertainty]\ntheta_p = [[0, 1], [0, 0]]\n", "uncertainty.theta_p[0]", "got an array of 2 numbers [0, 1]"),
+    ("[uncertainty]\nlambda = [1, 0, 0, 1]\n", "uncertainty.lambda", "got an array of 4 numbers [1, 0, 0, 1]"),
+    ('[uncertainty]\nlambda = [[1, 0], ["x", 1]]\n', "uncertainty.lambda[1][0]", "got 'x'"),
+    ("[actuator]\ntime_constant_s = [1.0, -2.0]\n", "actuator.time_constant_s[1]", "got -2.0"),
+    ("[actuator]\ntime_constant_s = [1.0]\n", "actuator.time_constant_s", "got an array of 1 number [1.0]"),
+    ("[trim.nested]\nx = 1\n", "unknown field trim.nested", "trim.nested"),
+    ("[wind]\nx = 1\n", "unknown section [wind]", "[wind]"),
+    ("[scenario2]\n", "unknown section [scenario2]", "[scenario2]"),
+    ('[[faults]]\ntime_s = 1.0\nkind = "actuator_degradation"\nduration_s = 1.0\neffectiveness = [1.0]\n',
+     "faults[0].effectiveness", "got an array of 1 number [1.0]"),
+    ('[[faults]]\ntime_s = 1.0\nkind = "fire"\nduration_s = 1.0\n', "faults[0].kind", "got 'fire'"),
+    ("[[commands]]\ntime_s = 2.0\naz = 1.0\n[[commands]]\ntime_s = 1.0\naz = 1.0\n", "commands",
+     "got times_s [2.0, 1.0]"),
+    ("[[commands]]\ntime_s = 1.0\n", "commands[0] must set exactly one of", "got none"),
+    ("[simulation]\ncontrol_rate_hz = 100.0\ninternal_step_s = 0.003\n", "simulation.internal_step_s",
+     "got 0.003 s"),
+    ("[sensors]\nlatency_s = 0.015\n", "sensors.latency_s", "got 0.015 s"),
+    ("[adaptation]\ngamma_m = -1.0\n", "adaptation.gamma_m", "got -1.0"),
+]
+
+
+def _bad_file_cases():
+    extra = [("duration", '[scenario]\nduration_s = -1\n[trim]\neta_deg = 10.0\n', "scenario.duration_s",
+              "got -1.0"),
+             ("evaluation", '[scenario]\nduration_s = 10.0\nevaluation_start_s = 20.0\n[trim]\neta_deg = 10.0\n',
+              "scenario.evaluation_start_s", "got 20.0 s"),
+             ("name", '[scenario]\nname = ""\nduration_s = 10.0\n[trim]\neta_deg = 10.0\n', "scenario.name",
+              "got ''"),
+             ("eta", '[scenario]\nduration_s = 10.0\n[trim]\neta_deg = 30.0\n', "trim.eta_deg", "got 30.0"),
+             ("eta-missing", '[scenario]\nduration_s = 10.0\n', "trim.eta_deg is required", "required"),
+             ("gust-not-a-table", 'gust = "strong"\n' + _MINIMAL, "[gust] must be a table", "got 'strong'"),
+             ("not-toml", "[scenario\n", "the scenario file is not valid TOML", "not valid TOML")]
+    cases = [pytest.param(_MINIMAL + text, field, shown, id=field.split()[0] + f"-{i}")
+             for i, (text, field, shown) in enumerate(BAD_FILES)]
+    cases += [pytest.param(text, field, shown, id=name) for name, text, field, shown in extra]
+    return cases
+
+
+@pytest.mark.parametrize("text, field, shown", _bad_file_cases())
+def test_bad_scenario_files_are_refused_naming_the_file_the_field_and_the_value(tmp_path: Path, text, field, shown):
+    path = tmp_path / "bad-scenario.toml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ScenarioError) as refused:
+        load_scenario(path)
+    message = str(refused.value)
+    assert message.startswith(f"{path}: "), message        # one form: FILE: field ..., got VALUE
+    assert field in message and shown in message, message
+    assert "\n" not in message, message                     # one line
+    assert "[[" not in message or "an array of 1 array" in message, message   # no unexplained nesting
+
+
+def test_a_missing_scenario_file_is_named(tmp_path: Path):
+    path = tmp_path / "nope.toml"
+    with pytest.raises(ScenarioError, match=r"nope\.toml: the scenario file does not exist"):
+        load_scenario(path)
+
+
+def test_uncertainty_scale_range_and_its_check_for_command_line_overrides(tmp_path: Path):
+    for scale in (0.0, 0.3, 1.0, UNCERTAINTY_SCALE_MAX):
+        path = tmp_path / "ok.toml"
+        path.write_text(_MINIMAL + f"[uncertainty]\npreset = \"seed\"\nscale = {scale!r}\n", encoding="utf-8")
+        assert load_scenario(path).uncertainty_scale == scale
+        assert check_uncertainty_scale(scale, "--uncertainty-scale") == scale
+    for bad in (-1.0, -1e-9, 1e6, math.inf, math.nan, True, "0.5", None):
+        with pytest.raises(ScenarioError, match=r"^--uncertainty-scale must be .*, got "):
+            check_uncertainty_scale(bad, "--uncertainty-scale")
+    with pytest.raises(ScenarioError, match=r"^uncertainty\.scale must be in \[0, 100\]"):
+        check_uncertainty_scale(-1)
+    # an overridden scenario outside the range cannot be written for the SITL processes either
+    with pytest.raises(ScenarioError, match="uncertainty.scale"):
+        scenario_to_toml(dataclasses.replace(BASE, uncertainty_scale=1e6))
+
+
+def test_shipped_scenarios_are_inside_the_scale_range():
+    assert SCENARIO_FILES
+    for path in SCENARIO_FILES:
+        assert 0.0 <= load_scenario(path).uncertainty_scale <= UNCERTAINTY_SCALE_MAX, path
