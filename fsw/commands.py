@@ -9,6 +9,20 @@ and limits in the registry ``proto/channels.py``):
   names the field and the value. A rejected command is never applied.
 - A query on ``vfa/fsw/status`` (empty payload) is answered with a ``vfa.Status``.
 - Every acknowledgement is also published on ``vfa/fsw/command_ack`` so the log records it.
+- Pending commands (issue 25, item 4: one client's far-future commands could fill the queue and
+  block commanding for the rest of the session): a query on ``vfa/fsw/pending`` (empty payload) is
+  answered with a ``vfa.PendingCommands``, every accepted command not yet handed to the control
+  loop in the order it will be applied (effective time, command id), each with its id, effective
+  time and the command as accepted (channel, value, origin, ...). A query on ``vfa/fsw/cancel``
+  whose payload is a ``vfa.CancelRequest`` (one ``command_id``, or ``all``) is answered with a
+  ``vfa.CancelReply``: accepted, listing exactly the commands removed (``all`` with nothing
+  pending: accepted, none), or refused with a reason naming the field and the value (an id that
+  is not pending: never accepted, or applied or cancelled already); a refused request removes
+  nothing. Every reply is also published on ``vfa/fsw/command_cancel`` so the log records each
+  cancelled command. A cancelled command is never applied: removal and ``take_due`` take the same
+  lock, so a command is either handed to the loop or cancelled, never both. The refusal of a full
+  queue names these queries' CLI, ``vfa-ground pending`` and ``vfa-ground cancel ID|--all``. Only
+  the ACL's ground role may send these queries (``proto/zenoh_access.py``).
 
 Use from the flight software::
 
@@ -35,7 +49,9 @@ commands sit in a heap ordered by (effective time, command id): ``take_due`` cos
 the heap's head when nothing is due and O(log n) per due command, however many are pending. The
 query threads and the control loop share one lock, held only for a heap push or pop and the
 counters (microseconds): the query thread never waits for the loop's work, nor the loop for a
-query's validation.
+query's validation. Cancelling one command finds it in the heap (at most ``max_pending`` entries)
+and restores the heap under the same lock; cancelling all swaps the heap for an empty one; the
+replies' messages are built after the lock is released.
 """
 
 from __future__ import annotations
@@ -47,10 +63,11 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from dataclasses import field as dataclass_field
+from typing import Any, TypeVar
 
 import zenoh
 from google.protobuf import unknown_fields
-from google.protobuf.message import DecodeError
+from google.protobuf.message import DecodeError, Message
 
 from proto.channels import (
     CHANNEL_BY_NAME,
@@ -62,7 +79,15 @@ from proto.channels import (
     CommandLimits,
 )
 from proto.generated import vfa_pb2
-from proto.topics import COMMAND_ACK_KEY, COMMAND_KEY, STATUS_KEY, TOPIC_BY_KEY
+from proto.topics import (
+    CANCEL_KEY,
+    COMMAND_ACK_KEY,
+    COMMAND_CANCEL_KEY,
+    COMMAND_KEY,
+    PENDING_KEY,
+    STATUS_KEY,
+    TOPIC_BY_KEY,
+)
 from proto.zenoh_session import TopicPublisher, encoding_for
 
 #: Default bound on the commands accepted and not yet handed to the control loop, future ones
@@ -80,6 +105,11 @@ DEFAULT_MAX_PENDING = 256
 DEFAULT_SCHEDULE_HORIZON_US = 86_400 * 1_000_000
 FSW_PROCESS_NAME = "vfa-fsw"
 UINT64_MAX = 2**64 - 1
+#: What the refusal of a full queue tells the client to do (issue 25, item 4: the ground CLI's
+#: subcommands that list and remove pending commands).
+CLEAR_QUEUE_HINT = ("`vfa-ground pending` lists them, `vfa-ground cancel ID` or `vfa-ground cancel --all` "
+                    "removes them")
+MessageT = TypeVar("MessageT", bound=Message)
 
 
 @dataclass(frozen=True)
@@ -117,7 +147,9 @@ class CommandCounters:
     """The ``CommandServer``'s counters (guarded by the server's lock): ``accepted``, ``rejected``
     (every rejection), and among the rejections ``rejected_queue_full`` (``max_pending`` reached),
     ``rejected_beyond_horizon`` (``schedule_horizon_us`` exceeded) and ``rejected_by_field`` (how
-    many rejections named each field); ``peak_pending``, the most commands pending at once."""
+    many rejections named each field); ``peak_pending``, the most commands pending at once;
+    ``cancelled``, the accepted commands removed by cancel requests before their step (issue 25,
+    item 4), and ``cancel_refused``, the cancel requests refused."""
 
     accepted: int = 0
     rejected: int = 0
@@ -125,6 +157,8 @@ class CommandCounters:
     rejected_beyond_horizon: int = 0
     rejected_by_field: Counter[str] = dataclass_field(default_factory=Counter)
     peak_pending: int = 0
+    cancelled: int = 0
+    cancel_refused: int = 0
 
 
 def rejection(reason: str, command: vfa_pb2.Command | None = None) -> vfa_pb2.CommandAck:
@@ -139,24 +173,38 @@ def _format_number(value: float) -> str:
     return f"{value:g}"
 
 
-def parse_command(payload: bytes | bytearray | memoryview) -> vfa_pb2.Command | vfa_pb2.CommandAck:
-    """The ``vfa.Command`` in ``payload``, or a rejection saying why it is not one."""
-    data = bytes(payload)
+def _parse_payload(data: bytes, message_type: type[MessageT]) -> MessageT | tuple[str, MessageT | None]:
+    """The ``message_type`` in ``data``, or (the reason it is not one, the message if it parsed)."""
+    name = message_type.DESCRIPTOR.full_name
     if not data:
-        return rejection("payload: empty, expected a serialized vfa.Command")
+        return (f"payload: empty, expected a serialized {name}", None)
     try:
-        command = vfa_pb2.Command.FromString(data)
+        message = message_type.FromString(data)
     except DecodeError as error:
-        return rejection(f"payload: not a vfa.Command ({len(data)} bytes): {error}")
-    unknown = sorted({field.field_number for field in unknown_fields.UnknownFieldSet(command)})
+        return (f"payload: not a {name} ({len(data)} bytes): {error}", None)
+    unknown = sorted({field.field_number for field in unknown_fields.UnknownFieldSet(message)})
     if unknown:
         # a known field with the wrong wire type also lands here: a payload of another type
-        return rejection(
-            f"payload: not a vfa.Command ({len(data)} bytes): unknown or mistyped field numbers "
-            f"{', '.join(map(str, unknown))}",
-            command,
-        )
-    return command
+        return (f"payload: not a {name} ({len(data)} bytes): unknown or mistyped field numbers "
+                f"{', '.join(map(str, unknown))}", message)
+    return message
+
+
+def parse_command(payload: bytes | bytearray | memoryview) -> vfa_pb2.Command | vfa_pb2.CommandAck:
+    """The ``vfa.Command`` in ``payload``, or a rejection saying why it is not one."""
+    parsed = _parse_payload(bytes(payload), vfa_pb2.Command)
+    if isinstance(parsed, tuple):
+        return rejection(*parsed)
+    return parsed
+
+
+def cancel_request_problem(request: vfa_pb2.CancelRequest) -> str | None:
+    """Why ``request`` does not name exactly one of a command id and ``all``; None when it does."""
+    if request.all and request.command_id:
+        return f"command_id: give a command id or all, not both (got command id {request.command_id} and all)"
+    if not request.all and not request.command_id:
+        return "command_id: expected a command id (1 or more) or all, got neither"
+    return None
 
 
 def validate_command(
@@ -225,7 +273,8 @@ def _check_own_field(command: vfa_pb2.Command, spec: CommandChannel,
 
 
 class CommandServer:
-    """Answers ``vfa/fsw/cmd`` and ``vfa/fsw/status`` queries and holds accepted commands for the loop.
+    """Answers ``vfa/fsw/cmd``, ``vfa/fsw/status``, ``vfa/fsw/pending`` and ``vfa/fsw/cancel`` queries
+    and holds accepted commands for the loop.
 
     Contract: docs/sitl-contracts.md section 3, "Server side for ``vfa-fsw run``".
 
@@ -242,8 +291,10 @@ class CommandServer:
         field and value) or None to accept; called on a Zenoh thread after the limits passed.
     :param max_pending: the most accepted commands not yet handed to the control loop, those
         scheduled for a later step included (``DEFAULT_MAX_PENDING``: why that number); a command
-        arriving when that many are pending is rejected (``queue: ...``).
-    :param publish_acks: also publish every acknowledgement on ``vfa/fsw/command_ack``.
+        arriving when that many are pending is rejected (``queue: ...``, naming how to list and
+        cancel them).
+    :param publish_acks: also publish every acknowledgement on ``vfa/fsw/command_ack`` and every
+        cancel reply on ``vfa/fsw/command_cancel``.
     :param schedule_horizon_us: the furthest ``apply_at_sim_time_us`` may lie after the next
         control step (``DEFAULT_SCHEDULE_HORIZON_US``: why that number); later is rejected
         (``apply_at_sim_time_us: ...``).
@@ -253,7 +304,8 @@ class CommandServer:
     ``rejected_queue_full_count`` (``max_pending`` reached), ``rejected_beyond_horizon_count``
     (``schedule_horizon_us`` exceeded) and ``rejected_by_field`` (how many rejections named each
     field: ``value``, ``channel``, ``payload``, ``queue``, ``apply_at_sim_time_us``, ...);
-    ``peak_pending`` is the most commands that were pending at once.
+    ``peak_pending`` is the most commands that were pending at once; ``cancelled_count`` the
+    accepted commands removed by cancel requests (``cancel``, ``handle_cancel_payload``).
     """
 
     def __init__(
@@ -287,12 +339,18 @@ class CommandServer:
         self._status_seq = 0
         self._counts = CommandCounters()
         self._closed = False
+        self._pending_seq = 0
+        self._cancel_seq = 0
         self._ack_publisher: TopicPublisher | None = None
-        self._command_queryable = self._status_queryable = None
+        self._cancel_publisher: TopicPublisher | None = None
+        self._queryables: list[Any] = []
         if session is not None:
-            self._ack_publisher = TopicPublisher(session, TOPIC_BY_KEY[COMMAND_ACK_KEY]) if publish_acks else None
-            self._command_queryable = session.declare_queryable(COMMAND_KEY, self._on_command_query)
-            self._status_queryable = session.declare_queryable(STATUS_KEY, self._on_status_query)
+            if publish_acks:
+                self._ack_publisher = TopicPublisher(session, TOPIC_BY_KEY[COMMAND_ACK_KEY])
+                self._cancel_publisher = TopicPublisher(session, TOPIC_BY_KEY[COMMAND_CANCEL_KEY])
+            self._queryables = [session.declare_queryable(key, callback) for key, callback in (
+                (COMMAND_KEY, self._on_command_query), (STATUS_KEY, self._on_status_query),
+                (PENDING_KEY, self._on_pending_query), (CANCEL_KEY, self._on_cancel_query))]
 
     # --- query side (Zenoh threads) ------------------------------------------------------------
 
@@ -334,9 +392,10 @@ class CommandServer:
             next_step_us = max(next_step_us, self._earliest_effective_us)   # the ack's sim_time_us too
             effective_us = max(outcome.requested_sim_time_us, next_step_us)
             if len(self._pending) >= self.max_pending:
+                # issue 25, item 4: say how to clear the queue (far-future commands may hold it for hours)
                 ack = rejection(
-                    f"queue: {self.max_pending} commands already pending (the limit, future ones included), "
-                    f"try again once some have taken effect",
+                    f"queue: {self.max_pending} commands already pending (the limit, future ones included; "
+                    f"the next is due at sim t={seconds_text(self._pending[0][0])} s): {CLEAR_QUEUE_HINT}",
                     echo,
                 )
                 self._number_and_count(ack, next_step_us, queue_full=True)
@@ -393,6 +452,8 @@ class CommandServer:
                 "rejected_by_field": dict(counts.rejected_by_field),
                 "pending": len(self._pending),
                 "peak_pending": counts.peak_pending,
+                "cancelled": counts.cancelled,
+                "cancel_refused": counts.cancel_refused,
             }
 
     @property
@@ -414,6 +475,10 @@ class CommandServer:
     @property
     def rejected_by_field(self) -> Counter[str]:
         return self._counts.rejected_by_field
+
+    @property
+    def cancelled_count(self) -> int:
+        return self._counts.cancelled
 
     @property
     def pending_count(self) -> int:
@@ -453,6 +518,7 @@ class CommandServer:
             status.commands_accepted = self._counts.accepted
             status.commands_rejected = self._counts.rejected
             status.pending_commands = len(self._pending)
+            status.commands_cancelled = self._counts.cancelled
             status.seq = self._status_seq  # status replies are numbered by the server
             self._status_seq = (self._status_seq + 1) % 2**32
         return status
@@ -464,6 +530,144 @@ class CommandServer:
             query.reply_err(f"status unavailable: {type(error).__name__}: {error}")
             return
         query.reply(STATUS_KEY, status.SerializeToString(), encoding=encoding_for(vfa_pb2.Status))
+
+    # --- pending commands and cancelling (issue 25, item 4; Zenoh threads) -----------------------
+
+    def _reply_time_us(self) -> int:
+        """The next control step's time, to stamp a pending list or a cancel reply; 0 when the fsw's
+        callback fails (listing and cancelling need no time, so they never fail for want of one).
+        Called without ``_lock``; ``_stamp_us`` applies the loop's floor under it."""
+        try:
+            return int(self._next_step_sim_time_us())
+        except Exception:   # the time only stamps the reply
+            return 0
+
+    def _stamp_us(self, next_step_us: int) -> int:
+        """``next_step_us`` no earlier than a step the loop has taken, within uint64; the caller holds ``_lock``."""
+        return min(max(0, next_step_us, self._earliest_effective_us), UINT64_MAX)
+
+    def pending_commands(self) -> list[AcceptedCommand]:
+        """The accepted commands not yet handed to the control loop, in the order they will be applied
+        (effective time, command id): a snapshot (the lock is held only to copy the heap)."""
+        with self._lock:
+            entries = list(self._pending)
+        return [command for _, _, command in sorted(entries, key=lambda entry: entry[:2])]
+
+    def pending_snapshot(self) -> vfa_pb2.PendingCommands:
+        """The reply to a ``vfa/fsw/pending`` query: every pending command, numbered by the server."""
+        next_step_us = self._reply_time_us()
+        with self._lock:
+            entries = list(self._pending)
+            reply = vfa_pb2.PendingCommands(sim_time_us=self._stamp_us(next_step_us), seq=self._pending_seq,
+                                            max_pending=self.max_pending)
+            self._pending_seq = (self._pending_seq + 1) % 2**32
+        reply.commands.extend(_pending_message(command) for _, _, command in
+                              sorted(entries, key=lambda entry: entry[:2]))
+        return reply
+
+    def handle_cancel_payload(self, payload: bytes | bytearray | memoryview) -> vfa_pb2.CancelReply:
+        """Parse a ``vfa.CancelRequest`` and cancel what it names (``cancel``); the reply to answer with.
+        A payload that is not a ``CancelRequest`` is refused (``payload: ...``, as for a command).
+
+        Never raises: an unexpected error is a refusal (``server: internal error ...``) that removed
+        nothing. The queryable's path; callable directly (tests, in-process drivers)."""
+        try:
+            parsed = _parse_payload(bytes(payload), vfa_pb2.CancelRequest)
+            if isinstance(parsed, tuple):
+                return self._refuse_cancel(*parsed)
+            return self.cancel(parsed)
+        except Exception as error:  # a bug: refuse, never half-apply (the removal itself cannot fail)
+            return self._refuse_cancel(f"server: internal error ({type(error).__name__}: {error})", None)
+
+    def cancel(self, request: vfa_pb2.CancelRequest) -> vfa_pb2.CancelReply:
+        """Remove the pending command ``request.command_id``, or all of them with ``request.all``.
+
+        Atomic: in one locked step the commands are removed, counted and the reply numbered; a command
+        ``take_due`` has already handed out is not pending any more (refused, naming it), and one
+        removed here is never handed out. ``all`` with nothing pending is accepted and removes none.
+        Refused (``command_id: ...``): both or neither of ``command_id`` and ``all``, an id that is not
+        pending (the reason says whether it was never accepted or applied or cancelled already).
+        """
+        problem = cancel_request_problem(request)
+        if problem is not None:
+            return self._refuse_cancel(problem, request)
+        next_step_us = self._reply_time_us()
+        with self._lock:
+            next_step_us = self._stamp_us(next_step_us)
+            pending = self._pending
+            if request.all:
+                removed, self._pending = pending, []
+            else:
+                index = next((i for i, entry in enumerate(pending) if entry[1] == request.command_id), None)
+                if index is None:
+                    reply = vfa_pb2.CancelReply(accepted=False, reason=self._not_pending_reason(request.command_id))
+                    return self._number_cancel_reply(reply, request, next_step_us)
+                removed = [pending[index]]
+                last = pending.pop()
+                if index < len(pending):   # fill the hole with the last entry and restore the heap
+                    pending[index] = last
+                    heapq.heapify(pending)
+            self._counts.cancelled += len(removed)
+            reply = vfa_pb2.CancelReply(accepted=True, pending_commands=len(self._pending))
+            self._number_cancel_reply(reply, request, next_step_us)
+        reply.cancelled.extend(_pending_message(command) for _, _, command in
+                               sorted(removed, key=lambda entry: entry[:2]))
+        return reply
+
+    def _not_pending_reason(self, command_id: int) -> str:
+        """Why ``command_id`` cannot be cancelled; the caller holds ``_lock``."""
+        last_id = self._next_command_id - 1
+        if command_id <= last_id:
+            return (f"command_id: command {command_id} is not pending (already applied or cancelled); "
+                    f"`vfa-ground pending` lists the pending ones")
+        accepted = f"the last accepted is {last_id}" if last_id else "none accepted yet"
+        return (f"command_id: no command {command_id} was accepted ({accepted}); "
+                f"`vfa-ground pending` lists the pending ones")
+
+    def _refuse_cancel(self, reason: str, request: vfa_pb2.CancelRequest | None) -> vfa_pb2.CancelReply:
+        next_step_us = self._reply_time_us()
+        with self._lock:
+            return self._number_cancel_reply(vfa_pb2.CancelReply(accepted=False, reason=reason), request,
+                                             self._stamp_us(next_step_us))
+
+    def _number_cancel_reply(self, reply: vfa_pb2.CancelReply, request: vfa_pb2.CancelRequest | None,
+                             next_step_us: int) -> vfa_pb2.CancelReply:
+        """Stamp, number and count ``reply`` (cannot fail); the caller holds ``_lock``."""
+        reply.sim_time_us = next_step_us
+        reply.seq = self._cancel_seq
+        self._cancel_seq = (self._cancel_seq + 1) % 2**32
+        if request is not None:
+            reply.request.CopyFrom(request)
+        if not reply.accepted:
+            reply.pending_commands = len(self._pending)
+            self._counts.cancel_refused += 1
+        return reply
+
+    def publish_cancel(self, reply: vfa_pb2.CancelReply) -> None:
+        """Publish ``reply`` on ``vfa/fsw/command_cancel`` (so the log records every cancelled command),
+        when the server has a session and ``publish_acks``. The publisher renumbers ``seq`` per key."""
+        if self._cancel_publisher is not None:
+            published = vfa_pb2.CancelReply()
+            published.CopyFrom(reply)
+            self._cancel_publisher.publish(published)
+
+    def _on_pending_query(self, query: zenoh.Query) -> None:
+        try:
+            reply = self.pending_snapshot()
+        except Exception as error:  # never let a bad query kill the Zenoh callback thread
+            query.reply_err(f"pending commands unavailable: {type(error).__name__}: {error}")
+            return
+        query.reply(PENDING_KEY, reply.SerializeToString(), encoding=encoding_for(vfa_pb2.PendingCommands))
+
+    def _on_cancel_query(self, query: zenoh.Query) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+        except Exception as error:  # never let a bad query kill the Zenoh callback thread
+            reply = self._refuse_cancel(f"payload: unreadable ({type(error).__name__}: {error})", None)
+        else:
+            reply = self.handle_cancel_payload(payload)
+        query.reply(CANCEL_KEY, reply.SerializeToString(), encoding=encoding_for(vfa_pb2.CancelReply))
+        self.publish_cancel(reply)
 
     # --- control-loop side ---------------------------------------------------------------------
 
@@ -499,15 +703,15 @@ class CommandServer:
         return due
 
     def close(self) -> None:
-        """Undeclare the queryables and the acknowledgement publisher."""
+        """Undeclare the queryables and the acknowledgement and cancel publishers."""
         if self._closed:
             return
         self._closed = True
-        for queryable in (self._command_queryable, self._status_queryable):
-            if queryable is not None:
-                queryable.undeclare()
-        if self._ack_publisher is not None:
-            self._ack_publisher.close()
+        for queryable in self._queryables:
+            queryable.undeclare()
+        for publisher in (self._ack_publisher, self._cancel_publisher):
+            if publisher is not None:
+                publisher.close()
 
     def __enter__(self) -> CommandServer:
         return self
@@ -521,3 +725,14 @@ def _command_message(command: AcceptedCommand) -> vfa_pb2.Command:
                               apply_at_sim_time_us=command.requested_sim_time_us)
     setattr(message, command.spec.field, command.value)
     return message
+
+
+def _pending_message(command: AcceptedCommand) -> vfa_pb2.PendingCommand:
+    return vfa_pb2.PendingCommand(command_id=command.command_id, effective_sim_time_us=command.effective_sim_time_us,
+                                  command=_command_message(command))
+
+
+def seconds_text(time_us: int) -> str:
+    """A simulation time in us as exact seconds for a message: ``80000``, ``4.56``, ``0.000001``."""
+    seconds, micros = divmod(int(time_us), 1_000_000)
+    return f"{seconds}.{micros:06d}".rstrip("0") if micros else str(seconds)

@@ -220,6 +220,7 @@ def run_summary(core: FlightSoftwareCore, schedule: RateGroupSchedule, endpoint:
         "link_counters": endpoint.counters.to_dict(),
         "commands_accepted": server.accepted_count if server else 0,
         "commands_rejected": server.rejected_count if server else 0,
+        "commands_cancelled": server.cancelled_count if server else 0,   # vfa-ground cancel (issue 25, item 4)
         "telemetry_failed": telemetry.failed,
         "telemetry_deferred_max": telemetry.deferred_max_queued,
         "telemetry_publish_max_us": telemetry.deferred_publish_max_us,

@@ -11,15 +11,38 @@ Subcommands::
     vfa-ground status [--json]                    flight-software status
     vfa-ground echo KEY [--count N] [--json]      print decoded samples of a key expression
     vfa-ground plot LOG.mcap -o FILE.png          Fig. 1/2 style plot of a log
+    vfa-ground recover LOG.mcap [-o OUT.mcap]     a finished MCAP from a log whose writer was killed
     vfa-ground play SCENARIO.toml [--json]        queue the scenario's commands (timed by sim time)
+    vfa-ground pending [--json]                   commands accepted, not yet applied (A_z ft/s^2, eta deg, times s)
+    vfa-ground cancel ID|--all [--json]           remove one pending command (its id) or all of them
 
 Commands are validated by the flight software (``fsw/commands.py``) against the limits of
 ``proto/topics.py``; this CLI does not second-guess them. Output: an accepted command prints
 ``{"accepted": true, ...}`` with the simulation time it takes effect, a rejected one
 ``{"accepted": false, "reason": ...}``.
 
-Exit codes: 0 accepted / answered; 1 rejected; 2 bad usage or configuration; 3 no answer
-(flight software not running or not reachable) or Zenoh unavailable.
+``pending`` and ``cancel`` (issue 25, item 4) list and remove what the flight software holds for
+later steps (queries ``vfa/fsw/pending`` and ``vfa/fsw/cancel``, the ACL's ground role only): the
+refusal of a full queue names them. ``cancel`` takes exactly one of ID and ``--all`` (else, or an
+ID that is not an integer from 1, one line and exit 2); an ID that is not pending is refused by the
+flight software (exit 1, the reason says whether it was never accepted or already applied or
+cancelled). ``cancel --all`` with nothing pending is accepted and removes nothing.
+
+The session options ``--env FILE`` (a session's ground.env), ``--insecure`` and ``--zenoh-*`` may be
+given before or after the subcommand (``vfa-ground --env DIR/ground.env status`` and ``vfa-ground
+status --env DIR/ground.env``; issue 25, item 5). Errors (issue 25, item 3): every bad argument is
+one line on stderr and exit 2, found before a Zenoh session is opened (``--at`` within the range of
+``Command.apply_at_sim_time_us``, a uint64 of us; key expressions by Zenoh's parser; timeouts, counts
+and durations finite and positive); a numeric VALUE may be negative (``step az -1``, ``-1e3``,
+``-inf``; a non-finite one is refused by the flight software, naming the value). A session that
+cannot be opened says why (``no router at tcp/HOST:PORT``, ``authentication refused for user X at
+ADDRESS``; ``proto.zenoh_session.open_session``); a query nobody answers names the namespace tried.
+``status`` prints every field with its unit (``ground/status_text.py``). An unexpected exception
+(a bug) is one line too, ``vfa-ground SUBCOMMAND: error: internal error (TYPE: ...)``, exit 1.
+
+Exit codes: 0 accepted / answered; 1 rejected, nothing to recover, or an internal error; 2 bad usage
+or configuration; 3 no answer (flight software not running or not reachable) or Zenoh unavailable
+(no router, authentication refused); 130 interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -41,6 +64,7 @@ from google.protobuf.message import DecodeError, Message
 
 from ground.command_client import DEFAULT_TIMEOUT_S, NoAnswerError, QueryReplyError, query_status, send_command
 from ground.live import DEFAULT_HOST, DEFAULT_PORT
+from ground.status_text import status_json_extras, status_lines
 from proto.channels import (
     ADAPTATION_ACTIONS,
     CHANNEL_ADAPTATION,
@@ -53,16 +77,20 @@ from proto.channels import (
 )
 from proto.exit_codes import EXIT_FAILED, EXIT_NO_ANSWER, EXIT_OK, EXIT_USAGE, path_error
 from proto.generated import vfa_pb2
-from proto.topics import ALL_KEYS, CONTROLLER_MODE_NAME_BY_VALUE, topic_for_key
+from proto.topics import ALL_KEYS, topic_for_key
 from proto.zenoh_session import (
+    ENV_NAMESPACE,
     UNAUTHENTICATED_WARNING,
     Role,
     ZenohSessionError,
     ZenohSettings,
     ZenohSettingsError,
     add_zenoh_arguments,
+    check_key_expr,
     open_session,
     settings_from_args,
+    unreachable_reason,
+    zenoh_error_text,
 )
 
 EXIT_REJECTED = EXIT_FAILED   # the flight software refused the command
@@ -134,9 +162,10 @@ def _run_command(args: argparse.Namespace, channel: str, value: float | None = N
     if adaptation is not None:
         command.adaptation = adaptation
     if args.at is not None:
-        if not math.isfinite(args.at) or args.at < 0:
-            return _report_local_rejection(args, channel, value, mode, adaptation,
-                                           f"--at: expected a simulation time >= 0 s, got {args.at}")
+        problem = _at_problem(args.at)
+        if problem is not None:   # issue 25, item 3: --at 1e15 overflowed the uint64 field (a traceback)
+            print(f"vfa-ground {args.subcommand}: error: {problem}", file=sys.stderr)
+            return EXIT_USAGE
         command.apply_at_sim_time_us = round(args.at * 1e6)
     fields = _command_fields(channel, value, mode, adaptation)
 
@@ -158,6 +187,17 @@ def _run_command(args: argparse.Namespace, channel: str, value: float | None = N
         return EXIT_OK if ack.accepted else EXIT_REJECTED
 
     return _with_session(args, Role.GROUND, query, fields)
+
+
+APPLY_AT_MAX_US = 2**64 - 1   # Command.apply_at_sim_time_us is a uint64 (proto/vfa.proto)
+
+
+def _at_problem(at_s: float) -> str | None:
+    """Why ``--at`` cannot be sent (not finite, negative, beyond the uint64 of us), or None."""
+    if not math.isfinite(at_s) or at_s < 0 or round(at_s * 1e6) > APPLY_AT_MAX_US:
+        return (f"--at: expected a simulation time from 0 to {APPLY_AT_MAX_US / 1e6:.3g} s (apply_at_sim_time_us "
+                f"is a uint64 of us), got {at_s:g}")
+    return None
 
 
 def _report_local_rejection(args: argparse.Namespace, channel: str, value: float | None, mode: str | None,
@@ -187,11 +227,28 @@ def _with_session(args: argparse.Namespace, role: Role, action: Callable[[Any, Z
     try:
         return action(session, settings)
     except NoAnswerError as error:
-        return _report_no_answer(args, str(error), fields)
+        text, tried = str(error), _what_was_tried(settings)
+        text = f"{text} {tried[0].upper()}{tried[1:]}" if text.endswith("?") else f"{text}; {tried}"
+        return _report_no_answer(args, text, fields)
     except QueryReplyError as error:
         return _report_no_answer(args, f"bad answer: {error}", fields)
     finally:
         close_bounded(session)
+
+
+def _what_was_tried(settings: ZenohSettings) -> str:
+    """For a query or subscription nobody answered (issue 25, item 8): the namespace tried (a session's
+    processes are heard only in its namespace) and the connect endpoints where nothing listens."""
+    if settings.namespace:
+        tried = (f"namespace tried: {settings.namespace} (a session's processes answer only in its namespace, "
+                 f"{ENV_NAMESPACE} in its ground.env)")
+    else:
+        tried = (f"no namespace tried ({ENV_NAMESPACE} unset; the processes of a vfa-sitl session use "
+                 f"sitl/<id>, in its ground.env)")
+    silent = [endpoint for endpoint in settings.connect if unreachable_reason(endpoint) is not None]
+    if silent:
+        tried += f"; nothing listens at {', '.join(silent)}"
+    return tried
 
 
 SESSION_CLOSE_TIMEOUT_S = 3.0
@@ -221,6 +278,8 @@ def read_env_file(path: str) -> dict[str, str]:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as error:
         raise EnvFileError(f"--env {path}: cannot read it: {error.strerror}") from None
+    except UnicodeDecodeError:
+        raise EnvFileError(f"--env {path}: not a UTF-8 text file of VFA_ZENOH_NAME=VALUE lines") from None
     variables: dict[str, str] = {}
     for number, line in enumerate(text.splitlines(), start=1):
         line = line.strip()
@@ -280,14 +339,10 @@ def run_status(args: argparse.Namespace) -> int:
 
     def query(session: Any, settings: ZenohSettings) -> int:
         status = query_status(session, args.timeout, settings.describe())
-        fields = message_to_dict(status)
-        mode_name = CONTROLLER_MODE_NAME_BY_VALUE.get(status.mode, "unspecified")
-        if args.json:
-            _print_json({"answered": True, "mode_name": mode_name, **fields})
-        else:
-            print(f"vfa-fsw answered: mode {mode_name}, sim t={status.sim_time_us / 1e6:.6f} s")
-            for field in status.DESCRIPTOR.fields:   # a message field is absent when unset (realtime in lockstep)
-                print(f"  {field.name}: {fields.get(field.name, '(unset)')}")
+        if args.json:   # the wire values, plus mode_name, eta_cmd_deg and sim_time_s
+            _print_json({"answered": True, **status_json_extras(status), **message_to_dict(status)})
+        else:   # every field with its unit (issue 25, item 11)
+            print("\n".join(status_lines(status)), flush=True)
         return EXIT_OK
 
     return _with_session(args, Role.GROUND, query)
@@ -295,6 +350,11 @@ def run_status(args: argparse.Namespace) -> int:
 
 def run_echo(args: argparse.Namespace) -> int:
     """``echo KEY``: print decoded samples of KEY until ``--count`` arrived (exit 0) or timeout (3)."""
+    try:
+        check_key_expr("KEY", args.key)
+    except ZenohSettingsError as error:
+        print(f"vfa-ground echo: {error}", file=sys.stderr)
+        return EXIT_USAGE
     received: list[str] = []
     done = threading.Event()
 
@@ -334,14 +394,24 @@ def run_echo(args: argparse.Namespace) -> int:
 
 def run_log(args: argparse.Namespace) -> int:
     """``log --out DIR``: Zenoh -> MCAP until SIGINT/SIGTERM (or ``--duration``)."""
+    from ground.live import LiveOptionsError, check_duration
     from ground.logger import ZenohMcapLogger
 
     if args.chunk_size <= 0:
         print(f"vfa-ground: --chunk-size: expected a positive number of bytes, got {args.chunk_size}",
               file=sys.stderr)
         return EXIT_USAGE
-    if not args.flush_interval > 0:
+    if not 0 < args.flush_interval < math.inf:
         print(f"vfa-ground: --flush-interval: expected seconds > 0, got {args.flush_interval}", file=sys.stderr)
+        return EXIT_USAGE
+    try:   # issue 25, item 3: found before a session is opened
+        check_key_expr("--key-expr", args.key_expr)
+        check_duration(args.duration)
+    except (ZenohSettingsError, LiveOptionsError) as error:
+        print(f"vfa-ground: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        print(f"vfa-ground: --out {args.out}: not a directory", file=sys.stderr)
         return EXIT_USAGE
     stop = threading.Event()
 
@@ -442,7 +512,7 @@ def run_live(args: argparse.Namespace) -> int:
 
 def run_plot(args: argparse.Namespace) -> int:
     """``plot LOG.mcap -o FILE.png``."""
-    from ground.plot import PlotError, plot_log
+    from ground.plot import NotMcapError, PlotError, plot_log
 
     log_path = Path(args.log)
     if not log_path.is_file():
@@ -450,6 +520,9 @@ def run_plot(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     try:
         out_path = plot_log(log_path, Path(args.output), title=args.title)
+    except NotMcapError as error:   # issue 25, item 13
+        print(f"vfa-ground plot: LOG: {error}", file=sys.stderr)
+        return EXIT_USAGE
     except PlotError as error:
         print(f"vfa-ground: {error}", file=sys.stderr)
         return EXIT_REJECTED
@@ -457,15 +530,89 @@ def run_plot(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def run_recover(args: argparse.Namespace) -> int:
+    """``recover LOG.mcap [-o OUT.mcap]``: the complete messages of a log whose writer was killed, in a
+    finished MCAP (``ground/recover.py``; issue 25, item 19); exit 1 when no message is complete."""
+    from ground.recover import NothingToRecover, RecoverError, recover_log
+
+    log_path = Path(args.log)
+    if not log_path.is_file():
+        what = "not a file" if log_path.exists() else "no such file"
+        print(f"vfa-ground recover: LOG: {what} {log_path}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        report = recover_log(log_path, None if args.output is None else Path(args.output))
+    except NothingToRecover as error:
+        print(f"vfa-ground recover: {error}", file=sys.stderr)
+        return EXIT_FAILED
+    except RecoverError as error:
+        print(f"vfa-ground recover: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.json:
+        _print_json(report.to_json())
+    else:
+        print("\n".join(report.lines()), flush=True)
+    return EXIT_OK
+
+
 # --- parser ------------------------------------------------------------------------------------------
 
-def _add_session_options(parser: argparse.ArgumentParser) -> None:
-    """The Zenoh flags, ``--env FILE`` (a session's ground.env) and ``--insecure``."""
-    parser.add_argument("--env", default=None, metavar="FILE",
+def _add_session_options(parser: argparse.ArgumentParser, top_level: bool = False) -> None:
+    """The Zenoh flags, ``--env FILE`` (a session's ground.env) and ``--insecure``: on ``vfa-ground``
+    itself (``top_level``) and on each subcommand that opens a session, so that they work before or
+    after it (issue 25, item 5); a subcommand's leave what the top level parsed when not given."""
+    unset: dict[str, Any] = {} if top_level else {"default": argparse.SUPPRESS}
+    parser.add_argument("--env", metavar="FILE", **({"default": None} | unset),
                         help="read a session's VFA_ZENOH_* variables from FILE (vfa-sitl up writes DIR/ground.env)")
-    parser.add_argument("--insecure", action="store_true",
+    parser.add_argument("--insecure", action="store_true", **unset,
                         help="allow a Zenoh session without credentials (warns; docs/security.md)")
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, **unset)
+
+
+SESSION_OPTIONS = ("env", "insecure", "zenoh_mode", "zenoh_connect", "zenoh_listen")   # their argparse dests
+MAX_TIMEOUT_S = 86_400.0   # a day: the longest scenario the loader accepts (and within threading.TIMEOUT_MAX)
+
+
+class GroundArgumentParser(argparse.ArgumentParser):
+    """``argparse`` with one-line errors and negative numbers as values (issue 25, items 3 and 12).
+
+    A usage error is one line, ``vfa-ground SUBCOMMAND: error: ... (see vfa-ground SUBCOMMAND --help)``,
+    and exit 2. An argument that parses as a float (``-1``, ``-1e3``, ``-inf``, ``-nan``) is a value,
+    never an option: argparse takes only ``-1`` and ``-1.5`` for negative numbers, so ``step az -inf``
+    was "the following arguments are required: VALUE"."""
+
+    def error(self, message: str) -> Any:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+    def _parse_optional(self, arg_string: str) -> Any:
+        if arg_string.startswith("-") and _is_float(arg_string):
+            return None   # a positional argument, or the value of the option before it
+        return super()._parse_optional(arg_string)
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _option_problem(args: argparse.Namespace) -> str | None:
+    """What is wrong with the options every subcommand shares (``--timeout``, ``--count``, session
+    options given to a subcommand that opens no session), or None; checked before any session."""
+    timeout = getattr(args, "timeout", None)
+    if timeout is not None and not 0 < timeout <= MAX_TIMEOUT_S:
+        return f"--timeout: expected seconds > 0 and at most {MAX_TIMEOUT_S:g}, got {timeout:g}"
+    count = getattr(args, "count", None)
+    if count is not None and count < 1:
+        return f"--count: expected at least 1 sample, got {count}"
+    if not getattr(args, "opens_session", True):
+        given = [name for name in SESSION_OPTIONS if getattr(args, name, None) not in (None, False)]
+        if given:
+            flags = ", ".join("--" + name.replace("_", "-") for name in given)
+            return f"{flags}: `vfa-ground {args.subcommand}` opens no Zenoh session"
+    return None
 
 
 def _add_query_options(parser: argparse.ArgumentParser, commands: bool = True) -> None:
@@ -507,9 +654,105 @@ def run_play(args: argparse.Namespace) -> int:
     return _with_session(args, Role.GROUND, play)
 
 
+# --- pending commands (issue 25, item 4: a queue filled with far-future commands blocked commanding) ----
+
+COMMAND_ID_MAX = 2**32 - 1   # CancelRequest.command_id is a uint32
+
+
+def _plural(count: int, noun: str) -> str:
+    return f"{count} {noun}" if count == 1 else f"{count} {noun}s"
+
+
+def _pending_fields(entry: vfa_pb2.PendingCommand) -> dict[str, Any]:
+    """The JSON fields of a pending command: its id, the command's fields (values with their units,
+    as ``step`` prints them), when it takes effect, what time was asked for and who sent it."""
+    command = entry.command
+    return {"command_id": entry.command_id,
+            **_command_fields(command.channel, command.value if command.HasField("value") else None,
+                              command.mode or None, command.adaptation or None),
+            "effective_sim_time_us": entry.effective_sim_time_us,
+            "effective_sim_time_s": entry.effective_sim_time_us / 1e6,
+            "apply_at_sim_time_us": command.apply_at_sim_time_us, "origin": command.origin}
+
+
+def _pending_line(entry: vfa_pb2.PendingCommand, when: str) -> str:
+    """``  command 7: A_z command -1.0 ft/s^2, takes effect at sim t=80000.000000 s, from vfa-ground@host:1``."""
+    origin = entry.command.origin or "(no origin)"
+    return (f"  command {entry.command_id}: {_describe_command(_pending_fields(entry))}, {when} at sim "
+            f"t={entry.effective_sim_time_us / 1e6:.6f} s, from {origin}")
+
+
+def run_pending(args: argparse.Namespace) -> int:
+    """``pending``: the commands the flight software has accepted and not yet applied, one line each."""
+    from ground.command_client import query_pending
+
+    def query(session: Any, settings: ZenohSettings) -> int:
+        reply = query_pending(session, args.timeout, settings.describe())
+        if args.json:
+            _print_json({"answered": True, "pending_commands": len(reply.commands), "max_pending": reply.max_pending,
+                         "sim_time_us": reply.sim_time_us, "sim_time_s": reply.sim_time_us / 1e6,
+                         "commands": [_pending_fields(entry) for entry in reply.commands]})
+            return EXIT_OK
+        count = _plural(len(reply.commands), "command") + " pending" if reply.commands else "no commands pending"
+        print(f"vfa-fsw answered: {count} (the limit is {reply.max_pending}), next control step at sim "
+              f"t={reply.sim_time_us / 1e6:.6f} s", flush=True)
+        for entry in reply.commands:
+            print(_pending_line(entry, "takes effect"))
+        return EXIT_OK
+
+    return _with_session(args, Role.GROUND, query)
+
+
+def run_cancel(args: argparse.Namespace) -> int:
+    """``cancel ID|--all``: remove one pending command (its id from ``pending`` or the command's
+    acknowledgement) or all of them; exit 1 when the flight software refuses (an id not pending)."""
+    from ground.command_client import cancel_pending
+
+    if (args.id is None) == (not args.all):
+        given = f"got ID {args.id} and --all" if args.all else "got neither"
+        print(f"vfa-ground cancel: give exactly one of a command ID (`vfa-ground pending` lists them) and --all, "
+              f"{given}", file=sys.stderr)
+        return EXIT_USAGE
+    request = vfa_pb2.CancelRequest(all=args.all, origin=_origin())
+    if args.id is not None:
+        try:
+            command_id = int(args.id)
+        except ValueError:
+            command_id = 0
+        if not 1 <= command_id <= COMMAND_ID_MAX:
+            print(f"vfa-ground cancel: ID: expected a command id, an integer from 1 to {COMMAND_ID_MAX} "
+                  f"(`vfa-ground pending` lists them), got {args.id!r}", file=sys.stderr)
+            return EXIT_USAGE
+        request.command_id = command_id
+    fields: dict[str, Any] = {"all": request.all, "command_id": request.command_id or None}
+
+    def query(session: Any, settings: ZenohSettings) -> int:
+        reply = cancel_pending(session, request, args.timeout, settings.describe())
+        document: dict[str, Any] = {"accepted": reply.accepted, "answered": True, **fields,
+                                    "cancelled_count": len(reply.cancelled),
+                                    "cancelled_ids": [entry.command_id for entry in reply.cancelled],
+                                    "cancelled": [_pending_fields(entry) for entry in reply.cancelled],
+                                    "pending_commands": reply.pending_commands}
+        if not reply.accepted:
+            document.update(reason=reply.reason, rejected_by="vfa-fsw")
+        if args.json:
+            _print_json(document)
+        elif not reply.accepted:
+            print(f"rejected by vfa-fsw: {reply.reason}", flush=True)
+        else:
+            print(f"cancelled {_plural(len(reply.cancelled), 'command')}, {reply.pending_commands} still pending",
+                  flush=True)
+            for entry in reply.cancelled:
+                print(_pending_line(entry, "was to take effect"))
+        return EXIT_OK if reply.accepted else EXIT_REJECTED
+
+    return _with_session(args, Role.GROUND, query, fields)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``vfa-ground`` (also used by tests to check compose commands)."""
-    parser = argparse.ArgumentParser(prog="vfa-ground", description="VFA SITL ground station.")
+    parser = GroundArgumentParser(prog="vfa-ground", description="VFA SITL ground station.")
+    _add_session_options(parser, top_level=True)
     subcommands = parser.add_subparsers(dest="subcommand", required=True, metavar="SUBCOMMAND")
 
     log = subcommands.add_parser("log", help="log vfa/** from Zenoh into MCAP files")
@@ -570,28 +813,59 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("log", metavar="LOG.mcap")
     plot.add_argument("-o", "--output", required=True, metavar="FILE.png")
     plot.add_argument("--title", default=None)
-    plot.set_defaults(handler=run_plot)
+    plot.set_defaults(handler=run_plot, opens_session=False)
+
+    recover = subcommands.add_parser("recover", help="a finished MCAP from a log whose writer was killed "
+                                                     "(every complete message)")
+    recover.add_argument("log", metavar="LOG.mcap")
+    recover.add_argument("-o", "--output", default=None, metavar="OUT.mcap",
+                         help="the recovered file (default: LOG.recovered.mcap beside LOG; never overwritten)")
+    recover.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    recover.set_defaults(handler=run_recover, opens_session=False)
 
     play = subcommands.add_parser("play", help="queue a scenario's command sequence (timed by simulation time)")
     play.add_argument("scenario", metavar="SCENARIO.toml")
     _add_query_options(play, commands=False)
     play.set_defaults(handler=run_play)
+
+    pending = subcommands.add_parser("pending", help="list the commands accepted and not yet applied (with units)")
+    _add_query_options(pending, commands=False)
+    pending.set_defaults(handler=run_pending)
+
+    cancel = subcommands.add_parser("cancel", help="remove pending commands: one by ID, or --all")
+    cancel.add_argument("id", nargs="?", default=None, metavar="ID",
+                        help="the command id (`vfa-ground pending` lists them; also in a command's answer)")
+    cancel.add_argument("--all", action="store_true", help="remove every pending command")
+    _add_query_options(cancel, commands=False)
+    cancel.set_defaults(handler=run_cancel)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``vfa-ground`` console script."""
+    """Entry point of the ``vfa-ground`` console script: the exit code. Whatever the arguments, the
+    outcome is that code and, on stderr, one line saying what went wrong (issue 25, item 3)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if getattr(args, "timeout", 1.0) is not None and not getattr(args, "timeout", 1.0) > 0:
-        parser.error(f"--timeout: expected seconds > 0, got {args.timeout}")
-    if getattr(args, "count", 1) < 1:
-        parser.error(f"--count: expected at least 1, got {args.count}")
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:   # --help (0), or a usage error, printed as one line (2)
+        return stop.code if isinstance(stop.code, int) else EXIT_USAGE
+    problem = _option_problem(args)
+    if problem is not None:
+        print(f"vfa-ground {args.subcommand}: error: {problem}", file=sys.stderr)
+        return EXIT_USAGE
     try:
         return int(args.handler(args))
     except OSError as error:   # a path: an unwritable --out, a directory given as a file
         print(f"vfa-ground {args.subcommand}: error: {path_error(error)}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"vfa-ground {args.subcommand}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as error:   # the last resort: a bug, said to be one, in one line (not hidden)
+        text = " ".join(zenoh_error_text(error).split())
+        print(f"vfa-ground {args.subcommand}: error: internal error ({type(error).__name__}: {text}); "
+              "please report it", file=sys.stderr)
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":

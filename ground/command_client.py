@@ -2,10 +2,13 @@
 
 ``send_command`` queries ``vfa/fsw/cmd`` with a ``vfa.Command`` and returns the
 ``vfa.CommandAck``; ``query_status`` queries ``vfa/fsw/status`` and returns the ``vfa.Status``.
-Both raise ``NoAnswerError`` when nothing answers before the timeout, naming the key and the
+``query_pending`` queries ``vfa/fsw/pending`` (the ``vfa.PendingCommands``) and ``cancel_pending``
+queries ``vfa/fsw/cancel`` with a ``vfa.CancelRequest`` (the ``vfa.CancelReply``; issue 25, item 4).
+All raise ``NoAnswerError`` when nothing answers before the timeout, naming the key and the
 Zenoh settings. Commands are absolute set-points, so retrying one that may not have arrived is
 safe: the query is repeated while no queryable matches yet (a session that has just opened may
-not have discovered the flight software).
+not have discovered the flight software). A cancel request is repeated only in that case too: no
+queryable received it.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import zenoh
 from google.protobuf.message import DecodeError, Message
 
 from proto.generated import vfa_pb2
-from proto.topics import COMMAND_KEY, STATUS_KEY
+from proto.topics import CANCEL_KEY, COMMAND_KEY, PENDING_KEY, STATUS_KEY
 from proto.zenoh_session import encoding_for
 
 DEFAULT_TIMEOUT_S = 2.0
@@ -89,3 +92,26 @@ def query_status(
     status = query_one(session, STATUS_KEY, b"", vfa_pb2.Status, timeout_s, settings_description=settings_description)
     assert isinstance(status, vfa_pb2.Status)
     return status
+
+
+def query_pending(
+    session: zenoh.Session, timeout_s: float = DEFAULT_TIMEOUT_S, settings_description: str = ""
+) -> vfa_pb2.PendingCommands:
+    """Query ``vfa/fsw/pending``; the commands the flight software has accepted and not yet applied."""
+    pending = query_one(session, PENDING_KEY, b"", vfa_pb2.PendingCommands, timeout_s,
+                        settings_description=settings_description)
+    assert isinstance(pending, vfa_pb2.PendingCommands)
+    return pending
+
+
+def cancel_pending(
+    session: zenoh.Session,
+    request: vfa_pb2.CancelRequest,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    settings_description: str = "",
+) -> vfa_pb2.CancelReply:
+    """Query ``vfa/fsw/cancel`` with ``request``; the flight software's reply (what it removed, or why not)."""
+    reply = query_one(session, CANCEL_KEY, request.SerializeToString(), vfa_pb2.CancelReply, timeout_s,
+                      payload_type=vfa_pb2.CancelRequest, settings_description=settings_description)
+    assert isinstance(reply, vfa_pb2.CancelReply)
+    return reply

@@ -12,7 +12,7 @@ The file is self-describing, as Foxglove and the ``mcap`` tools expect:
 - chunked (zstd) and indexed; the chunk in progress is written and flushed to the OS whenever
   it reaches ``chunk_size`` bytes or is ``flush_interval_s`` old, so a logger killed at any
   moment loses at most that last chunk (read such a file with a streaming reader, or repair
-  it with ``mcap recover``).
+  it with ``vfa-ground recover LOG.mcap``: ``ground/recover.py``).
 
 Sequence numbers are tracked per key: a jump is a gap (printed at once on stderr and listed in
 the summary), a repeat is a duplicate, a drop to a lower number is a publisher restart. The

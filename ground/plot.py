@@ -6,11 +6,14 @@
 1. dihedral eta and its command (deg), with the plant truth when the log has it;
 2. vertical acceleration A_z and its command (ft/s^2);
 3. the controlled inputs u_p = [d_ao, d_ec] the flight software commanded (deg, from trim);
-4. the norms of the adaptive parameters (Lambda, Psi1, Psi2, Psi_m).
+4. to 7. the Frobenius norms of the adaptive parameters Lambda, Psi_1, Psi_2 and Psi_m, one panel each
+   with its own y scale (issue 25, item 16: on one scale the Psi norms lay flat under ||Lambda||).
 
 Failsafe intervals are shaded and controller mode changes marked. The log is read with the standard
 ``mcap`` reader and ``mcap_protobuf``'s decoder, from the schemas in the file; a log whose writer was
-killed (no summary section) is read up to its last complete record.
+killed (no summary section) is read up to its last complete record (``vfa-ground recover`` makes a
+finished file of it). A file that is not MCAP (no MCAP magic bytes) is refused as such
+(:class:`NotMcapError`, issue 25, item 13), not read as a log without messages.
 """
 
 from __future__ import annotations
@@ -28,11 +31,16 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from ground.plots import NORM_KEYS, RunSeries, plot_run
+from ground.recover import mcap_magic_problem
 from proto.topics import ADAPTATION_KEY, CONTROL_KEY, CONTROLLER_MODE_NAME_BY_VALUE, TRUTH_KEY
 
 
 class PlotError(RuntimeError):
     """The log cannot be plotted; the message says what is missing."""
+
+
+class NotMcapError(PlotError):
+    """The file is not an MCAP file at all (bad input, not an empty log)."""
 
 
 @dataclass
@@ -50,7 +58,11 @@ class LogContents:
 
 
 def read_log(path: Path) -> LogContents:
-    """Decode every message of an MCAP log (indexed, or truncated by a killed writer)."""
+    """Decode every message of an MCAP log (indexed, or truncated by a killed writer);
+    :class:`NotMcapError` when ``path`` is not an MCAP file."""
+    problem = mcap_magic_problem(path)
+    if problem is not None:
+        raise NotMcapError(problem)
     contents = LogContents(path=path)
     with open(path, "rb") as stream:
         try:

@@ -21,12 +21,15 @@ key expression                message              publisher   rate
 ``vfa/fsw/link``              LinkStats            vfa-fsw     ~1 Hz
 ``vfa/fsw/status``            Status               vfa-fsw     ~1 Hz (also a queryable)
 ``vfa/fsw/command_ack``       CommandAck           vfa-fsw     one per command query
+``vfa/fsw/command_cancel``    CancelReply          vfa-fsw     one per cancel query
 ============================  ===================  ==========  ==========================
 
 Queries (answered by the flight software, ``fsw/commands.py``):
 
 - ``vfa/fsw/cmd``: payload ``Command``, one reply ``CommandAck``.
 - ``vfa/fsw/status``: empty payload, one reply ``Status``.
+- ``vfa/fsw/pending``: empty payload, one reply ``PendingCommands`` (issue 25, item 4).
+- ``vfa/fsw/cancel``: payload ``CancelRequest``, one reply ``CancelReply`` (issue 25, item 4).
 """
 
 from __future__ import annotations
@@ -51,6 +54,9 @@ FSW_LINK_KEY = "vfa/fsw/link"
 STATUS_KEY = "vfa/fsw/status"
 COMMAND_ACK_KEY = "vfa/fsw/command_ack"
 COMMAND_KEY = "vfa/fsw/cmd"
+PENDING_KEY = "vfa/fsw/pending"
+CANCEL_KEY = "vfa/fsw/cancel"
+COMMAND_CANCEL_KEY = "vfa/fsw/command_cancel"
 
 PROTOBUF_ENCODING = "application/protobuf"
 """Zenoh encoding of every payload; the schema part is the message's full name (``vfa.Truth``)."""
@@ -82,6 +88,7 @@ TOPICS: tuple[Topic, ...] = (
     Topic(FSW_LINK_KEY, vfa_pb2.LinkStats, "vfa-fsw", "flight-software MAVLink link counters"),
     Topic(STATUS_KEY, vfa_pb2.Status, "vfa-fsw", "flight-software status (also answered as a query)"),
     Topic(COMMAND_ACK_KEY, vfa_pb2.CommandAck, "vfa-fsw", "every ground command and its acknowledgement"),
+    Topic(COMMAND_CANCEL_KEY, vfa_pb2.CancelReply, "vfa-fsw", "every cancel request and the commands it removed"),
 )
 
 TOPIC_BY_KEY: dict[str, Topic] = {topic.key: topic for topic in TOPICS}

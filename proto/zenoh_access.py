@@ -10,10 +10,12 @@ below (``access_control``, default deny). ``ingress`` is what a role may send in
 ==========  ===================================================================================
 role        may
 ==========  ===================================================================================
-``fsw``     publish ``vfa/fsw/**``; answer queries on ``vfa/fsw/cmd`` and ``vfa/fsw/status``
+``fsw``     publish ``vfa/fsw/**``; answer queries on ``vfa/fsw/cmd``, ``vfa/fsw/status``,
+            ``vfa/fsw/pending`` and ``vfa/fsw/cancel``
 ``sim``     publish ``vfa/sim/**``
-``ground``  query ``vfa/fsw/cmd`` and ``vfa/fsw/status``; subscribe to ``vfa/**``
-``logger``  subscribe to ``vfa/**`` (nothing else: it cannot command)
+``ground``  query ``vfa/fsw/cmd``, ``vfa/fsw/status``, ``vfa/fsw/pending`` and ``vfa/fsw/cancel``;
+            subscribe to ``vfa/**``
+``logger``  subscribe to ``vfa/**`` (nothing else: it cannot command, list or cancel commands)
 ==========  ===================================================================================
 
 Declarations (subscriber, queryable) may flow to every role, so that publishers learn who listens;
@@ -31,7 +33,7 @@ from collections.abc import Mapping
 from enum import StrEnum
 from typing import Any
 
-from proto.topics import ALL_KEYS, COMMAND_KEY, KEY_PREFIX, STATUS_KEY
+from proto.topics import ALL_KEYS, CANCEL_KEY, COMMAND_KEY, KEY_PREFIX, PENDING_KEY, STATUS_KEY
 
 
 class AccessRole(StrEnum):
@@ -46,7 +48,9 @@ class AccessRole(StrEnum):
 ROUTER_USER = "router"
 FSW_KEYS = f"{KEY_PREFIX}/fsw/**"
 SIM_KEYS = f"{KEY_PREFIX}/sim/**"
-QUERY_KEYS = (COMMAND_KEY, STATUS_KEY)
+# the queries the flight software answers; only the ground role may send them (issue 25, item 4: the
+# pending list and cancelling are the ground's, as commanding is; the logger can do neither)
+QUERY_KEYS = (COMMAND_KEY, STATUS_KEY, PENDING_KEY, CANCEL_KEY)
 
 # rule id -> (flow, messages, keys)
 _RULES: dict[str, tuple[str, tuple[str, ...], tuple[str, ...]]] = {

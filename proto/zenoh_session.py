@@ -39,6 +39,14 @@ line flags (``add_zenoh_arguments``):
 
 Scouting is off (multicast and gossip): a process meets only the endpoints it is given.
 
+Failures say what is wrong (issue 25, item 8): ``open_session`` in client mode first tries a plain
+TCP connection to each ``tcp/`` router endpoint, so that nothing listening fails at once with
+``no router at tcp/HOST:PORT`` instead of after the connect timeout; when a router listens but the
+session is not opened within the timeout, a session with a user says ``authentication refused for
+user X at ADDRESS (wrong user or password?)``. Zenoh's own error texts are kept without the Rust
+source paths they end with (``zenoh_error_text``). Key expressions given on a command line are
+checked with Zenoh's parser before a session is opened (``check_key_expr``).
+
 Zenoh API used (eclipse-zenoh 1.x): ``zenoh.Config``, ``Config.insert_json5``, ``zenoh.open``,
 ``Session.declare_publisher``, ``Encoding.with_schema``, ``CongestionControl.DROP``.
 """
@@ -74,6 +82,10 @@ ENV_NAMESPACE = "VFA_ZENOH_NAMESPACE"
 MODES = ("peer", "client")
 DEFAULT_CLIENT_CONNECT = "tcp/127.0.0.1:7447"
 DEFAULT_CONNECT_TIMEOUT_MS = 10_000
+MAX_CONNECT_TIMEOUT_MS = 2**31 - 1   # Zenoh's connect/timeout_ms (issue 25, item 3: 0 or -5 were passed on)
+PROBE_TIMEOUT_S = 1.0   # the plain TCP connection that tells "no router there" from "refused" (issue 25, item 8)
+_RUST_SOURCE_PATH = re.compile(r"\s+at /\S+\.rs:\d+\.?")   # zenoh's errors end with "at /root/.cargo/...rs:388."
+_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 _NAMESPACE = re.compile(r"[A-Za-z0-9_-]+(/[A-Za-z0-9_-]+)*")
 
 
@@ -128,6 +140,9 @@ class ZenohSettings:
                 _check_endpoint(name, endpoint)
         if self.mode == "client" and not self.connect:
             raise ZenohSettingsError("connect: client mode needs at least one router endpoint, got none")
+        if isinstance(self.connect_timeout_ms, bool) or not 0 < self.connect_timeout_ms <= MAX_CONNECT_TIMEOUT_MS:
+            raise ZenohSettingsError(f"{ENV_CONNECT_TIMEOUT_MS}: expected milliseconds from 1 to "
+                                     f"{MAX_CONNECT_TIMEOUT_MS}, got {self.connect_timeout_ms!r}")
 
     def to_config(self) -> zenoh.Config:
         """The ``zenoh.Config`` for these settings."""
@@ -168,6 +183,19 @@ def _check_endpoint(name: str, endpoint: str) -> None:
     protocol, separator, address = endpoint.partition("/")
     if not separator or not protocol or ":" not in address:
         raise ZenohSettingsError(f"{name}: endpoint {endpoint!r} is not of the form PROTOCOL/HOST:PORT")
+    if protocol in _PORT_PROTOCOLS:   # Zenoh would wait out its timeout on port 99999 (issue 25, item 3)
+        port = _split_address(address)[1]
+        if port is None or not 0 <= port <= 65535:
+            raise ZenohSettingsError(f"{name}: endpoint {endpoint!r}: expected a port from 0 to 65535")
+
+
+def _split_address(address: str) -> tuple[str, int | None]:
+    """``HOST:PORT`` of an endpoint (metadata ``?...`` and configuration ``#...`` removed; an IPv6 host
+    without its brackets) -> (host, port), port None when it is not an integer."""
+    address = re.split(r"[?#]", address, maxsplit=1)[0]
+    host, _, port = address.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    return host, int(port) if port.isascii() and port.isdigit() else None
 
 
 def _split_endpoints(variable: str, text: str) -> tuple[str, ...]:
@@ -214,6 +242,8 @@ def _password_from_env(environ: Mapping[str, str]) -> str | None:
         text = Path(path).read_text(encoding="utf-8").strip()
     except OSError as error:
         raise ZenohSettingsError(f"{ENV_PASSWORD_FILE}={path!r}: cannot read it: {error.strerror}") from None
+    except UnicodeDecodeError:
+        raise ZenohSettingsError(f"{ENV_PASSWORD_FILE}={path!r}: not a UTF-8 text file") from None
     if not text:
         raise ZenohSettingsError(f"{ENV_PASSWORD_FILE}={path!r}: the file is empty")
     return text
@@ -244,6 +274,10 @@ def _override(
     if connect is not None:
         changes["connect"] = _split_endpoints(connect_name, connect)
     if config_file:
+        try:   # a missing or malformed file is a configuration error, found before any session opens
+            zenoh.Config.from_file(config_file)
+        except zenoh.ZError as error:
+            raise ZenohSettingsError(f"{ENV_CONFIG}={config_file!r}: {zenoh_error_text(error)}") from None
         changes["config_file"] = config_file
     if connect_timeout_ms is not None and str(connect_timeout_ms).strip():
         try:
@@ -252,19 +286,24 @@ def _override(
             raise ZenohSettingsError(
                 f"{timeout_name}: expected an integer number of milliseconds, got {connect_timeout_ms!r}"
             ) from None
+        if not 0 < changes["connect_timeout_ms"] <= MAX_CONNECT_TIMEOUT_MS:
+            raise ZenohSettingsError(f"{timeout_name}: expected milliseconds from 1 to {MAX_CONNECT_TIMEOUT_MS}, "
+                                     f"got {connect_timeout_ms!r}")
     try:
         return replace(settings, **changes)
     except ZenohSettingsError as error:
         raise ZenohSettingsError(f"{error} (from {mode_name}/{listen_name}/{connect_name})") from None
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--zenoh-mode``, ``--zenoh-connect`` and ``--zenoh-listen`` (override the environment)."""
+def add_zenoh_arguments(parser: argparse.ArgumentParser, default: object = None) -> None:
+    """Add ``--zenoh-mode``, ``--zenoh-connect`` and ``--zenoh-listen`` (override the environment).
+    ``default=argparse.SUPPRESS`` leaves an option not given unset, so that a subcommand's parser does
+    not overwrite the value its parent parsed (``vfa-ground --zenoh-connect E status``)."""
     group = parser.add_argument_group("zenoh", "override VFA_ZENOH_MODE / VFA_ZENOH_CONNECT / VFA_ZENOH_LISTEN")
-    group.add_argument("--zenoh-mode", choices=MODES, default=None, help="peer (default) or client")
-    group.add_argument("--zenoh-connect", default=None, metavar="ENDPOINTS",
+    group.add_argument("--zenoh-mode", choices=MODES, default=default, help="peer (default) or client")
+    group.add_argument("--zenoh-connect", default=default, metavar="ENDPOINTS",
                        help="comma-separated endpoints to connect to, e.g. tcp/127.0.0.1:7447")
-    group.add_argument("--zenoh-listen", default=None, metavar="ENDPOINTS",
+    group.add_argument("--zenoh-listen", default=default, metavar="ENDPOINTS",
                        help="comma-separated endpoints to listen on ('' for none)")
 
 
@@ -289,17 +328,98 @@ def require_authentication(settings: ZenohSettings, insecure: bool) -> None:
     if settings.authenticated or insecure:
         return
     raise ZenohSettingsError(
-        f"{ENV_USER}: no Zenoh credentials (authentication is on by default): source the ground.env that "
-        f"`vfa-sitl up --out DIR` writes (vfa-ground --env DIR/ground.env), set {ENV_USER} and {ENV_PASSWORD} "
-        f"or {ENV_PASSWORD_FILE}, or pass --insecure")
+        f"{ENV_USER}: no Zenoh credentials (authentication is on by default): give the ground.env that "
+        f"`vfa-sitl up --out DIR` writes (`vfa-ground --env DIR/ground.env status`, or `vfa-ground status --env "
+        f"DIR/ground.env`), set {ENV_USER} and {ENV_PASSWORD} or {ENV_PASSWORD_FILE}, or pass --insecure")
+
+
+def zenoh_error_text(error: BaseException) -> str:
+    """A Zenoh error's message without the Rust source path it ends with (issue 25, item 8)."""
+    return _RUST_SOURCE_PATH.sub("", str(error)).strip().rstrip(".") or type(error).__name__
+
+
+def check_key_expr(name: str, key_expr: str) -> str:
+    """``key_expr`` if Zenoh's parser accepts it; else ``ZenohSettingsError`` naming ``name`` (the
+    option or argument) and the value, before any session is opened (issue 25, item 3)."""
+    try:
+        zenoh.KeyExpr(key_expr)
+    except zenoh.ZError as error:
+        reason = zenoh_error_text(error).removeprefix(f"Invalid Key Expr `{key_expr}`: ")
+        reason = " ".join(reason.split())   # one line, whatever the key held
+        raise ZenohSettingsError(f"{name}: {key_expr!r} is not a Zenoh key expression: {reason}") from None
+    return key_expr
+
+
+def _probe(endpoint: str, timeout_s: float = PROBE_TIMEOUT_S) -> tuple[bool | None, str]:
+    """Whether something accepts a plain TCP connection at a ``tcp/HOST:PORT`` endpoint: (True, "") if it
+    does, (False, why not) if it certainly does not ("nothing listens there", "HOST does not resolve"),
+    (None, why it cannot be told) for an endpoint that is not plain TCP or a connection not answered."""
+    protocol, _, address = endpoint.partition("/")
+    host, port = _split_address(address)
+    if protocol != "tcp" or port is None:
+        return None, "not a tcp/ endpoint"
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return True, ""
+    except ConnectionRefusedError:
+        return False, "nothing listens there"
+    except socket.gaierror:
+        return False, f"{host} does not resolve"
+    except TimeoutError:   # a firewall, or a slow network: not a certain "no router"
+        return None, f"no answer to a TCP connection within {timeout_s:g} s"
+    except OSError as error:   # network unreachable, ...
+        return False, error.strerror or str(error)
+
+
+def unreachable_reason(endpoint: str, timeout_s: float = PROBE_TIMEOUT_S) -> str | None:
+    """Why nothing can be listening at ``endpoint`` (a plain TCP connection was refused, or its host
+    does not resolve), or None when something listens there or it cannot be told (issue 25, item 8)."""
+    listening, reason = _probe(endpoint, timeout_s)
+    return reason if listening is False else None
+
+
+def _no_router(settings: ZenohSettings, unreachable: dict[str, str]) -> str:
+    if len(unreachable) == 1:
+        [(endpoint, reason)] = unreachable.items()
+        return f"cannot open {settings.describe()}: no router at {endpoint} ({reason})"
+    where = ", ".join(f"{endpoint} ({reason})" for endpoint, reason in unreachable.items())
+    return f"cannot open {settings.describe()}: no router at any of {where}"
 
 
 def open_session(settings: ZenohSettings) -> zenoh.Session:
-    """Open a Zenoh session; ``ZenohSessionError`` names the settings if it fails."""
+    """Open a Zenoh session; ``ZenohSessionError`` says why if it fails, naming the settings.
+
+    Client mode (issue 25, item 8): when no router endpoint can be listening (a plain TCP connection
+    to each ``tcp/`` one refused), it fails at once (``no router at ...``) rather than after the
+    connect timeout; when one listens but Zenoh does not open the session within the timeout, with a
+    user, that is an authentication refusal (``authentication refused for user X at ...``)."""
+    if settings.mode == "client":
+        unreachable = {endpoint: reason for endpoint in settings.connect
+                       if (reason := unreachable_reason(endpoint)) is not None}
+        if len(unreachable) == len(settings.connect):
+            raise ZenohSessionError(_no_router(settings, unreachable))
     try:
         return zenoh.open(settings.to_config())
     except zenoh.ZError as error:
-        raise ZenohSessionError(f"cannot open {settings.describe()}: {error}") from None
+        raise ZenohSessionError(_open_failure(settings, error)) from None
+
+
+def _open_failure(settings: ZenohSettings, error: zenoh.ZError) -> str:
+    """Why ``zenoh.open`` failed, in words: no router, an authentication refusal, or Zenoh's own text."""
+    cannot = f"cannot open {settings.describe()}"
+    if settings.mode == "client":
+        probes = {endpoint: _probe(endpoint) for endpoint in settings.connect}
+        listening = [endpoint for endpoint, (up, _) in probes.items() if up]
+        if all(up is False for up, _ in probes.values()):
+            return _no_router(settings, {endpoint: reason for endpoint, (_, reason) in probes.items()})
+        waited = f"{settings.connect_timeout_ms / 1000:g} s"
+        if listening and settings.user is not None:
+            return (f"{cannot}: authentication refused for user {settings.user} at {', '.join(listening)} (wrong "
+                    f"user or password?): the router listens but did not open the session within {waited}")
+        if listening:
+            return (f"{cannot}: the router at {', '.join(listening)} listens but did not open an unauthenticated "
+                    f"session within {waited}: does it require a user and password ({ENV_USER}, {ENV_PASSWORD})?")
+    return f"{cannot}: {zenoh_error_text(error)}"
 
 
 def free_loopback_port() -> int:

@@ -10,11 +10,11 @@ from collections.abc import Iterator
 
 import pytest
 
-from fsw.commands import AcceptedCommand, CommandServer, validate_command
-from ground.command_client import query_status, send_command
+from fsw.commands import DEFAULT_MAX_PENDING, AcceptedCommand, CommandServer, validate_command
+from ground.command_client import cancel_pending, query_pending, query_status, send_command
 from proto.channels import CommandLimits
 from proto.generated import vfa_pb2
-from proto.topics import COMMAND_ACK_KEY
+from proto.topics import COMMAND_ACK_KEY, COMMAND_CANCEL_KEY
 from proto.zenoh_session import free_loopback_port, open_session, peer_settings
 
 
@@ -178,7 +178,7 @@ def test_the_bound_counts_future_commands_and_rejects_the_next_one_whole() -> No
     assert server.take_due(1_000_000) == []          # the loop ran: they stay pending, still counted
     refused = server.handle_command_payload(_payload("az", -1.0, apply_at_sim_time_us=600_000_000))
     assert not refused.accepted and refused.command_id == 0
-    assert refused.reason.startswith("queue: 4 commands already pending (the limit, future ones included)")
+    assert refused.reason.startswith("queue: 4 commands already pending (the limit, future ones included")
     assert refused.command.channel == "az" and refused.command.value == -1.0   # the echo names the command
     assert server.pending_count == 4
     counters = server.counters()
@@ -342,3 +342,201 @@ def test_the_flood_benchmark_runs_small_and_counts_the_flood() -> None:
     assert result["pending_after_flood"] == 64 and result["all_due_at_once"]["commands"] == 64
     assert result["take_due_us"]["queue_full"]["samples"] == 200
     assert main(["--commands", "0"]) == 2
+
+
+# --- pending commands and cancelling (issue 25, item 4) -------------------------------------------------
+
+FAR_US = 80_000 * 1_000_000   # 80,000 s ahead: the issue's flood, 22 hours of a blocked queue
+
+
+def _fill(server: CommandServer, count: int, at_us: int = FAR_US) -> list[vfa_pb2.CommandAck]:
+    return [server.handle_command_payload(_payload("az", 0.5, apply_at_sim_time_us=at_us + i, origin="flood"))
+            for i in range(count)]
+
+
+def _cancel(server: CommandServer, **fields: object) -> vfa_pb2.CancelReply:
+    return server.handle_cancel_payload(vfa_pb2.CancelRequest(origin="test", **fields).SerializeToString())
+
+
+def test_a_full_queue_is_refused_naming_how_to_clear_it_and_the_hint_reaches_the_gcs_whole() -> None:
+    from fsw.gcs import STATUSTEXT_CHARS, STATUSTEXT_MAX_CHUNKS
+
+    server = _offline_server()
+    acks = _fill(server, DEFAULT_MAX_PENDING + 4)   # the issue: 260 commands 80,000 s ahead
+    assert sum(ack.accepted for ack in acks) == DEFAULT_MAX_PENDING == 256
+    refused = acks[-1]
+    assert not refused.accepted
+    assert refused.reason == ("queue: 256 commands already pending (the limit, future ones included; the next is "
+                              "due at sim t=80000 s): `vfa-ground pending` lists them, `vfa-ground cancel ID` or "
+                              "`vfa-ground cancel --all` removes them")
+    # the ground station's STATUSTEXT carries "PARAM_SET NAME VALUE rejected: <reason>" (fsw/gcs.py), cut
+    # at 299 characters: the hint must survive the longest parameter name and a late, odd time
+    late = _offline_server(max_pending=1)
+    late.handle_command_payload(_payload("az", 0.5, apply_at_sim_time_us=86_400_999_999))
+    worst = late.handle_command_payload(_payload("az", 0.5)).reason
+    assert len(f"PARAM_SET ETA_CMD_DEG 10.5 rejected: {worst}") < STATUSTEXT_CHARS * STATUSTEXT_MAX_CHUNKS - 1
+    assert worst.endswith("`vfa-ground cancel --all` removes them") and "sim t=86400.999999 s" in worst
+
+
+def test_pending_lists_every_command_in_application_order_with_its_id_time_value_and_origin() -> None:
+    server = _offline_server(max_pending=8)
+    server.handle_command_payload(_payload("az", -1.0, apply_at_sim_time_us=9_000_000, origin="ground-a"))
+    server.handle_command_payload(_payload("eta", math.radians(10.0), apply_at_sim_time_us=2_000_000,
+                                           origin="ground-b"))
+    server.handle_command_payload(_payload("mode", mode="rd1", origin="gcs"))   # the next step: 1 s
+    pending = server.pending_snapshot()
+    assert [(c.command_id, c.effective_sim_time_us) for c in pending.commands] == [
+        (3, 1_000_000), (2, 2_000_000), (1, 9_000_000)]
+    mode, eta, az = pending.commands
+    assert (mode.command.channel, mode.command.mode, mode.command.origin) == ("mode", "rd1", "gcs")
+    assert eta.command.value == pytest.approx(math.radians(10.0)) and eta.command.apply_at_sim_time_us == 2_000_000
+    assert (az.command.channel, az.command.value, az.command.origin) == ("az", -1.0, "ground-a")
+    assert pending.max_pending == 8 and pending.sim_time_us == 1_000_000 and pending.seq == 0
+    assert server.pending_snapshot().seq == 1   # replies are numbered
+    assert [c.command_id for c in server.pending_commands()] == [3, 2, 1]
+    assert server.pending_count == 3            # listing removes nothing
+
+
+def test_cancel_one_removes_exactly_that_command_and_the_rest_keep_their_order() -> None:
+    clock = _FakeClock()
+    server = _offline_server(clock, status=lambda: vfa_pb2.Status())
+    for at_s in (5, 3, 4, 2, 6):
+        assert server.handle_command_payload(_payload("az", 0.1 * at_s, apply_at_sim_time_us=at_s * 1_000_000)).accepted
+    reply = _cancel(server, command_id=2)   # the one due at 3 s, inside the heap
+    assert reply.accepted and reply.reason == "" and reply.pending_commands == 4
+    assert [(c.command_id, c.effective_sim_time_us, c.command.value) for c in reply.cancelled] == [
+        (2, 3_000_000, pytest.approx(0.3))]
+    assert reply.request.command_id == 2 and reply.request.origin == "test" and reply.sim_time_us == 1_000_000
+    assert [c.command_id for c in server.take_due(10_000_000)] == [4, 3, 1, 5]   # 2 s, 4 s, 5 s, 6 s
+    assert server.cancelled_count == 1 and server.counters()["cancelled"] == 1
+    assert server.status_snapshot().commands_cancelled == 1
+
+
+def test_cancel_all_empties_a_full_queue_and_commanding_works_again() -> None:
+    server = _offline_server()
+    _fill(server, DEFAULT_MAX_PENDING)
+    assert not server.handle_command_payload(_payload("az", -1.0)).accepted   # full: the issue's 22 hours
+    reply = _cancel(server, all=True)
+    assert reply.accepted and reply.pending_commands == 0 and len(reply.cancelled) == DEFAULT_MAX_PENDING
+    assert [c.command_id for c in reply.cancelled] == list(range(1, DEFAULT_MAX_PENDING + 1))   # application order
+    assert server.pending_count == 0 and server.take_due(FAR_US + 10**9) == []   # none of them is ever applied
+    step = server.handle_command_payload(_payload("az", -1.0))
+    assert step.accepted and step.command_id == DEFAULT_MAX_PENDING + 1
+    assert [c.command_id for c in server.take_due(step.effective_sim_time_us)] == [step.command_id]
+    empty = _cancel(server, all=True)   # nothing pending: accepted, removes nothing
+    assert empty.accepted and list(empty.cancelled) == [] and empty.pending_commands == 0
+    assert server.cancelled_count == DEFAULT_MAX_PENDING
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (vfa_pb2.CancelRequest(command_id=99), "command_id: no command 99 was accepted (the last accepted is 3); "
+                                               "`vfa-ground pending` lists the pending ones"),
+        (vfa_pb2.CancelRequest(command_id=1), "command_id: command 1 is not pending (already applied or "
+                                              "cancelled); `vfa-ground pending` lists the pending ones"),
+        (vfa_pb2.CancelRequest(command_id=2, all=True), "command_id: give a command id or all, not both "
+                                                        "(got command id 2 and all)"),
+        (vfa_pb2.CancelRequest(origin="nobody"), "command_id: expected a command id (1 or more) or all, got neither"),
+        (b"", "payload: empty, expected a serialized vfa.CancelRequest"),
+        (vfa_pb2.Command(channel="az", value=1.0), "payload: not a vfa.CancelRequest"),   # a command sent here
+    ],
+)
+def test_a_cancel_of_a_command_not_pending_or_a_bad_request_is_refused_and_removes_nothing(
+        payload: object, reason: str) -> None:
+    server = _offline_server()
+    _fill(server, 3, at_us=1_000_000)       # all due at the next step (1 s) ...
+    [applied] = server.take_due(1_000_000)  # ... one taken by the loop: id 1 is applied, not pending
+    assert applied.command_id == 1
+    data = payload if isinstance(payload, bytes) else payload.SerializeToString()  # type: ignore[attr-defined]
+    reply = server.handle_cancel_payload(data)
+    assert not reply.accepted and reply.reason.startswith(reason), reply.reason
+    assert list(reply.cancelled) == [] and reply.pending_commands == 2
+    assert [c.command_id for c in server.pending_commands()] == [2, 3] and server.cancelled_count == 0
+    assert server.counters()["cancel_refused"] == 1
+    assert "no command 1 was accepted (none accepted yet)" in _cancel(_offline_server(), command_id=1).reason
+
+
+def _race_cancels_against_the_loop(count: int) -> tuple[list[int], list[int], list[int]]:
+    """``count`` commands, one per 10 ms step from 1 s; the control loop takes every step on one thread
+    while this one asks to cancel each id, the last first. (applied, cancelled, refused) ids."""
+    server = _offline_server(max_pending=count)
+    for i in range(count):
+        assert server.handle_command_payload(_payload("az", 0.5, apply_at_sim_time_us=1_000_000 + 10_000 * i)).accepted
+    applied: list[int] = []
+    start = threading.Event()
+
+    def control_loop() -> None:
+        start.wait()
+        for step in range(count):
+            applied.extend(c.command_id for c in server.take_due(1_000_000 + 10_000 * step))
+
+    loop = threading.Thread(target=control_loop)
+    loop.start()
+    cancelled: list[int] = []
+    refused: list[int] = []
+    start.set()
+    for command_id in range(count, 0, -1):   # from the far end: the hole is refilled while the loop pops the head
+        reply = _cancel(server, command_id=command_id)
+        if reply.accepted:
+            assert [c.command_id for c in reply.cancelled] == [command_id]
+            cancelled.append(command_id)
+        else:
+            assert reply.reason.startswith(f"command_id: command {command_id} is not pending (already applied")
+            refused.append(command_id)
+    loop.join(5)
+    assert not loop.is_alive()
+    assert server.pending_count == 0 and server.cancelled_count == len(cancelled)
+    return applied, cancelled, refused
+
+
+def test_cancelling_while_the_loop_takes_commands_hands_each_out_exactly_once() -> None:
+    """Every command is either applied or cancelled, never both, never lost; cancelling one the loop
+    took is refused; the loop still applies in order. Thread switches are forced often so that the
+    cancels and ``take_due`` interleave (without it the cancels all finish in one time slice)."""
+    import sys
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-5)
+    try:
+        races = 0
+        for _ in range(8):   # several runs: a lost or doubled command shows in a narrow window only
+            applied, cancelled, refused = _race_cancels_against_the_loop(200)
+            assert sorted(applied + cancelled) == list(range(1, 201))   # each exactly once
+            assert sorted(refused) == sorted(applied)                   # refused exactly because applied
+            assert applied == sorted(applied)
+            races += bool(applied and cancelled)
+    finally:
+        sys.setswitchinterval(interval)
+    assert races, "the cancels and the loop never interleaved"
+
+
+def test_pending_and_cancel_queries_over_zenoh_and_every_cancel_is_published_for_the_log(server_and_client) -> None:
+    server, client, _clock = server_and_client   # max_pending 3
+    published: list[vfa_pb2.CancelReply] = []
+    two = threading.Event()
+
+    def on_cancel(sample: object) -> None:
+        published.append(vfa_pb2.CancelReply.FromString(sample.payload.to_bytes()))  # type: ignore[attr-defined]
+        if len(published) == 2:
+            two.set()
+
+    subscriber = client.declare_subscriber(COMMAND_CANCEL_KEY, on_cancel)
+    time.sleep(0.2)  # let the subscription reach the server's publisher
+    for i in range(3):
+        send_command(client, _command("az", 0.5, apply_at_sim_time_us=FAR_US + i, origin="flood"), timeout_s=5)
+    full = send_command(client, _command("az", -1.0), timeout_s=5)
+    assert not full.accepted and "`vfa-ground cancel --all` removes them" in full.reason
+    pending = query_pending(client, timeout_s=5)
+    assert [c.command_id for c in pending.commands] == [1, 2, 3] and pending.max_pending == 3
+    assert pending.commands[0].command.origin == "flood" and pending.commands[0].effective_sim_time_us == FAR_US
+    refused = cancel_pending(client, vfa_pb2.CancelRequest(command_id=7, origin="test"), timeout_s=5)
+    assert not refused.accepted and refused.reason.startswith("command_id: no command 7 was accepted")
+    reply = cancel_pending(client, vfa_pb2.CancelRequest(all=True, origin="test"), timeout_s=5)
+    assert reply.accepted and [c.command_id for c in reply.cancelled] == [1, 2, 3] and server.pending_count == 0
+    assert two.wait(5)
+    subscriber.undeclare()
+    assert [(r.accepted, len(r.cancelled)) for r in published] == [(False, 0), (True, 3)]
+    assert [r.seq for r in published] == [0, 1] and published[1].request.all
+    assert send_command(client, _command("az", -1.0), timeout_s=5).accepted   # commanding works again
+    assert query_status(client, timeout_s=5).commands_cancelled == 3

@@ -217,3 +217,45 @@ def test_killed_logger_loses_at_most_the_last_chunk_and_a_restart_writes_a_new_f
     with open(new_file, "rb") as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         assert [m.sequence for _s, _c, m in reader.iter_messages()] == list(range(45, 60))
+
+
+def test_the_file_of_a_killed_logger_is_recovered_into_a_finished_mcap(tmp_path: Path, publisher_session) -> None:
+    """Issue 25, item 19: ``vfa-ground recover`` (what is installed; not the ``mcap`` tool's ``recover``)
+    makes a finished, indexed MCAP of the file a SIGKILLed logger left, with every complete message."""
+    session, port = publisher_session
+    out_dir = tmp_path / "logs"
+    logger = LoggerProcess(out_dir, port, "killed", chunk_size=1024, flush_interval_s=0.2)
+    control = session.declare_publisher(CONTROL_KEY, encoding=encoding_for(vfa_pb2.ControlTelemetry))
+    truth = session.declare_publisher(TRUTH_KEY, encoding=encoding_for(vfa_pb2.Truth))
+    _wait_for_subscriber(control, logger)
+    _wait_for_subscriber(truth, logger)
+    for seq in range(50):
+        control.put(_control(seq))
+        truth.put(vfa_pb2.Truth(sim_time_us=seq * STEP_US, seq=seq).SerializeToString())
+    _wait_for_logged(out_dir, 100, logger)
+    for seq in range(50, 55):   # perhaps in the chunk the kill loses
+        control.put(_control(seq))
+    logger.kill()
+    [killed_file] = out_dir.glob("*.mcap")
+    streamed, ending = _streamed_sequences(killed_file)
+    assert ending != "complete" and len(streamed) >= 100
+
+    recovered_path = tmp_path / "recovered.mcap"
+    result = subprocess.run([sys.executable, "-m", "ground.cli", "recover", str(killed_file), "-o", str(recovered_path),
+                             "--json"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["complete"] is False and report["messages"] == len(streamed)
+    assert report["messages_by_topic"][TRUTH_KEY] == 50 and report["messages_by_topic"][CONTROL_KEY] >= 50
+    with open(recovered_path, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        assert reader.get_summary() is not None   # finished: summary, index and footer
+        decoded = {CONTROL_KEY: [], TRUTH_KEY: []}
+        for _schema, channel, message, message_decoded in reader.iter_decoded_messages(log_time_order=True):
+            assert message.sequence == message_decoded.seq
+            decoded[channel.topic].append(message_decoded.seq)
+        # vfa.clock and vfa.log.summary are written when the logger closes the file: not by a killed one
+        assert {record.name for record in reader.iter_metadata()} == {"vfa.log", "vfa.recover"}
+    assert decoded[TRUTH_KEY] == list(range(50))
+    assert decoded[CONTROL_KEY] == list(range(len(decoded[CONTROL_KEY])))
+    assert not read_log(recovered_path).truncated   # vfa-ground plot reads it as a finished log

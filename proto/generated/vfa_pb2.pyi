@@ -343,7 +343,7 @@ class CommandAck(_message.Message):
     def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., accepted: _Optional[bool] = ..., reason: _Optional[str] = ..., effective_sim_time_us: _Optional[int] = ..., command_id: _Optional[int] = ..., command: _Optional[_Union[Command, _Mapping]] = ...) -> None: ...
 
 class Status(_message.Message):
-    __slots__ = ("sim_time_us", "seq", "process", "version", "mode", "failsafe", "adaptation_frozen", "az_cmd", "eta_cmd", "clock", "rate_hz", "link_up", "last_sensor_seq", "gain_table_id", "commands_accepted", "commands_rejected", "pending_commands", "uptime_s", "session", "realtime")
+    __slots__ = ("sim_time_us", "seq", "process", "version", "mode", "failsafe", "adaptation_frozen", "az_cmd", "eta_cmd", "clock", "rate_hz", "link_up", "last_sensor_seq", "gain_table_id", "commands_accepted", "commands_rejected", "pending_commands", "uptime_s", "session", "realtime", "commands_cancelled")
     SIM_TIME_US_FIELD_NUMBER: _ClassVar[int]
     SEQ_FIELD_NUMBER: _ClassVar[int]
     PROCESS_FIELD_NUMBER: _ClassVar[int]
@@ -364,6 +364,7 @@ class Status(_message.Message):
     UPTIME_S_FIELD_NUMBER: _ClassVar[int]
     SESSION_FIELD_NUMBER: _ClassVar[int]
     REALTIME_FIELD_NUMBER: _ClassVar[int]
+    COMMANDS_CANCELLED_FIELD_NUMBER: _ClassVar[int]
     sim_time_us: int
     seq: int
     process: str
@@ -384,4 +385,55 @@ class Status(_message.Message):
     uptime_s: float
     session: str
     realtime: RealtimeSetup
-    def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., process: _Optional[str] = ..., version: _Optional[str] = ..., mode: _Optional[_Union[ControllerMode, str]] = ..., failsafe: _Optional[bool] = ..., adaptation_frozen: _Optional[bool] = ..., az_cmd: _Optional[float] = ..., eta_cmd: _Optional[float] = ..., clock: _Optional[_Union[ClockMode, str]] = ..., rate_hz: _Optional[float] = ..., link_up: _Optional[bool] = ..., last_sensor_seq: _Optional[int] = ..., gain_table_id: _Optional[str] = ..., commands_accepted: _Optional[int] = ..., commands_rejected: _Optional[int] = ..., pending_commands: _Optional[int] = ..., uptime_s: _Optional[float] = ..., session: _Optional[str] = ..., realtime: _Optional[_Union[RealtimeSetup, _Mapping]] = ...) -> None: ...
+    commands_cancelled: int
+    def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., process: _Optional[str] = ..., version: _Optional[str] = ..., mode: _Optional[_Union[ControllerMode, str]] = ..., failsafe: _Optional[bool] = ..., adaptation_frozen: _Optional[bool] = ..., az_cmd: _Optional[float] = ..., eta_cmd: _Optional[float] = ..., clock: _Optional[_Union[ClockMode, str]] = ..., rate_hz: _Optional[float] = ..., link_up: _Optional[bool] = ..., last_sensor_seq: _Optional[int] = ..., gain_table_id: _Optional[str] = ..., commands_accepted: _Optional[int] = ..., commands_rejected: _Optional[int] = ..., pending_commands: _Optional[int] = ..., uptime_s: _Optional[float] = ..., session: _Optional[str] = ..., realtime: _Optional[_Union[RealtimeSetup, _Mapping]] = ..., commands_cancelled: _Optional[int] = ...) -> None: ...
+
+class PendingCommand(_message.Message):
+    __slots__ = ("command_id", "effective_sim_time_us", "command")
+    COMMAND_ID_FIELD_NUMBER: _ClassVar[int]
+    EFFECTIVE_SIM_TIME_US_FIELD_NUMBER: _ClassVar[int]
+    COMMAND_FIELD_NUMBER: _ClassVar[int]
+    command_id: int
+    effective_sim_time_us: int
+    command: Command
+    def __init__(self, command_id: _Optional[int] = ..., effective_sim_time_us: _Optional[int] = ..., command: _Optional[_Union[Command, _Mapping]] = ...) -> None: ...
+
+class PendingCommands(_message.Message):
+    __slots__ = ("sim_time_us", "seq", "commands", "max_pending")
+    SIM_TIME_US_FIELD_NUMBER: _ClassVar[int]
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    COMMANDS_FIELD_NUMBER: _ClassVar[int]
+    MAX_PENDING_FIELD_NUMBER: _ClassVar[int]
+    sim_time_us: int
+    seq: int
+    commands: _containers.RepeatedCompositeFieldContainer[PendingCommand]
+    max_pending: int
+    def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., commands: _Optional[_Iterable[_Union[PendingCommand, _Mapping]]] = ..., max_pending: _Optional[int] = ...) -> None: ...
+
+class CancelRequest(_message.Message):
+    __slots__ = ("command_id", "all", "origin")
+    COMMAND_ID_FIELD_NUMBER: _ClassVar[int]
+    ALL_FIELD_NUMBER: _ClassVar[int]
+    ORIGIN_FIELD_NUMBER: _ClassVar[int]
+    command_id: int
+    all: bool
+    origin: str
+    def __init__(self, command_id: _Optional[int] = ..., all: _Optional[bool] = ..., origin: _Optional[str] = ...) -> None: ...
+
+class CancelReply(_message.Message):
+    __slots__ = ("sim_time_us", "seq", "accepted", "reason", "cancelled", "pending_commands", "request")
+    SIM_TIME_US_FIELD_NUMBER: _ClassVar[int]
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    ACCEPTED_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    CANCELLED_FIELD_NUMBER: _ClassVar[int]
+    PENDING_COMMANDS_FIELD_NUMBER: _ClassVar[int]
+    REQUEST_FIELD_NUMBER: _ClassVar[int]
+    sim_time_us: int
+    seq: int
+    accepted: bool
+    reason: str
+    cancelled: _containers.RepeatedCompositeFieldContainer[PendingCommand]
+    pending_commands: int
+    request: CancelRequest
+    def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., accepted: _Optional[bool] = ..., reason: _Optional[str] = ..., cancelled: _Optional[_Iterable[_Union[PendingCommand, _Mapping]]] = ..., pending_commands: _Optional[int] = ..., request: _Optional[_Union[CancelRequest, _Mapping]] = ...) -> None: ...
