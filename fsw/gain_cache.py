@@ -238,9 +238,17 @@ def cached_gain_table(params: DesignParams | None = None, airframe: Any | None =
     table = _load_entry(path, params, airframe)
     if table is not None:
         return path, table
+    points = len(params.eta_grid_deg())
     if not quiet:
-        print(f"building the gain table (not in the cache {path.parent}) ...", file=sys.stderr, flush=True)
-    built = build_gain_table(params, airframe)
+        print(f"building the gain table (not in the cache {path.parent}): {points} design points ...",
+              file=sys.stderr, flush=True)
+    designed = [0]
+
+    def design_progress(line: str) -> None:   # each point designed and verified (issue 25, item 6)
+        designed[0] += 1
+        print(f"  design point {designed[0]} of {points}: {line}", file=sys.stderr, flush=True)
+
+    built = build_gain_table(params, airframe, progress=None if quiet else design_progress)
     try:
         _store_atomically(built, path)
     except OSError as exc:

@@ -44,9 +44,23 @@ a message this dialect does not know), ``ignored_foreign_sysid`` (a system id ot
 ``replayed_dropped`` / ``too_many_streams_dropped`` (MAVLink 2 signing:
 https://mavlink.io/en/guide/message_signing.html; a new stream is accepted when its timestamp is at most
 one minute behind ours, pymavlink's and the C library's rule, then each packet must be newer than the
-last of its (link id, system, component)); without a key a PARAM_SET from a source address other than
-loopback is ``non_loopback_dropped`` (not answered), and requests or commands addressed to another
-system or component are ``not_for_this_vehicle``.
+last of its (link id, system, component)), and requests or commands addressed to another system or
+component are ``not_for_this_vehicle``.
+
+Commands need a signed link (issue 25, item 1). Without a key the link is telemetry-only: telemetry
+goes out and reads are answered, but every PARAM_SET, from any source address (loopback included),
+is ``unsigned_commands_refused``: answered with PARAM_VALUE of the current, unchanged value and a
+STATUSTEXT saying why (``UNSIGNED_COMMAND_REFUSAL``), never handed to the command server. With a key,
+a PARAM_SET for this vehicle that is unsigned or signed with another key is answered the same way
+(``KEYED_UNSIGNED_COMMAND_REFUSAL``; counted in both counters), so that a ground station without the
+key shows why nothing happens; a replayed one is not answered. At most ``REFUSAL_ANSWERS_PER_S``
+refusals are answered per wall second, the rest only counted (``refusals_unanswered``). Only with
+``unsigned_loopback_commands`` (``vfa-fsw run --gcs-unsigned-loopback-commands``, which warns: any
+process on the machine can then command) is an unsigned PARAM_SET from a loopback source accepted,
+one from elsewhere being ``non_loopback_dropped`` (not answered). With a key that option changes
+nothing. A ground station's key is usually made from a passphrase: ``signing_key_from_passphrase``
+is the SHA-256 of it, as MAVProxy (``signing key PASSPHRASE``) and QGroundControl 4.4 / 5.x (its
+"MAVLink 2 Signing" key) make it; ``vfa-sitl up`` generates one per session (``sitl.session``).
 
 The control loop is never held: the socket is non-blocking, ``poll`` reads it at most every
 ``RECEIVE_INTERVAL_S`` and then at most ``MAX_DATAGRAMS_PER_POLL`` datagrams, sends use MSG_DONTWAIT (a
@@ -57,6 +71,7 @@ which goes through the command queue.
 from __future__ import annotations
 
 import errno
+import hashlib
 import math
 import os
 import socket
@@ -88,8 +103,21 @@ GCS_OPTION = "--gcs"
 # vfa-sitl up's default --gcs: the PX4/ArduPilot SITL convention, QGroundControl and MAVProxy listen here
 DEFAULT_GCS_ADDRESS = "udp:127.0.0.1:14550"
 ENV_GCS_SIGNING_KEY = "VFA_GCS_MAVLINK_KEY"
+UNSIGNED_LOOPBACK_OPTION = "--gcs-unsigned-loopback-commands"
+# issue 25, item 1: without a key the ground-station link is telemetry-only
 UNSIGNED_WARNING = (f"warning: {GCS_OPTION}: {ENV_GCS_SIGNING_KEY} is not set: the ground-station link is "
-                    "unsigned; commands are accepted only from loopback")
+                    f"telemetry-only, every PARAM_SET is refused (set {ENV_GCS_SIGNING_KEY}, as vfa-sitl up does, "
+                    f"and the same key in the ground station; docs/ground-station.md)")
+UNSIGNED_LOOPBACK_WARNING = (f"warning: {UNSIGNED_LOOPBACK_OPTION}: the ground-station link is unsigned and a "
+                             "PARAM_SET from any loopback address is accepted: every process on this machine can "
+                             "command the flight software through it (docs/security.md)")
+UNSIGNED_LOOPBACK_IGNORED = (f"note: {UNSIGNED_LOOPBACK_OPTION} changes nothing: {ENV_GCS_SIGNING_KEY} is set, "
+                             "only signed commands are accepted")
+UNSIGNED_COMMAND_REFUSAL = (f"commands need a signed ground-station link: set {ENV_GCS_SIGNING_KEY} and sign "
+                            "with its key (docs/ground-station.md)")
+KEYED_UNSIGNED_COMMAND_REFUSAL = ("not signed with this vehicle's ground-station key (vfa-sitl up: the passphrase in "
+                                  "OUT/gcs-signing.passphrase; docs/ground-station.md)")
+REFUSAL_ANSWERS_PER_S = 5           # refused unsigned PARAM_SET answered (PARAM_VALUE, STATUSTEXT) per wall second
 GCS_SYSTEM_ID = 255                 # the ground station's MAVLink system id (QGroundControl, MAVProxy)
 GCS_SIGNING_LINK_ID = 3             # signing link id of this end (the simulator link uses 1 and 2)
 COMMAND_ORIGIN = "gcs"              # vfa.Command.origin of a PARAM_SET
@@ -150,6 +178,20 @@ def gcs_signing_key_from_env(environ: Mapping[str, str] | None = None) -> bytes 
     return mavlink_link.parse_signing_key(text, ENV_GCS_SIGNING_KEY) if text.strip() else None
 
 
+def signing_key_from_passphrase(passphrase: str) -> bytes:
+    """The 32-byte MAVLink signing key a ground station makes of ``passphrase``: its SHA-256, as
+    MAVProxy's signing module does (``signing key PASSPHRASE`` / ``signing setup PASSPHRASE``: the
+    SHA-256 of the ASCII passphrase) and QGroundControl 4.4 / 5.x's "MAVLink 2 Signing" key setting
+    (the SHA-256 of the text). ``ValueError`` naming it if it is not ASCII (MAVProxy could not
+    encode it)."""
+    try:
+        data = passphrase.encode("ascii")
+    except UnicodeEncodeError:
+        raise ValueError("ground-station passphrase: expected ASCII characters only (MAVProxy's signing module "
+                         "encodes it as ASCII)") from None
+    return hashlib.sha256(data).digest()
+
+
 def parameter_command(parameter: GroundParameter, value: float) -> vfa_pb2.Command:
     """The ``vfa.Command`` a PARAM_SET of ``parameter`` to ``value`` asks for: A_z in ft/s^2, eta in rad
     (the parameter is in deg), a mode by its name (a value that is no mode's index is passed on as text,
@@ -200,7 +242,10 @@ class GcsCounters:
     bad_signature_dropped: int = 0   # keyed: signature not made with the key
     replayed_dropped: int = 0        # keyed: signature timestamp not newer than the stream's last (or > 1 min old)
     too_many_streams_dropped: int = 0   # keyed: a new signed stream when MAX_SIGNING_STREAMS are known
-    non_loopback_dropped: int = 0    # unkeyed: PARAM_SET from a source other than loopback (unanswered)
+    unsigned_commands_refused: int = 0   # PARAM_SET refused for want of a signature, answered (issue 25, item 1):
+    #                                      unkeyed every one; keyed those counted unsigned_ or bad_signature_dropped
+    refusals_unanswered: int = 0     # of those, beyond REFUSAL_ANSWERS_PER_S in a second: not answered
+    non_loopback_dropped: int = 0    # unkeyed, unsigned loopback commands on: PARAM_SET from elsewhere (unanswered)
     not_for_this_vehicle: int = 0    # requests addressed to another system or component
     unknown_parameter: int = 0       # PARAM_REQUEST_READ / PARAM_SET of a parameter not in PARAMETERS
     ignored_messages: int = 0        # accepted packets of other messages (the GCS's HEARTBEAT, ...)
@@ -214,12 +259,16 @@ class GcsCounters:
 
 class GcsLink:
     """The ground-station endpoint: a UDP socket, a MAVLink 2 link (signed with ``signing_key``), the
-    parameter protocol and the telemetry (module docstring). ``attach`` gives it the flight software's
-    core and command server; then the process calls ``poll`` (often: receive, 1 Hz status),
-    ``on_cycle`` (each control step), ``event`` (each event) and ``finish`` (at the end)."""
+    parameter protocol and the telemetry (module docstring). Without a key it is telemetry-only (every
+    PARAM_SET refused) unless ``unsigned_loopback_commands`` (then PARAM_SET from loopback is accepted;
+    ignored with a key). ``attach`` gives it the flight software's core and command server; then the
+    process calls ``poll`` (often: receive, 1 Hz status), ``on_cycle`` (each control step), ``event``
+    (each event) and ``finish`` (at the end)."""
 
-    def __init__(self, address: LinkAddress, signing_key: bytes | None) -> None:
+    def __init__(self, address: LinkAddress, signing_key: bytes | None,
+                 unsigned_loopback_commands: bool = False) -> None:
         self.address, self.signing_key = address, signing_key
+        self.unsigned_loopback_commands = unsigned_loopback_commands and signing_key is None
         self.counters = GcsCounters()
         info = socket.getaddrinfo(address.host, address.port, socket.AF_INET, socket.SOCK_DGRAM)  # OSError: unknown
         self.destination: tuple[str, int] = info[0][4][:2]
@@ -236,6 +285,7 @@ class GcsLink:
         self._stream_timestamps: dict[tuple[int, int, int], int] = {}
         self._next_status_s = self._next_receive_s = 0.0
         self._statustext_id = 0
+        self._refusal_window_end_s, self._refusal_answers = 0.0, 0
         self._telemetry_divisor = 1
         self.core: FlightSoftwareCore | None = None
         self.command_server: CommandServer | None = None
@@ -389,6 +439,11 @@ class GcsLink:
         problem = self._signature_problem(bytes(message.get_msgbuf()))
         if problem is not None:
             setattr(self.counters, problem, getattr(self.counters, problem) + 1)
+            if problem in ("unsigned_dropped", "bad_signature_dropped") and message.get_type() == "PARAM_SET" and \
+                    message.target_system in (mavlink_link.VEHICLE_SYSTEM_ID, _TARGET_ANY) and \
+                    message.target_component in (mavlink_link.FSW_COMPONENT_ID, _TARGET_ANY):
+                # issue 25, item 1: a ground station without (the right) key is told why nothing happens
+                self._refuse_unsigned_command(str(message.param_id), float(message.param_value))
             return False
         return True
 
@@ -418,8 +473,11 @@ class GcsLink:
     def _dispatch(self, message: Any, source: tuple[str, int]) -> None:
         kind = message.get_type()
         if kind == "PARAM_SET":
-            if self.signing_key is None and not _is_loopback(source[0]):
-                self.counters.non_loopback_dropped += 1   # unsigned: commands from loopback only, unanswered
+            if self.signing_key is None and not self.unsigned_loopback_commands:
+                if self._for_us(message):   # issue 25, item 1: telemetry-only without a key
+                    self._refuse_unsigned_command(str(message.param_id), float(message.param_value))
+            elif self.signing_key is None and not _is_loopback(source[0]):
+                self.counters.non_loopback_dropped += 1   # unsigned loopback commands: not from elsewhere, unanswered
             elif self._for_us(message):
                 self._set_parameter(str(message.param_id), float(message.param_value))
         elif kind == "PARAM_REQUEST_LIST":
@@ -452,6 +510,25 @@ class GcsLink:
         self.link.param_value_send(parameter.name.encode("ascii"), value, mavlink.MAV_PARAM_TYPE_REAL32,
                                    len(PARAMETERS), parameter.index)
 
+    def _refuse_unsigned_command(self, name: str, value: float) -> None:
+        """A PARAM_SET without a valid signature (any on a telemetry-only link; unsigned or signed with
+        another key on a keyed one): PARAM_VALUE of the unchanged value (a known parameter) and a
+        STATUSTEXT saying why, at most ``REFUSAL_ANSWERS_PER_S`` a second (the rest counted, not
+        answered); the command server never sees it (issue 25, item 1)."""
+        self.counters.unsigned_commands_refused += 1
+        now = time.monotonic()
+        if now >= self._refusal_window_end_s:
+            self._refusal_window_end_s, self._refusal_answers = now + 1.0, 0
+        if self._refusal_answers >= REFUSAL_ANSWERS_PER_S:
+            self.counters.refusals_unanswered += 1
+            return
+        self._refusal_answers += 1
+        reason = UNSIGNED_COMMAND_REFUSAL if self.signing_key is None else KEYED_UNSIGNED_COMMAND_REFUSAL
+        parameter = PARAMETER_BY_NAME.get(name)
+        if parameter is not None:
+            self.send_parameter(parameter)
+        self.statustext(mavlink.MAV_SEVERITY_WARNING, f"PARAM_SET {name} {value:g} refused: {reason}")
+
     def _set_parameter(self, name: str, value: float) -> None:
         """PARAM_SET ``name`` = ``value`` through the command server (the module docstring)."""
         parameter = PARAMETER_BY_NAME.get(name)
@@ -474,9 +551,17 @@ class GcsLink:
 
     # -- the end -----------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
-        """The counters and the addresses (the end-of-run summary's ``gcs``)."""
+        """The counters, the addresses and who may command (the end-of-run summary's ``gcs``)."""
         return {"address": self.describe(), "local_address": "{}:{}".format(*self.local_address),
-                "signing": self.signing_key is not None, **asdict(self.counters)}
+                "signing": self.signing_key is not None, "commands": self.command_acceptance,
+                **asdict(self.counters)}
+
+    @property
+    def command_acceptance(self) -> str:
+        """Which PARAM_SET are accepted: ``signed``, ``unsigned_loopback`` or ``none`` (telemetry-only)."""
+        if self.signing_key is not None:
+            return "signed"
+        return "unsigned_loopback" if self.unsigned_loopback_commands else "none"
 
     def close(self) -> None:
         self._socket.close()

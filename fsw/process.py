@@ -105,7 +105,11 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--summary-json", default=None, metavar="FILE", help="write the end-of-run counters here")
     parser.add_argument("--gcs", default=None, metavar="udp:HOST:PORT",
                         help="also a MAVLink ground-station endpoint: telemetry to HOST:PORT (QGroundControl, "
-                        "MAVProxy; signed with VFA_GCS_MAVLINK_KEY), parameter commands back (docs/ground-station.md)")
+                        "MAVProxy), parameter commands back when signed with VFA_GCS_MAVLINK_KEY; without the key "
+                        "telemetry only (docs/ground-station.md)")
+    parser.add_argument("--gcs-unsigned-loopback-commands", action="store_true",
+                        help="with --gcs and no VFA_GCS_MAVLINK_KEY: accept unsigned parameter commands from loopback "
+                        "addresses (warns: every process on this machine can then command; default: refused)")
     add_realtime_arguments(parser, "vfa-fsw run")
     add_zenoh_arguments(parser)
 
@@ -140,7 +144,15 @@ def run_command(args: argparse.Namespace) -> int:
     """``vfa-fsw run`` (exit codes in the module docstring)."""
     from fsw.flight_software import FlightSoftwareProcess
     from fsw.gain_table import GainTableError, load_gain_table
-    from fsw.gcs import UNSIGNED_WARNING, GcsLink, gcs_signing_key_from_env, parse_gcs_address
+    from fsw.gcs import (
+        UNSIGNED_LOOPBACK_IGNORED,
+        UNSIGNED_LOOPBACK_OPTION,
+        UNSIGNED_LOOPBACK_WARNING,
+        UNSIGNED_WARNING,
+        GcsLink,
+        gcs_signing_key_from_env,
+        parse_gcs_address,
+    )
     from fsw.run_config import RunConfigError, RunOptions, control_period_us
     from proto import mavlink_link
     from proto.channels import CHANNEL_AZ, CHANNEL_ETA, DEFAULT_COMMAND_LIMITS
@@ -171,6 +183,8 @@ def run_command(args: argparse.Namespace) -> int:
                              adaptation=_adaptation_override(args.adaptation))
         signing_key = mavlink_link.signing_key_for_run(args.insecure)
         gcs_address = parse_gcs_address(args.gcs) if args.gcs else None
+        if args.gcs_unsigned_loopback_commands and gcs_address is None:
+            raise RunConfigError(f"{UNSIGNED_LOOPBACK_OPTION}: needs --gcs udp:HOST:PORT")
         gcs_key = gcs_signing_key_from_env() if args.gcs else None
         zenoh_settings = settings_from_args(args, Role.FSW)
         options = dataclasses.replace(options, zenoh_namespace=zenoh_settings.namespace)
@@ -192,12 +206,15 @@ def run_command(args: argparse.Namespace) -> int:
         endpoint.close()
         return _error(f"zenoh: {error}")
     try:
-        gcs = None if gcs_address is None else GcsLink(gcs_address, gcs_key)
+        gcs = None if gcs_address is None else GcsLink(gcs_address, gcs_key, args.gcs_unsigned_loopback_commands)
     except OSError as error:   # the host does not resolve, no socket
         session.close()
         endpoint.close()
         return _error(f"--gcs {args.gcs}: cannot open the ground-station socket: {error}")
-    if gcs is not None and gcs_key is None:
+    if gcs is not None and args.gcs_unsigned_loopback_commands:   # issue 25, item 1: who can command through it
+        print(f"vfa-fsw run: {UNSIGNED_LOOPBACK_WARNING if gcs_key is None else UNSIGNED_LOOPBACK_IGNORED}",
+              file=sys.stderr)
+    elif gcs is not None and gcs_key is None:
         print(f"vfa-fsw run: {UNSIGNED_WARNING}", file=sys.stderr)
     try:
         process = FlightSoftwareProcess(points, table.content_sha256, options, endpoint, session,

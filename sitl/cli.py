@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import sys
 import time
 from dataclasses import replace
@@ -19,9 +20,9 @@ from fsw.run_config import DEFAULT_CONTROLLER, DEFAULT_ENGINE, ENGINES
 from ground.live import DEFAULT_PORT as DEFAULT_LIVE_PORT
 from proto.channels import CHANNEL_AZ, CONTROLLER_MODES
 from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE, path_error
-from proto.scenario import ScenarioError, load_scenario
+from proto.scenario import ScenarioError, check_uncertainty_scale, load_scenario
 from sitl.gain_files import resolve_gain_table
-from sitl.metrics import json_safe
+from sitl.metrics import json_safe, wall_times
 
 
 def cmd_run(args) -> int:
@@ -29,9 +30,17 @@ def cmd_run(args) -> int:
     if args.actuator_tau is not None and not (math.isfinite(args.actuator_tau) and args.actuator_tau > 0):
         raise ScenarioError(f"--actuator-tau must be > 0 s, got {args.actuator_tau}")
     out_dir = Path(args.out) if args.out else None
+    created_out = out_dir is not None and not out_dir.exists()
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)   # an unusable --out fails before any work
-    gains_path, table = resolve_gain_table(args.gains, out_dir, args.json)
+    try:
+        gains_path, table = resolve_gain_table(args.gains, out_dir, args.json)
+    except BaseException:
+        # issue 25, item 18: a run refused before it flies leaves nothing behind (a flight that fails
+        # keeps its log and process outputs: they are the evidence, and the error names them)
+        if created_out:
+            shutil.rmtree(out_dir, ignore_errors=True)
+        raise
     if not args.inprocess:
         from sitl.launcher import run_processes
 
@@ -46,8 +55,8 @@ def cmd_run(args) -> int:
                                engine=args.engine)
         summary = dict(result.summary)
         summary["mode"] = "inprocess"
-        summary["gain_table"] = gains_path
-        summary["speed_factor"] = summary["sim_time_s"] / max(summary["wall_time_s"], 1e-9)
+        summary["gain_table"] = str(Path(gains_path).resolve())
+        summary.update(wall_times(summary["wall_time_s"], summary["setup_time_s"], summary["sim_time_s"]))
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
             (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
@@ -68,14 +77,33 @@ def cmd_run(args) -> int:
 
 
 def _human(summary: dict) -> str:
-    keys = ("mode", "controller", "actuator_tau_s", "sim_time_s", "wall_time_s", "speed_factor", "diverged",
-            "divergence_reason", "az_rms_error", "eta_max_error_deg", "az_peak_error", "eta_peak_error_deg",
-            "actuator_model", "uncertainty_scale", "law_substeps", "log", "plots")
     lines = []
-    for k in keys:
-        if k in summary:
+    for k, unit in HUMAN_SUMMARY_KEYS:
+        if k in summary and summary[k] is not None:
             v = summary[k]
-            lines.append(f"{k:>20s}: {v:.4g}" if isinstance(v, float) else f"{k:>20s}: {v}")
+            text = f"{v:.4g}" if isinstance(v, float) else str(v)
+            lines.append(f"{k:>28s}: {text}{' ' + unit if unit else ''}")
+    return "\n".join(lines)
+
+
+#: What the human summary of ``run`` shows, with units (issue 25, item 11: every value printed for a
+#: person carries its unit; summary.json holds everything, its keys named by unit).
+HUMAN_SUMMARY_KEYS = (
+    ("mode", ""), ("controller", ""), ("actuator_tau_s", "s"), ("sim_time_s", "s"), ("wall_time_s", "s"),
+    ("setup_wall_time_s", "s"), ("speed_factor_flight", "x real time"),
+    ("speed_factor_including_setup", "x real time"), ("diverged", ""), ("divergence_reason", ""),
+    ("az_rms_error", "ft/s^2"), ("az_peak_error", "ft/s^2"), ("eta_max_error_deg", "deg"),
+    ("eta_peak_error_deg", "deg"), ("actuator_model", ""), ("uncertainty_scale", "x the seed's Theta_p*"),
+    ("law_substeps", "per control step"), ("log", ""), ("log_latest", ""), ("plots", ""))
+
+
+def _human_up(result: dict) -> str:
+    """The short human summary of ``up`` (its JSON with ``--json``)."""
+    lines = [f"vfa-sitl up: {'ended' if result['ok'] else 'FAILED'}: {result['ended_by']} after "
+             f"{result['wall_time_s']:.1f} s", f"  log: {result['log']}"]
+    if result.get("log_latest"):
+        lines.append(f"  latest log: {result['log_latest']}")
+    lines.append(f"  outputs: {result['out']}")
     return "\n".join(lines)
 
 
@@ -92,10 +120,9 @@ def cmd_study(args) -> int:
     from sitl.study import run_study
 
     scenario = load_scenario(args.scenario)
-    if args.uncertainty_scale is not None:
-        if not math.isfinite(args.uncertainty_scale):
-            raise ScenarioError(f"--uncertainty-scale must be finite, got {args.uncertainty_scale}")
-        scenario = replace(scenario, uncertainty_scale=args.uncertainty_scale)
+    if args.uncertainty_scale is not None:   # the scenario files' range (issue 25, item 17)
+        scenario = replace(scenario, uncertainty_scale=check_uncertainty_scale(args.uncertainty_scale,
+                                                                               "--uncertainty-scale"))
     out_dir = Path(args.out)
     extra = tuple(load_scenario(path) for path in (args.also if args.also is not None else STUDY_EXTRA_SCENARIOS))
     gains_path, table = resolve_gain_table(args.gains, out_dir, False)
@@ -125,7 +152,8 @@ def cmd_map(args) -> int:
     from sitl.robustness import CONTROLLERS, map_runs, run_grid, write_map
 
     scenario = load_scenario(args.scenario)
-    scales = _float_list(args.scales, "--scales", positive=False)
+    scales = [check_uncertainty_scale(scale, "--scales") for scale in _float_list(args.scales, "--scales",
+                                                                                   positive=False)]
     taus = _float_list(args.taus, "--taus")
     controllers = [c for c in args.controllers.split(",") if c]
     bad = [c for c in controllers if c not in CONTROLLERS]
@@ -156,7 +184,8 @@ def cmd_sensitivity(args) -> int:
     from sitl.robustness import run_grid, sensitivity_markdown, sensitivity_runs
 
     scenario = load_scenario(args.scenario)
-    scales = _float_list(args.scales, "--scales", positive=False)
+    scales = [check_uncertainty_scale(scale, "--scales") for scale in _float_list(args.scales, "--scales",
+                                                                                   positive=False)]
     taus = _float_list(args.taus, "--taus")
     substeps: list[int | None] = []
     for text in args.substeps.split(","):
@@ -209,8 +238,9 @@ def cmd_bench(args) -> int:
     from sitl.bench import format_table, run_benchmark
 
     scenario = load_scenario(args.scenario or seed)
-    if args.uncertainty_scale is not None:
-        scenario = replace(scenario, uncertainty_scale=args.uncertainty_scale)
+    if args.uncertainty_scale is not None:   # the scenario files' range (issue 25, item 17)
+        scenario = replace(scenario, uncertainty_scale=check_uncertainty_scale(args.uncertainty_scale,
+                                                                               "--uncertainty-scale"))
     if args.reference_seconds is not None and not (math.isfinite(args.reference_seconds)
                                                    and args.reference_seconds >= 0):
         raise ScenarioError(f"--reference-seconds must be >= 0, got {args.reference_seconds}")
@@ -231,11 +261,16 @@ def cmd_up(args) -> int:
     gains_path, _ = resolve_gain_table(args.gains, out_dir, False)
     if args.live_port is not None and not 0 <= args.live_port <= 65535:
         raise ScenarioError(f"--live-port must be 0..65535, got {args.live_port}")
+    live_port = DEFAULT_LIVE_PORT if args.live_port is None else args.live_port
     result = run_up(scenario, args.scenario, gains_path, args.controller, args.duration, out_dir, args.play_commands,
-                    insecure=args.insecure, live_port=None if args.no_live else args.live_port,
-                    gcs=None if args.no_gcs else args.gcs)
-    print(json.dumps(result, allow_nan=False))
-    return EXIT_OK if result["ended_by"].startswith(("signal", "duration", "scenario end")) else EXIT_FAILED
+                    insecure=args.insecure, live_port=None if args.no_live else live_port,
+                    gcs=None if args.no_gcs else args.gcs, live_port_fallback=args.live_port is None,
+                    gcs_unsigned_loopback=args.gcs_unsigned_loopback, progress=not args.json and sys.stderr.isatty())
+    # issue 25, item 7: one error line on stderr; the JSON only with --json, a short summary otherwise
+    if not result["ok"]:
+        print(f"vfa-sitl up: error: {result['error']}", file=sys.stderr, flush=True)
+    print(json.dumps(result, allow_nan=False) if args.json else _human_up(result), flush=True)
+    return EXIT_OK if result["ok"] else EXIT_FAILED
 
 
 def cmd_secrets(args) -> int:
@@ -263,10 +298,9 @@ def cmd_reference(args) -> int:
             raise ScenarioError(f"--rate must be in [10, 2000] Hz, got {args.rate}")
         scenario = replace(scenario, control_rate_hz=args.rate, internal_step_s=min(scenario.internal_step_s,
                                                                                     1.0 / args.rate))
-    if args.uncertainty_scale is not None:
-        if not math.isfinite(args.uncertainty_scale):
-            raise ScenarioError(f"--uncertainty-scale must be finite, got {args.uncertainty_scale}")
-        scenario = replace(scenario, uncertainty_scale=args.uncertainty_scale)
+    if args.uncertainty_scale is not None:   # the scenario files' range (issue 25, item 17)
+        scenario = replace(scenario, uncertainty_scale=check_uncertainty_scale(args.uncertainty_scale,
+                                                                               "--uncertainty-scale"))
     if args.duration is not None:
         if not (math.isfinite(args.duration) and 0.0 < args.duration <= scenario.duration_s):
             raise ScenarioError(f"--duration must be in (0, {scenario.duration_s}] s, got {args.duration}")
@@ -337,14 +371,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="stop after S wall-clock seconds")
     p.add_argument("--out", default="runs/up", help="directory for the log and process outputs")
     p.add_argument("--play-commands", action="store_true", help="also play the scenario's command sequence")
-    p.add_argument("--insecure", action="store_true", help=INSECURE_HELP)
-    p.add_argument("--live-port", type=int, default=DEFAULT_LIVE_PORT, metavar="PORT",
-                   help=f"the Foxglove live view on ws://127.0.0.1:PORT (default {DEFAULT_LIVE_PORT}; 0: a free port)")
+    p.add_argument("--insecure", action="store_true",
+                   help=f"{INSECURE_HELP}; the ground-station link unsigned too, parameter commands accepted "
+                   "from loopback (as --gcs-unsigned-loopback)")
+    p.add_argument("--live-port", type=int, default=None, metavar="PORT",
+                   help=f"the Foxglove live view on ws://127.0.0.1:PORT (default {DEFAULT_LIVE_PORT}, or a free port "
+                        "if that one is in use; 0: a free port)")
     p.add_argument("--no-live", action="store_true", help="no Foxglove live view (vfa-ground live)")
     p.add_argument("--gcs", default=DEFAULT_GCS_ADDRESS, metavar="udp:HOST:PORT",
                    help="where the flight software streams MAVLink to a ground station "
-                        f"(default {DEFAULT_GCS_ADDRESS}, where QGroundControl and MAVProxy listen)")
+                        f"(default {DEFAULT_GCS_ADDRESS}, where QGroundControl and MAVProxy listen); signed with "
+                        "the session's key, its passphrase in OUT/gcs-signing.passphrase, and only signed parameter "
+                        "commands are accepted (docs/ground-station.md)")
     p.add_argument("--no-gcs", action="store_true", help="no MAVLink ground-station endpoint")
+    # issue 25, item 1: the unsigned convenience only when asked for (--insecure implies it: nothing is signed then)
+    p.add_argument("--gcs-unsigned-loopback", action="store_true",
+                   help="the ground-station link unsigned, parameter commands accepted from loopback: any process "
+                        "on this machine can command (warns; --insecure does the same)")
+    p.add_argument("--json", action="store_true", help="print the session's summary as JSON (default: a short "
+                   "human summary)")
     p.set_defaults(func=cmd_up)
     p = sub.add_parser("secrets", help="fresh MAVLink key, Zenoh passwords and router config for docker compose")
     p.add_argument("out", nargs="?", default="secrets", help="directory (default: ./secrets, what compose reads)")

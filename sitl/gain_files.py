@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import shutil
+import sys
+import time
 from pathlib import Path
 
 from fsw.gain_cache import cached_gain_table
@@ -15,7 +17,12 @@ def resolve_gain_table(gains: str | None, out_dir: Path | None, quiet: bool) -> 
     validated file). Returns the path the run uses and the table."""
     if gains is not None:
         return gains, load_gain_table(gains)
+    started = time.perf_counter()
     cached_path, table = cached_gain_table(quiet=quiet)
+    elapsed = time.perf_counter() - started
+    if not quiet and elapsed > 1.0:   # it was designed now (a cache hit takes milliseconds): issue 25, item 6
+        print(f"vfa-sitl: gain table ready in {elapsed:.1f} s: {len(table.points)} design points, each verified "
+              f"({cached_path})", file=sys.stderr, flush=True)
     if out_dir is None:
         return str(cached_path), table
     out_dir.mkdir(parents=True, exist_ok=True)

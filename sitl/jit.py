@@ -37,6 +37,17 @@ def precompile_dialect() -> bool:
     return True
 
 
+def kernels_cached() -> bool:
+    """Whether the on-disk cache holds compiled kernels (then :func:`prepare_kernels` only loads them)."""
+    directory = jit_cache_dir()
+    return directory.is_dir() and any(directory.rglob("*.nbi"))
+
+
+def prepared_kernels() -> dict[str, Any] | None:
+    """What :func:`prepare_kernels` returned in this process (None: it did not run, or found nothing to do)."""
+    return _prepared.get("kernels")
+
+
 def kernels_prepared() -> bool:
     """Whether :func:`prepare_kernels` already ran in this process."""
     return "kernels" in _prepared
@@ -50,7 +61,7 @@ def prepare_kernels(scenario, points, controller: str = "rd2") -> dict[str, Any]
     from sitl.inprocess import run_inprocess
 
     directory = jit_cache_dir()
-    cached = directory.is_dir() and any(directory.rglob("*.nbi"))
+    cached = kernels_cached()
     started = time.perf_counter()
     result = run_inprocess(replace(scenario, duration_s=2.0 / scenario.control_rate_hz, commands=(), faults=()),
                            points, controller=controller, engine="compiled")

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from fsw.control.laws import AdaptationConfig
-from fsw.gcs import DEFAULT_GCS_ADDRESS
+from fsw.gcs import DEFAULT_GCS_ADDRESS, UNSIGNED_LOOPBACK_OPTION
 from ground.live import DEFAULT_PORT as DEFAULT_LIVE_PORT  # the Foxglove WebSocket convention
 from proto.adaptation import override_to_args
 from proto.exit_codes import EXIT_PEER_LOST
@@ -38,7 +38,7 @@ from proto.zenoh_access import AccessRole
 from simulator.envelope import divergence_reason
 from sitl.assumptions import check_assumptions
 from sitl.bench_processes import ProcessPair
-from sitl.metrics import json_safe, tracking_summary
+from sitl.metrics import json_safe, tracking_summary, wall_times
 from sitl.session import SessionError, SitlSession
 
 LOGGER_READY_TIMEOUT_S = 30.0
@@ -87,6 +87,11 @@ class _GroundClientProcess:
         """What the process wrote to stderr so far (its file)."""
         return self._stderr()
 
+    @property
+    def exited(self) -> bool:
+        """Whether the process ended on its own (it must run until the launcher stops it)."""
+        return self.process is not None and not self.stopped_by_launcher and self.process.poll() is not None
+
 
 class LoggerProcess(_GroundClientProcess):
     """`vfa-ground log` as the session's ``logger`` role (subscribe only)."""
@@ -112,11 +117,46 @@ class LoggerProcess(_GroundClientProcess):
             time.sleep(0.05)
         raise LaunchError(f"the logger did not start within {LOGGER_READY_TIMEOUT_S} s: {self._stderr()}")
 
-    @property
-    def exited(self) -> bool:
-        """Whether the logger ended on its own (it must run until the launcher stops it)."""
-        return self.process is not None and not self.stopped_by_launcher and self.process.poll() is not None
 
+
+UP_NORMAL_ENDS = ("signal", "duration", "scenario end")
+
+
+def up_log_problems(logger: LoggerProcess, logger_code: int, sim_summary: dict, fsw_summary: dict) -> list[str]:
+    """What makes an ``up`` session's log incomplete: the logger failed, wrote no summary, or misses
+    samples the processes say they published (``log_completeness``; the processes stop before the logger)."""
+    if logger.log_path is None:
+        return ["the logger never started writing"]
+    if logger_code not in (0, -signal.SIGINT, 130):
+        return [f"the logger exited with {logger_code}"]
+    summary_path = logger.log_path.with_suffix(".summary.json")
+    if not summary_path.exists():
+        return [f"the logger wrote no summary beside {logger.log_path}"]
+    if not sim_summary or not fsw_summary:
+        return ["a process wrote no summary: the log cannot be checked against what was published"]
+    return log_completeness(json.loads(summary_path.read_text()), sim_summary, fsw_summary)
+
+
+class LivePortBusyError(LaunchError):
+    """The Foxglove bridge could not listen: its port is taken."""
+
+
+def start_live_view(live: LiveProcess, out_dir: Path, session: SitlSession, fallback: bool) -> LiveProcess:
+    """Start the Foxglove bridge; when its port is busy, a free port instead if ``fallback`` (the
+    default port: said on stderr), else an error that says what to pass (issue 25, item 9)."""
+    try:
+        live.start()
+        return live
+    except LivePortBusyError:
+        if not fallback:
+            raise LaunchError(f"--live-port {live.requested_port}: the Foxglove live view cannot listen on "
+                              f"{live.host}:{live.requested_port}: the port is in use (another vfa-sitl up?); "
+                              "pass --live-port 0 for a free port, or --no-live") from None
+    replacement = LiveProcess(out_dir, session, 0, live.host)
+    replacement.start()
+    print(f"vfa-sitl up: warning: port {live.requested_port} is in use; the Foxglove live view listens on "
+          f"{replacement.url} instead (--live-port PORT to choose)", file=sys.stderr, flush=True)
+    return replacement
 
 
 class LiveProcess(_GroundClientProcess):
@@ -144,8 +184,9 @@ class LiveProcess(_GroundClientProcess):
         deadline = time.monotonic() + LOGGER_READY_TIMEOUT_S
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
-                raise LaunchError(f"the Foxglove bridge (vfa-ground live) exited with {self.process.returncode}: "
-                                  f"{self._stderr()[-2000:]}")
+                error = LivePortBusyError if "in use" in self._stderr().lower() else LaunchError
+                raise error(f"the Foxglove bridge (vfa-ground live) exited with {self.process.returncode}: "
+                            f"{self._stderr()[-2000:]}")
             text = self.port_file.read_text().strip() if self.port_file.exists() else ""
             if text.isdigit():
                 self.port = int(text)
@@ -153,6 +194,85 @@ class LiveProcess(_GroundClientProcess):
             time.sleep(0.05)
         raise LaunchError(f"the Foxglove bridge did not start within {LOGGER_READY_TIMEOUT_S} s: {self._stderr()}")
 
+
+
+def _indented(text: str, label: str = "", limit: int = 2000) -> str:
+    """The tail of a process's stderr as indented lines under an error line, or "" when it wrote
+    nothing (issue 25, item 7: no empty sections)."""
+    text = text.strip()
+    if not text:
+        return ""
+    lines = text[-limit:].splitlines()
+    if label:
+        return "\n  " + label + "\n    " + "\n    ".join(lines)
+    return "\n  " + "\n  ".join(lines)
+
+
+def run_failure_message(codes: tuple[int | None, int | None], stderr_by_process: dict[str, str]) -> str:
+    """The error of a failed ``run``: one line naming the process that failed, then the tail of each
+    process's stderr under its name, only for those that wrote something (issue 25, item 7)."""
+    return f"the run failed: {process_failure(codes)}" + "".join(
+        _indented(stderr_by_process.get(name, ""), f"{PROCESS_NAMES[name]}:") for name in ("sim", "fsw"))
+
+
+def prepare_with_progress(pair: ProcessPair, progress: bool) -> None:
+    """``pair.prepare()`` (the kernels, loaded or compiled once before the processes start), saying so
+    on the terminal when ``progress`` (issue 25, item 6: a cold compile takes about a minute)."""
+    from proto.cache_dirs import jit_cache_dir
+    from sitl.jit import kernels_cached, kernels_prepared
+
+    if not progress or kernels_prepared():
+        pair.prepare()
+        return
+    what = ("loading the compiled kernels" if kernels_cached() else
+            "compiling the kernels (numba; the first run on this machine, about a minute; then cached)")
+    print(f"vfa-sitl: {what} in {jit_cache_dir()} ...", file=sys.stderr, flush=True)
+    started = time.perf_counter()
+    pair.prepare()
+    print(f"vfa-sitl: kernels ready in {time.perf_counter() - started:.1f} s", file=sys.stderr, flush=True)
+
+
+class FlightProgress:
+    """The flight's progress on the terminal (issue 25, item 6): the flight software's simulation time
+    from ``vfa/fsw/status`` (ground role) every ``interval_s`` of wall clock, on one line rewritten in
+    place. Best effort: a status query that is not answered in time is skipped, never an error."""
+
+    def __init__(self, session: SitlSession, duration_s: float, interval_s: float = 2.0) -> None:
+        from proto.zenoh_session import ZenohSessionError, open_session
+
+        self.duration_s, self.interval_s = duration_s, interval_s
+        self.started = time.monotonic()
+        self.next_at = self.started + interval_s
+        self.printed = False
+        self.description = session.settings(AccessRole.GROUND).describe()
+        try:
+            self.zenoh = open_session(session.settings(AccessRole.GROUND))
+        except ZenohSessionError:
+            self.zenoh = None
+
+    def update(self) -> None:
+        from ground.command_client import NoAnswerError, QueryReplyError, query_status
+
+        now = time.monotonic()
+        if self.zenoh is None or now < self.next_at:
+            return
+        self.next_at = now + self.interval_s
+        try:
+            status = query_status(self.zenoh, 1.0, self.description)
+        except (NoAnswerError, QueryReplyError):
+            return
+        sim_s = status.sim_time_us / 1e6
+        wall_s = now - self.started
+        print(f"\rvfa-sitl: flight {sim_s:7.1f} of {self.duration_s:g} s simulated, {wall_s:5.0f} s wall "
+              f"({sim_s / max(wall_s, 1e-9):.1f}x real time)", end="", file=sys.stderr, flush=True)
+        self.printed = True
+
+    def close(self) -> None:
+        if self.printed:
+            print(file=sys.stderr, flush=True)
+        if self.zenoh is not None:
+            self.zenoh.close()
+            self.zenoh = None
 
 
 def describe_exit(name: str, code: int | None) -> str:
@@ -234,6 +354,23 @@ def read_run_log(log_path: Path) -> dict[str, np.ndarray]:
     return trace
 
 
+LATEST_LOG_NAME = "run.mcap"
+
+
+def link_latest_log(log_path: Path) -> Path | None:
+    """``DIR/run.mcap``, a relative symbolic link to the newest log of ``DIR`` (issue 25, item 14: each
+    rerun into the same ``--out`` adds a log, the older ones stay; ``run.mcap`` is always the latest).
+    None (and nothing touched) when ``run.mcap`` exists and is not such a link."""
+    link = log_path.parent / LATEST_LOG_NAME
+    if link.exists() and not link.is_symlink():
+        return None
+    temporary = link.with_name(f".{LATEST_LOG_NAME}.{log_path.stem}")
+    temporary.unlink(missing_ok=True)
+    temporary.symlink_to(log_path.name)
+    temporary.replace(link)   # atomic: a reader sees the old link or the new one
+    return link
+
+
 def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, controller: str | None,
                   actuator_tau_s: float | None, out_dir: Path | None, progress: bool = False,
                   plot: bool = False, insecure: bool = False) -> dict:
@@ -263,28 +400,43 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
             print(f"vfa-sitl: session {session.session_id}; logger writing {logger.log_path}", file=sys.stderr,
                   flush=True)
         with pair:
+            prepare_with_progress(pair, progress)
             pair.start_with_scenario_commands()
+            flight_started = time.perf_counter()
             if progress:
                 print("vfa-sitl: flight software ready, commands queued, simulator started", file=sys.stderr,
                       flush=True)
+            flight = FlightProgress(session, scenario.duration_s) if progress else None
             deadline = time.monotonic() + RUN_TIMEOUT_FACTOR_S * scenario.duration_s + 60.0
             codes = pair.wait(0.0)
+            router_failure = None
             while time.monotonic() < deadline and not logger.exited:
                 codes = pair.wait(min(0.5, max(0.0, deadline - time.monotonic())))
+                router_failure = session.router_failure()
+                if router_failure is not None:
+                    break
                 if all(code is not None for code in codes) or any(code not in (None, 0) for code in codes):
                     break
+                if flight is not None:
+                    flight.update()
+            flight_wall = time.perf_counter() - flight_started
+            if flight is not None:
+                flight.close()
+            router_failure = router_failure or session.router_failure()
+            if router_failure is not None:   # issue 25, item 2: name the router, not the log it starved
+                raise LaunchError(f"{router_failure}; no summary is computed (router log: "
+                                  f"{session.router_log_path})")
             if logger.exited:
                 raise LaunchError(f"the logger stopped during the run (exit {logger.process.returncode}): the "
-                                  f"log is incomplete, no summary is computed\n{logger._stderr()[-2000:]}")
+                                  f"log is incomplete, no summary is computed{_indented(logger.stderr)}")
             if codes != (0, 0):
-                raise LaunchError(f"the run failed: {process_failure(codes)}\n"
-                                  f"simulator: {pair.stderr('sim')[-2000:]}\nflight software: "
-                                  f"{pair.stderr('fsw')[-2000:]}")
+                raise LaunchError(run_failure_message(codes, {name: pair.stderr(name) for name in ("sim", "fsw")}))
             sim_summary, fsw_summary = pair.summaries()
     finally:
         logger_code = logger.stop()
         session_summary = session.describe()
         session.stop()
+        session_summary["credentials_removed"] = session.remove_credentials()
     if logger_code not in (0, -signal.SIGINT, 130):
         raise LaunchError(f"the logger exited with {logger_code}: {logger._stderr()[-2000:]}")
     log_summary_path = logger.log_path.with_suffix(".summary.json")
@@ -294,7 +446,7 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
     problems = log_completeness(log_summary, sim_summary, fsw_summary)
     if problems:
         raise LaunchError(f"the log {logger.log_path} is incomplete, no summary is computed: " + "; ".join(problems))
-    wall = time.perf_counter() - wall0
+    latest_log = link_latest_log(logger.log_path)
     trace = read_run_log(logger.log_path)
     eta_trim = math.radians(scenario.eta0_deg)
     reason = None
@@ -307,17 +459,21 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
     metrics = tracking_summary(trace["time_s"], trace["az"], trace["az_cmd"], trace["eta"], trace["eta_cmd"],
                                scenario.evaluation_start_s)
     sim_time = float(sim_summary.get("sim_time_s", trace["time_s"][-1]))
+    wall = time.perf_counter() - wall0
+    # issue 25, item 15: every speed and time says what it covers; every path is absolute
     summary = {
         "mode": "processes", "scenario": scenario.name, "controller": mode,
         "actuator_tau_s": float(actuator_tau_s if actuator_tau_s is not None else scenario.actuator_tau_s[0]),
-        "sim_time_s": sim_time, "wall_time_s": wall, "speed_factor": sim_time / wall,
+        "sim_time_s": sim_time, **wall_times(wall, wall - flight_wall, sim_time),
         "diverged": reason is not None, "divergence_reason": reason, **metrics,
-        "log": str(logger.log_path), "log_messages": log_summary.get("messages"),
-        "log_sequence_gaps": log_summary.get("gaps"), "gain_table": str(gains_path),
+        "log": str(logger.log_path), "log_latest": None if latest_log is None else str(latest_log),
+        "log_messages": log_summary.get("messages"),
+        "log_sequence_gaps": log_summary.get("gaps"), "gain_table": str(Path(gains_path).resolve()),
         "fsw": {k: fsw_summary.get(k) for k in ("steps", "overruns", "failsafe_entries", "commands_applied",
                                                  "dropped", "step_time_us")},
-        "sim": {k: sim_summary.get(k) for k in ("end_reason", "samples_sent", "resends", "duplicates",
-                                                 "speed_factor", "non_finite_controls")},
+        "sim": {**{k: sim_summary.get(k) for k in ("end_reason", "samples_sent", "resends", "duplicates",
+                                                    "non_finite_controls")},
+                "loop_speed_factor": sim_summary.get("speed_factor")},
         "session": session_summary,
         "signing": bool(sim_summary.get("signing")) and bool(fsw_summary.get("signing")),
         "link_counters": {"sim": sim_summary.get("link_counters"), "fsw": fsw_summary.get("link_counters")},
@@ -343,23 +499,31 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
 
 def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: str | None, duration_s: float | None,
            out_dir: Path, play_commands: bool = False, insecure: bool = False,
-           live_port: int | None = DEFAULT_LIVE_PORT, gcs: str | None = DEFAULT_GCS) -> dict:
+           live_port: int | None = DEFAULT_LIVE_PORT, gcs: str | None = DEFAULT_GCS,
+           live_port_fallback: bool = False, gcs_unsigned_loopback: bool = False, progress: bool = False) -> dict:
     """`vfa-sitl up`: the same processes in real time, in a session of their own (free ports, its
     namespace, per-role credentials: ``sitl.session``), for interactive use with the ground CLI:
     ``DIR/ground.env`` holds what ``vfa-ground --env DIR/ground.env ...`` needs (mode 0600). With
     ``live_port`` (None: none) the Foxglove bridge serves the session on ws://127.0.0.1:PORT; with
-    ``gcs`` (None: none) the flight software streams to a MAVLink ground station there (``--gcs``). Ends
-    after ``duration_s`` wall seconds, at the end of the scenario, when a process fails or the plant
-    leaves the envelope, or on Ctrl-C / SIGTERM, stopping every process and closing the log."""
+    ``gcs`` (None: none) the flight software streams to a MAVLink ground station there (``--gcs``),
+    signed with the session's ground-station key, whose passphrase goes to ``DIR/gcs-signing.passphrase``
+    (issue 25, item 1); ``insecure`` or ``gcs_unsigned_loopback``: unsigned, commands from loopback. Ends
+    after ``duration_s`` wall seconds, at the end of the scenario, when a process (the router included)
+    fails or the plant leaves the envelope, or on Ctrl-C / SIGTERM, stopping every process and closing
+    the log. The result's ``ok`` is False (and ``error`` says why) when the session ended abnormally or
+    its log is incomplete; ``live_port_fallback``: a busy ``live_port`` becomes a free one (the default
+    port) instead of an error (an explicit ``--live-port``)."""
     mode = controller or scenario.controller
     out_dir = out_dir.resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
-    session = SitlSession(out_dir, insecure=insecure)
+    gcs_signed = bool(gcs) and not (insecure or gcs_unsigned_loopback)   # issue 25, item 1
+    session = SitlSession(out_dir, insecure=insecure, gcs_signing=gcs_signed)
     logger = LoggerProcess(out_dir, session)
     live = None if live_port is None else LiveProcess(out_dir, session, live_port)
+    gcs_args = () if not gcs else ("--gcs", gcs) if gcs_signed else ("--gcs", gcs, UNSIGNED_LOOPBACK_OPTION)
     pair = ProcessPair(Path(scenario_path), Path(gains_path), out_dir / "processes", lockstep=False,
                        fsw_args=["--controller", mode, "--eta-cmd", f"{scenario.eta0_deg!r}", "--az-cmd", "0",
-                                 *override_to_args(scenario.adaptation), *(("--gcs", gcs) if gcs else ())],
+                                 *override_to_args(scenario.adaptation), *gcs_args],
                        connect_timeout_s=60.0, insecure=insecure, session=session)
     stop = {"signal": None}
 
@@ -377,24 +541,25 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
         except SessionError as error:
             raise LaunchError(str(error)) from None
         session.write_ground_env(ground_env)
+        session.write_gcs_signing(out_dir)   # issue 25, item 1: beside ground.env (or stale files removed)
         logger.start()
         if live is not None:
-            live.start()
+            live = start_live_view(live, out_dir, session, live_port_fallback)
         with pair:
+            prepare_with_progress(pair, progress)
             if play_commands:
                 pair.start_with_scenario_commands()
             else:
                 pair.start()
+            ground_flags = f"--env {ground_env}" + (" --insecure" if insecure else "")   # issue 25, item 10
             print(f"vfa-sitl up: session {session.session_id} running in real time; log {logger.log_path}; "
-                  f"ground credentials {ground_env}: try `vfa-ground status --env {ground_env}` and "
-                  f"`vfa-ground step az -1 --env {ground_env}`; Ctrl-C stops", file=sys.stderr, flush=True)
+                  f"ground credentials {ground_env}: try `vfa-ground status {ground_flags}` and "
+                  f"`vfa-ground step az -1 {ground_flags}`; Ctrl-C stops", file=sys.stderr, flush=True)
             if live is not None:
                 print(f"vfa-sitl up: Foxglove: open connection -> Foxglove WebSocket -> {live.url}, layout "
                       f"ground/foxglove/vfa-layout.json", file=sys.stderr, flush=True)
-            if gcs:
-                print(f"vfa-sitl up: MAVLink ground station: the flight software streams to {gcs} "
-                      f"(QGroundControl, or `mavproxy.py --master=udpin:{gcs.split(':', 1)[1]}`)",
-                      file=sys.stderr, flush=True)
+            for line in session.gcs_instructions(gcs) if gcs else ():   # issue 25, item 1
+                print(f"vfa-sitl up: {line}", file=sys.stderr, flush=True)
             while True:
                 codes = (pair.sim.poll(), pair.fsw.poll())
                 if all(c is not None for c in codes) or any(c not in (None, 0) for c in codes):
@@ -403,6 +568,13 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
                     break
                 if logger.exited:
                     ended_by = f"the logger stopped during the run (exit {logger.process.returncode})"
+                    break
+                router_failure = session.router_failure()   # issue 25, item 2
+                if router_failure is not None:
+                    ended_by = router_failure
+                    break
+                if live is not None and live.exited:
+                    ended_by = f"the Foxglove bridge stopped during the run (exit {live.process.returncode})"
                     break
                 if stop["signal"] is not None:
                     ended_by = f"signal {signal.Signals(stop['signal']).name}"
@@ -416,16 +588,33 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
     finally:
         if live is not None:
             live.stop()
-        logger.stop()
+        logger_code = logger.stop()
         session_summary = session.describe()
         session.stop()
+        # issue 25, item 18: the session's secrets go with it (its router is gone: they open nothing)
+        session_summary["credentials_removed"] = session.remove_credentials()
+        ground_env.unlink(missing_ok=True)
+        session_summary["credentials_removed"] += session.remove_gcs_signing()   # issue 25, items 1 and 18
         for s, handler in previous.items():
             signal.signal(s, handler)
-    if ended_by == "scenario end" and pair.sim_summary_path.exists():
-        sim_summary = json.loads(pair.sim_summary_path.read_text())
-        if not sim_summary.get("completed", False):   # e.g. the plant left the envelope
-            ended_by = f"the simulator ended the run: {sim_summary.get('end_reason')}"
-    return json_safe({"mode": "up", "ended_by": ended_by, "wall_time_s": time.monotonic() - t0,
-                      "exit_codes": list(codes), "log": str(logger.log_path), "out": str(out_dir),
+    sim_summary = json.loads(pair.sim_summary_path.read_text()) if pair.sim_summary_path.exists() else {}
+    fsw_summary = json.loads(pair.fsw_summary_path.read_text()) if pair.fsw_summary_path.exists() else {}
+    if ended_by == "scenario end" and not sim_summary.get("completed", False):   # e.g. the plant left the envelope
+        ended_by = f"the simulator ended the run: {sim_summary.get('end_reason')}"
+    ok = ended_by.startswith(UP_NORMAL_ENDS)
+    # issue 25, item 2: a log that stops early is never a success
+    log_problems = up_log_problems(logger, logger_code, sim_summary, fsw_summary)
+    if ok and log_problems:
+        ok = False
+    error = None if ok else (f"{ended_by}" if not ended_by.startswith(UP_NORMAL_ENDS)
+                             else f"the log {logger.log_path} is incomplete: " + "; ".join(log_problems))
+    latest_log = link_latest_log(logger.log_path) if logger.log_path is not None and logger.log_path.exists() \
+        else None
+    return json_safe({"mode": "up", "ok": ok, "error": error, "ended_by": ended_by,
+                      "wall_time_s": time.monotonic() - t0, "log_problems": log_problems,
+                      "exit_codes": list(codes), "log": str(logger.log_path),
+                      "log_latest": None if latest_log is None else str(latest_log), "out": str(out_dir),
                       "ground_env": str(ground_env), "session": session_summary,
-                      "live": None if live is None else live.url, "gcs": gcs})
+                      "live": None if live is None else live.url, "gcs": gcs,
+                      "gcs_commands": None if not gcs else "signed" if gcs_signed else "unsigned_loopback",
+                      **session.describe_gcs()})

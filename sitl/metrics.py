@@ -53,3 +53,14 @@ def json_safe(value):
     if isinstance(value, list | tuple):
         return [json_safe(v) for v in value]
     return value
+
+
+def wall_times(total_s: float, setup_s: float, sim_time_s: float) -> dict[str, float]:
+    """The wall-clock figures of a run's summary, each named for what it covers (issue 25, item 15):
+    ``wall_time_s`` the whole run, ``setup_wall_time_s`` what came before the flight (router, logger,
+    kernels, processes, commands queued; in-process: the trim and the schedule), ``flight_wall_time_s``
+    the flight; the speed factors are simulated time over the flight's wall time and over the whole run's."""
+    flight_s = max(total_s - setup_s, 1e-9)
+    return {"wall_time_s": total_s, "setup_wall_time_s": setup_s, "flight_wall_time_s": flight_s,
+            "speed_factor_flight": sim_time_s / flight_s,
+            "speed_factor_including_setup": sim_time_s / max(total_s, 1e-9)}

@@ -15,18 +15,31 @@ A session is what one ``vfa-sitl run`` / ``up`` (or one test) owns and nobody el
 user, the path of its password file, the namespace, the signing key); ``write_ground_env(path)``
 writes the ground CLI's variables (mode 0600). ``insecure=True`` (``--insecure``): the router is
 open (no authentication, no ACL) and MAVLink unsigned, still on its own port and namespace.
+
+The ground-station link (``vfa-fsw run --gcs``, issue 25, item 1) has a key of its own,
+``VFA_GCS_MAVLINK_KEY``. With ``gcs_signing=True`` (``vfa-sitl up``) the session makes it: a fresh
+random passphrase and its SHA-256 (``fsw.gcs.signing_key_from_passphrase``, how MAVProxy and
+QGroundControl make a key of a passphrase), or the ``VFA_GCS_MAVLINK_KEY`` of the environment if
+given; the flight software gets it, and ``write_gcs_signing(directory)`` writes the passphrase and a
+MAVProxy script using it (mode 0600) for the ground station. ``gcs_signing=False``: no key (the
+link telemetry-only, or unsigned loopback commands if the flight software is told so), an inherited
+``VFA_GCS_MAVLINK_KEY`` removed; so with ``insecure``. ``None`` (the default): the session leaves the
+variable as the parent environment has it.
 """
 
 from __future__ import annotations
 
 import os
 import secrets
+import shlex
+import signal
 import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from fsw.gcs import ENV_GCS_SIGNING_KEY, gcs_signing_key_from_env, signing_key_from_passphrase
 from proto import mavlink_link, zenoh_access
 from proto.zenoh_access import AccessRole
 from proto.zenoh_session import (
@@ -47,6 +60,9 @@ from sitl.router import count_auth_refusals
 ROUTER_READY_TIMEOUT_S = 20.0
 NAMESPACE_PREFIX = "sitl"
 ENV_PREFIXES_REPLACED = ("VFA_ZENOH_", "VFA_MAVLINK_KEY")
+GCS_PASSPHRASE_BYTES = 16    # 32 hexadecimal digits: ASCII, no blank, nothing a shell or MAVProxy would parse
+GCS_PASSPHRASE_FILE = "gcs-signing.passphrase"
+GCS_MAVPROXY_SCRIPT_FILE = "gcs-signing.mavproxy"
 
 
 class SessionError(RuntimeError):
@@ -71,7 +87,7 @@ class SitlSession:
     """The router, credentials, namespace and signing key of one session (a context manager)."""
 
     def __init__(self, directory: Path, insecure: bool = False, signing_key_hex: str | None = None,
-                 session_id: str | None = None) -> None:
+                 session_id: str | None = None, gcs_signing: bool | None = None) -> None:
         self.session_id = session_id or new_session_id()
         self.namespace = f"{NAMESPACE_PREFIX}/{self.session_id}"
         self.insecure = insecure
@@ -83,6 +99,16 @@ class SitlSession:
         self.signing_key_hex = None if insecure else (key.strip() or secrets.token_hex(mavlink_link.SIGNING_KEY_BYTES))
         if self.signing_key_hex is not None:
             mavlink_link.parse_signing_key(self.signing_key_hex)   # a malformed VFA_MAVLINK_KEY fails here
+        # the ground-station link's key (issue 25, item 1; the module docstring)
+        self.gcs_signing = None if gcs_signing is None else gcs_signing and not insecure
+        given_gcs_key = gcs_signing_key_from_env() if self.gcs_signing else None   # malformed: SigningKeyError
+        self.gcs_key_given = given_gcs_key is not None
+        self.gcs_passphrase = secrets.token_hex(GCS_PASSPHRASE_BYTES) if self.gcs_signing and not given_gcs_key \
+            else None
+        self.gcs_signing_key_hex = (given_gcs_key or signing_key_from_passphrase(self.gcs_passphrase)).hex() \
+            if self.gcs_signing else None
+        self.gcs_passphrase_path: Path | None = None
+        self.gcs_mavproxy_script_path: Path | None = None
         self.router: subprocess.Popen | None = None
 
     # -- files -------------------------------------------------------------------------------
@@ -156,6 +182,31 @@ class SitlSession:
         path = self.router_log_path
         return path.read_text(errors="replace") if path.exists() else ""
 
+    def router_failure(self) -> str | None:
+        """Why the session's router is gone while the session runs (issue 25, item 2: the launcher
+        watches it like the other processes), or None while it runs (or after ``stop``)."""
+        router = self.router
+        if router is None or router.poll() is None:
+            return None
+        code = router.returncode
+        how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exited with {code}"
+        return (f"the session's Zenoh router ({self.endpoint}) died: {how}; telemetry, the log and ground "
+                "commands stopped with it")
+
+    def remove_credentials(self) -> list[str]:
+        """After ``stop``: delete the session's password files, user dictionary and router configuration
+        (issue 25, item 18: a finished session leaves no secret behind; they are useless once its router
+        is gone, but nobody should have to know that). Keeps ``router.log`` (its refusal counts are
+        evidence). Returns the names removed."""
+        removed = []
+        if not self.secrets_dir.is_dir():
+            return removed
+        for path in sorted(self.secrets_dir.iterdir()):
+            if path != self.router_log_path and path.is_file():
+                path.unlink()
+                removed.append(path.name)
+        return removed
+
     def __enter__(self) -> SitlSession:
         return self.start()
 
@@ -180,6 +231,10 @@ class SitlSession:
         environment.update(self.zenoh_variables(role))
         if self.signing_key_hex is not None and AccessRole(role) in (AccessRole.FSW, AccessRole.SIM):
             environment[mavlink_link.ENV_SIGNING_KEY] = self.signing_key_hex
+        if self.gcs_signing is not None:   # the session's ground-station key, for the flight software only
+            environment.pop(ENV_GCS_SIGNING_KEY, None)
+            if self.gcs_signing_key_hex is not None and AccessRole(role) is AccessRole.FSW:
+                environment[ENV_GCS_SIGNING_KEY] = self.gcs_signing_key_hex
         environment["PYTHONUNBUFFERED"] = "1"
         return environment
 
@@ -202,6 +257,65 @@ class SitlSession:
                  f"set +a`", *(f"{name}={value}" for name, value in variables.items())]
         self._write_private(path, "\n".join(lines) + "\n")
         return path
+
+    def write_gcs_signing(self, directory: Path) -> Path | None:
+        """Beside ``ground.env`` in ``directory`` (issue 25, item 1): ``gcs-signing.passphrase`` (the
+        passphrase, one line: QGroundControl's signing key) and ``gcs-signing.mavproxy`` (a MAVProxy
+        script, ``mavproxy.py --cmd="script FILE"``, setting the key with ``signing key``, its ``@``
+        keeping MAVProxy from echoing the line), both mode 0600; returns the passphrase's path. Without
+        a passphrase of its own (no key, or a given one) it writes nothing, removes stale files of an
+        earlier session there and returns None."""
+        passphrase_path = Path(directory) / GCS_PASSPHRASE_FILE
+        script_path = Path(directory) / GCS_MAVPROXY_SCRIPT_FILE
+        if self.gcs_passphrase is None:
+            passphrase_path.unlink(missing_ok=True)
+            script_path.unlink(missing_ok=True)
+            return None
+        self._write_private(passphrase_path, self.gcs_passphrase + "\n")
+        self._write_private(script_path, f"# vfa-sitl session {self.session_id}: the ground-station signing key "
+                            f"(mavproxy.py --cmd=\"script {script_path}\")\n@signing key {self.gcs_passphrase}\n")
+        self.gcs_passphrase_path, self.gcs_mavproxy_script_path = passphrase_path, script_path
+        return passphrase_path
+
+    def remove_gcs_signing(self) -> list[str]:
+        """After the session: delete the files of ``write_gcs_signing`` (as ``ground.env``: a finished
+        session leaves no secret behind, issue 25, item 18). Returns the names removed."""
+        removed = []
+        for path in (self.gcs_passphrase_path, self.gcs_mavproxy_script_path):
+            if path is not None and path.exists():
+                path.unlink()
+                removed.append(path.name)
+        return removed
+
+    def gcs_instructions(self, gcs: str) -> list[str]:
+        """What ``vfa-sitl up`` prints about the ground-station link to ``gcs`` (``udp:HOST:PORT``): who
+        may command and a MAVProxy line (and the QGroundControl setting) that does (issue 25, item 1).
+        Never the passphrase itself: the lines name its files."""
+        listen = gcs.split(":", 1)[1]
+        mavproxy = f"mavproxy.py --master=udpin:{listen}"
+        if self.gcs_signing_key_hex is None:
+            why = "--insecure" if self.insecure else "--gcs-unsigned-loopback"
+            return [f"warning: MAVLink ground station: the flight software streams to {gcs}, unsigned ({why}): any "
+                    f"process on this machine can command it with a PARAM_SET from loopback; MAVProxy: `{mavproxy}`"]
+        if self.gcs_mavproxy_script_path is None:
+            return [f"MAVLink ground station: the flight software streams to {gcs}, signed with the "
+                    f"{ENV_GCS_SIGNING_KEY} given (only PARAM_SET signed with it are accepted); give the ground "
+                    f"station that key (MAVProxy: `signing key PASSPHRASE` of the passphrase it was made from)"]
+        path = str(self.gcs_mavproxy_script_path)
+        if any(character.isspace() for character in path):
+            path = '"' + path + '"'   # MAVProxy splits its commands at blanks, except within double quotes
+        script = shlex.quote(f"script {path}")
+        return [f"MAVLink ground station: the flight software streams to {gcs}, signed (only signed PARAM_SET are "
+                f"accepted); MAVProxy: `{mavproxy} --cmd={script}`",
+                f"QGroundControl 4.4 / 5.x: Application Settings, MAVLink 2 Signing: the key is the passphrase in "
+                f"{self.gcs_passphrase_path} (docs/ground-station.md)"]
+
+    def describe_gcs(self) -> dict[str, object]:
+        """What a summary says about the ground-station link's key (issue 25, item 1)."""
+        return {"gcs_signing": self.gcs_signing_key_hex is not None, "gcs_key_given": self.gcs_key_given,
+                "gcs_passphrase_file": None if self.gcs_passphrase_path is None else str(self.gcs_passphrase_path),
+                "gcs_mavproxy_script": None if self.gcs_mavproxy_script_path is None
+                else str(self.gcs_mavproxy_script_path)}
 
     def describe(self) -> dict[str, object]:
         """What a summary says about the session."""

@@ -35,8 +35,10 @@ def builds(monkeypatch: pytest.MonkeyPatch, small_gain_table: GainTable) -> list
     """The parameters of every build, in order (the builder returns the prebuilt small table)."""
     calls: list[DesignParams] = []
 
-    def build(params: DesignParams, airframe) -> GainTable:
+    def build(params: DesignParams, airframe, progress=None) -> GainTable:
         calls.append(params)
+        for eta in params.eta_grid_deg() if progress is not None else ():
+            progress(f"eta = {eta:5.2f} deg: (stub)")
         provenance = {**small_gain_table.provenance, "design_params": params.to_dict(),
                       "model_params": airframe.to_dict()}
         return dataclasses.replace(small_gain_table, provenance=provenance)
@@ -142,7 +144,10 @@ def test_an_entry_for_other_parameters_is_rebuilt(cache_dir: Path, builds: list[
 def test_the_build_is_announced_unless_quiet(cache_dir: Path, builds: list[DesignParams],
                                              capsys: pytest.CaptureFixture[str]) -> None:
     gain_cache.cached_gain_table()
-    assert "building the gain table" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    points = len(DesignParams().eta_grid_deg())
+    assert "building the gain table" in err and f"{points} design points" in err
+    assert f"design point 1 of {points}: eta = " in err and f"design point {points} of {points}" in err   # issue 25, 6
     gain_cache.cached_gain_table(dataclasses.replace(DesignParams(), epsilon_margin=1.7), quiet=True)
     assert capsys.readouterr().err == ""
 

@@ -5,12 +5,19 @@ Unit tests on one ``GcsLink`` with a real core and command server and real loopb
 255). Datagrams reach the link through ``GcsLink.handle_datagram`` with a source address of the test's
 choosing (a non-loopback one included), or through its socket and ``poll``. Also: the simulator link
 never accepts system 255, and ``vfa-fsw run`` refuses a bad ``--gcs`` or ``VFA_GCS_MAVLINK_KEY``.
+
+Issue 25, item 1: without a key the link is telemetry-only (every PARAM_SET refused with the reason);
+unsigned commands from loopback only with ``--gcs-unsigned-loopback-commands`` (the ``loopback_commands``
+fixture), which warns; a key made of a passphrase the way MAVProxy makes it; and the session's
+ground-station key of ``vfa-sitl up`` (``sitl.session.SitlSession``, no router started).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import math
+import os
 import random
 import secrets
 import socket
@@ -28,16 +35,24 @@ from fsw.core import CoreEvent, FlightSoftwareCore
 from fsw.gcs import (
     COMMAND_ORIGIN,
     ENV_GCS_SIGNING_KEY,
+    GCS_SYSTEM_ID,
+    KEYED_UNSIGNED_COMMAND_REFUSAL,
     MAX_DATAGRAMS_PER_POLL,
     MAX_SIGNING_STREAMS,
     PARAMETER_BY_NAME,
     PARAMETERS,
     RECEIVE_INTERVAL_S,
+    REFUSAL_ANSWERS_PER_S,
     STATUSTEXT_CHARS,
+    UNSIGNED_COMMAND_REFUSAL,
+    UNSIGNED_LOOPBACK_IGNORED,
+    UNSIGNED_LOOPBACK_WARNING,
+    UNSIGNED_WARNING,
     GcsLink,
     gcs_signing_key_from_env,
     parameter_command,
     parse_gcs_address,
+    signing_key_from_passphrase,
     statustext_chunks,
 )
 from fsw.process import add_run_arguments, run_command
@@ -109,16 +124,27 @@ def server(core) -> Iterator[CommandServer]:
 
 
 def _pair(core: FlightSoftwareCore, server: CommandServer, key: bytes | None = None,
-          ground_key: bytes | None = None, system_id: int = 255) -> tuple[GcsLink, Ground]:
+          ground_key: bytes | None = None, system_id: int = 255,
+          loopback_commands: bool = False) -> tuple[GcsLink, Ground]:
     ground = Ground(ground_key if ground_key is not None else key, system_id)
-    link = GcsLink(ground.address, key)
+    link = GcsLink(ground.address, key, unsigned_loopback_commands=loopback_commands)
     link.attach(core, server, 100.0)
     return link, ground
 
 
 @pytest.fixture
 def unkeyed(core, server) -> Iterator[tuple[GcsLink, Ground]]:
+    """No key: the telemetry-only link (issue 25, item 1)."""
     link, ground = _pair(core, server)
+    yield link, ground
+    link.close()
+    ground.close()
+
+
+@pytest.fixture
+def loopback_commands(core, server) -> Iterator[tuple[GcsLink, Ground]]:
+    """No key, ``--gcs-unsigned-loopback-commands``: unsigned PARAM_SET from loopback accepted."""
+    link, ground = _pair(core, server, loopback_commands=True)
     yield link, ground
     link.close()
     ground.close()
@@ -187,8 +213,9 @@ def test_param_request_read_by_id_or_index_and_an_unknown_one_unanswered(unkeyed
 
 # -- PARAM_SET --------------------------------------------------------------------------------------
 
-def test_an_accepted_param_set_is_a_queued_command_answered_with_the_new_value(unkeyed, core, server) -> None:
-    link, ground = unkeyed
+def test_an_accepted_param_set_is_a_queued_command_answered_with_the_new_value(loopback_commands, core,
+                                                                             server) -> None:
+    link, ground = loopback_commands
     link.handle_datagram(_param_set(ground, "AZ_CMD", -1.0), LOOPBACK)
     link.handle_datagram(_param_set(ground, "ETA_CMD_DEG", 10.5), LOOPBACK)
     link.handle_datagram(_param_set(ground, "CTRL_MODE", 1.0, target=(0, 0)), LOOPBACK)   # broadcast target
@@ -213,9 +240,9 @@ def test_an_accepted_param_set_is_a_queued_command_answered_with_the_new_value(u
     ("CTRL_MODE", 1.5, "mode: unknown controller mode '1.5' (expected one of baseline, rd1, rd2)"),
     ("CTRL_MODE", 3.0, "mode: unknown controller mode '3' (expected one of baseline, rd1, rd2)"),
 ])
-def test_a_rejected_param_set_answers_the_unchanged_value_and_the_reason(unkeyed, server, name, value,
+def test_a_rejected_param_set_answers_the_unchanged_value_and_the_reason(loopback_commands, server, name, value,
                                                                          reason) -> None:
-    link, ground = unkeyed
+    link, ground = loopback_commands
     link.handle_datagram(_param_set(ground, name, value), LOOPBACK)
     messages = ground.received()
     [answer] = _of_type(messages, "PARAM_VALUE")
@@ -227,8 +254,8 @@ def test_a_rejected_param_set_answers_the_unchanged_value_and_the_reason(unkeyed
     assert link.counters.params_set_rejected == 1 and server.rejected_count == 1 and server.pending_count == 0
 
 
-def test_a_param_set_of_an_unknown_parameter_is_counted_and_explained(unkeyed, server) -> None:
-    link, ground = unkeyed
+def test_a_param_set_of_an_unknown_parameter_is_counted_and_explained(loopback_commands, server) -> None:
+    link, ground = loopback_commands
     link.handle_datagram(_param_set(ground, "THR_MAX", 1.0), LOOPBACK)
     messages = ground.received()
     assert not _of_type(messages, "PARAM_VALUE")
@@ -262,14 +289,93 @@ def test_requests_addressed_to_another_vehicle_are_ignored(unkeyed, server) -> N
     assert link.counters.not_for_this_vehicle == 3 and server.pending_count == 0
 
 
-def test_unkeyed_a_param_set_from_outside_loopback_is_dropped_unanswered(unkeyed, server) -> None:
-    link, ground = unkeyed
+def test_unsigned_loopback_commands_a_param_set_from_outside_loopback_is_dropped_unanswered(loopback_commands,
+                                                                                           server) -> None:
+    link, ground = loopback_commands
     link.handle_datagram(_param_set(ground, "AZ_CMD", -1.0), ELSEWHERE)
     link.handle_datagram(_param_set(ground, "AZ_CMD", 7.0), ELSEWHERE)
     assert ground.received() == []
     assert link.counters.non_loopback_dropped == 2 and server.accepted_count + server.rejected_count == 0
     link.handle_datagram(_param_set(ground, "AZ_CMD", -1.0), ("127.0.0.5", 40000))   # all of 127/8 is loopback
     assert [v.param_value for v in _of_type(ground.received(), "PARAM_VALUE")] == [-1.0]
+
+
+def test_without_a_key_every_param_set_is_refused_with_a_statustext_saying_why(unkeyed, core, server) -> None:
+    """Issue 25, item 1: the reproduction (an unsigned PARAM_SET from a local socket switched CTRL_MODE to
+    baseline and set AZ_CMD -0.5) is refused from loopback and from anywhere else, answered with the
+    unchanged value and the reason, and never reaches the command server."""
+    link, ground = unkeyed
+    link.handle_datagram(_param_set(ground, "CTRL_MODE", 0.0), LOOPBACK)
+    link.handle_datagram(_param_set(ground, "AZ_CMD", -0.5), ("127.0.0.5", 40000))
+    link.handle_datagram(_param_set(ground, "ETA_CMD_DEG", 10.5), ELSEWHERE)
+    link.handle_datagram(_param_set(ground, "THR_MAX", 1.0), LOOPBACK)
+    messages = ground.received()
+    assert [(v.param_id, v.param_value) for v in _of_type(messages, "PARAM_VALUE")] == [
+        ("CTRL_MODE", 2.0), ("AZ_CMD", 0.0), ("ETA_CMD_DEG", _float32(10.0))]   # unchanged: rd2, 0, 10 deg
+    assert _statustexts(messages) == [(mavlink.MAV_SEVERITY_WARNING, f"PARAM_SET {name} refused: "
+                                                                     f"{UNSIGNED_COMMAND_REFUSAL}")
+                                      for name in ("CTRL_MODE 0", "AZ_CMD -0.5", "ETA_CMD_DEG 10.5", "THR_MAX 1")]
+    assert "set VFA_GCS_MAVLINK_KEY" in UNSIGNED_COMMAND_REFUSAL
+    assert link.counters.unsigned_commands_refused == 4 and link.counters.received == 4
+    assert link.counters.params_set_accepted == link.counters.params_set_rejected == 0
+    assert server.accepted_count + server.rejected_count == 0 and server.pending_count == 0
+    assert core.controller.mode == "rd2" and core.setpoints.az_cmd == 0.0
+    summary = link.summary()
+    assert (summary["signing"], summary["commands"], summary["unsigned_commands_refused"]) == (False, "none", 4)
+    # reads still work: the link is telemetry and parameter reads
+    link.handle_datagram(ground.pack(ground.encoder.param_request_list_encode(1, 1)), LOOPBACK)
+    assert len(_of_type(ground.received(), "PARAM_VALUE")) == 3
+
+
+def test_refusals_are_answered_at_most_a_few_a_second(unkeyed, server) -> None:
+    link, ground = unkeyed
+    flood = b"".join(_param_set(ground, "AZ_CMD", -1.0) for _ in range(200))   # one datagram, 200 frames
+    link.handle_datagram(flood, LOOPBACK)
+    messages = ground.received()
+    assert len(_of_type(messages, "PARAM_VALUE")) == len(_statustexts(messages)) == REFUSAL_ANSWERS_PER_S
+    assert link.counters.unsigned_commands_refused == 200
+    assert link.counters.refusals_unanswered == 200 - REFUSAL_ANSWERS_PER_S
+    assert link.counters.handling_errors == 0 and server.pending_count == 0
+
+
+def test_with_unsigned_loopback_commands_and_a_key_only_signed_commands_count(core, server) -> None:
+    link, ground = _pair(core, server, key=KEY, loopback_commands=True)
+    unsigned = Ground()
+    try:
+        assert not link.unsigned_loopback_commands and link.summary()["commands"] == "signed"
+        link.handle_datagram(_param_set(unsigned, "AZ_CMD", -1.0), LOOPBACK)
+        assert link.counters.unsigned_dropped == 1 and server.pending_count == 0
+    finally:
+        for end in (link, ground, unsigned):
+            end.close()
+
+
+def test_a_key_made_from_a_passphrase_as_mavproxy_makes_it_accepts_its_signed_param_set(core, server) -> None:
+    """MAVProxy's ``signing key PASSPHRASE`` (and QGroundControl 4.4 / 5.x's signing key): the key is the
+    SHA-256 of the passphrase; a ground station signing like pymavlink's ``mavutil.setup_signing``
+    (link id 0, timestamp now) commands the link keyed with ``signing_key_from_passphrase``."""
+    assert signing_key_from_passphrase("abc").hex() == (
+        "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad")   # FIPS 180-2's SHA-256 of "abc"
+    with pytest.raises(ValueError, match="ASCII"):
+        signing_key_from_passphrase("pass\u00e9")
+    passphrase = secrets.token_hex(16)
+    mavproxy_key = hashlib.sha256(passphrase.encode("ascii")).digest()   # MAVProxy's passphrase_to_key
+    link = GcsLink(LinkAddress("udp", "127.0.0.1", 9), signing_key_from_passphrase(passphrase))
+    ground = Ground()
+    link.attach(core, server, 100.0)
+    link.destination = ground.socket.getsockname()
+    try:
+        sender = mavlink.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=190)
+        sender.signing.secret_key, sender.signing.sign_outgoing, sender.signing.link_id = mavproxy_key, True, 0
+        sender.signing.timestamp = int((time.time() - 1420070400) * 100_000)   # 10 us since 2015, as mavutil
+        link.handle_datagram(bytes(sender.param_set_encode(1, 1, b"AZ_CMD", -0.5, REAL32).pack(sender)), ELSEWHERE)
+        ground.decoder.signing.secret_key = mavproxy_key
+        [answer] = _of_type(ground.received(), "PARAM_VALUE")
+        assert (answer.param_id, answer.param_value) == ("AZ_CMD", -0.5) and answer.get_signed()
+        assert link.counters.params_set_accepted == 1 and [c.value for c in server.take_due(0)] == [-0.5]
+    finally:
+        link.close()
+        ground.close()
 
 
 def test_unkeyed_mavlink_1_packets_are_accepted(unkeyed) -> None:
@@ -301,7 +407,13 @@ def test_keyed_only_packets_signed_with_the_key_are_accepted_from_anywhere(core,
         assert link.counters.replayed_dropped == 2
         old.close()
         messages = ground.received()   # our packets verify with the key (Ground's decoder checks them)
-        assert [(v.param_id, v.param_value) for v in _of_type(messages, "PARAM_VALUE")] == [("AZ_CMD", -1.0)]
+        # the unsigned, the wrongly signed and the MAVLink 1 PARAM_SET are answered with the unchanged value
+        # and the reason (issue 25, item 1); the replays are not answered
+        assert [(v.param_id, v.param_value) for v in _of_type(messages, "PARAM_VALUE")] == [
+            ("AZ_CMD", 0.0)] * 3 + [("AZ_CMD", -1.0)]
+        assert _statustexts(messages) == [(mavlink.MAV_SEVERITY_WARNING,
+                                           f"PARAM_SET AZ_CMD -2 refused: {KEYED_UNSIGNED_COMMAND_REFUSAL}")] * 3
+        assert link.counters.unsigned_commands_refused == 3
         assert ground.decoder.signing.goodsig_count == len(messages) and ground.decoder.signing.badsig_count == 0
         assert [c.value for c in server.take_due(0)] == [-1.0]
         assert link.counters.params_set_accepted == 1 and link.counters.received == 1
@@ -322,8 +434,8 @@ def test_keyed_at_most_max_signing_streams_are_remembered(core, server) -> None:
         ground.close()
 
 
-def test_malformed_datagrams_are_counted_and_never_raise(unkeyed, server) -> None:
-    link, ground = unkeyed
+def test_malformed_datagrams_are_counted_and_never_raise(loopback_commands, server) -> None:
+    link, ground = loopback_commands
     good = _param_set(ground, "AZ_CMD", -1.0)
     bad_crc = bytearray(good)
     bad_crc[-1] ^= 0xFF
@@ -496,6 +608,50 @@ def test_vfa_fsw_run_refuses_a_bad_gcs_value_with_exit_2(small_gain_table_path, 
     assert error.startswith("vfa-fsw run: error: --gcs: ") and repr(value) in error
 
 
+def test_vfa_fsw_run_refuses_unsigned_loopback_commands_without_gcs(small_gain_table_path, capsys) -> None:
+    assert run_command(_run_args(small_gain_table_path, "--gcs-unsigned-loopback-commands")) == 2
+    assert capsys.readouterr().err == ("vfa-fsw run: error: --gcs-unsigned-loopback-commands: needs --gcs "
+                                       "udp:HOST:PORT\n")
+
+
+@pytest.mark.parametrize(("key", "flag", "notice", "acceptance"), [
+    (False, False, UNSIGNED_WARNING, "none"),
+    (False, True, UNSIGNED_LOOPBACK_WARNING, "unsigned_loopback"),
+    (True, True, UNSIGNED_LOOPBACK_IGNORED, "signed"),
+    (True, False, None, "signed"),
+])
+def test_vfa_fsw_run_says_who_can_command_through_the_ground_station_link(
+        small_gain_table_path, capsys, monkeypatch, key, flag, notice, acceptance) -> None:
+    """The notice on stderr and the link ``vfa-fsw run`` builds; the run itself is stubbed (it stops
+    where the flight-software process would start), the Zenoh session too."""
+    import fsw.flight_software
+    import proto.zenoh_session
+
+    links: list[GcsLink] = []
+
+    def stop_before_the_run(*_args: Any, gcs: GcsLink, **_kwargs: Any) -> None:
+        links.append(gcs)
+        raise ValueError("stub: stopped before the run")
+
+    class NoSession:
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(fsw.flight_software, "FlightSoftwareProcess", stop_before_the_run)
+    monkeypatch.setattr(proto.zenoh_session, "open_session", lambda settings: NoSession())
+    if key:
+        monkeypatch.setenv(ENV_GCS_SIGNING_KEY, KEY.hex())
+    else:
+        monkeypatch.delenv(ENV_GCS_SIGNING_KEY, raising=False)
+    extra = ["--gcs-unsigned-loopback-commands"] if flag else []
+    assert run_command(_run_args(small_gain_table_path, "--gcs", "udp:127.0.0.1:14550", *extra)) == 2
+    error = capsys.readouterr().err
+    notices = [line for line in error.splitlines() if "--gcs" in line and "stub" not in line]
+    assert notices == ([] if notice is None else [f"vfa-fsw run: {notice}"])
+    [link] = links
+    assert link.command_acceptance == acceptance and link.unsigned_loopback_commands == (flag and not key)
+
+
 def test_vfa_fsw_run_refuses_a_malformed_gcs_key_with_exit_2(small_gain_table_path, capsys, monkeypatch) -> None:
     monkeypatch.setenv(ENV_GCS_SIGNING_KEY, "not-a-key")
     assert run_command(_run_args(small_gain_table_path, "--gcs", "udp:127.0.0.1:14550")) == 2
@@ -538,3 +694,68 @@ def test_the_simulator_endpoint_drops_a_datagram_from_system_255() -> None:
     finally:
         sender.close()
         simulator.close()
+
+
+# -- the session's ground-station key (vfa-sitl up; issue 25, item 1) ----------------------------------
+
+def _roles_with_gcs_key(session: Any) -> dict[str, str]:
+    from proto.zenoh_access import AccessRole
+
+    return {role.value: env[ENV_GCS_SIGNING_KEY] for role in AccessRole
+            if ENV_GCS_SIGNING_KEY in (env := session.environment(role))}
+
+
+def test_a_session_makes_the_ground_station_key_of_a_fresh_passphrase_and_writes_it_0600(tmp_path, monkeypatch):
+    from sitl.session import SitlSession
+
+    monkeypatch.delenv(ENV_GCS_SIGNING_KEY, raising=False)
+    session = SitlSession(tmp_path, gcs_signing=True)
+    other = SitlSession(tmp_path, gcs_signing=True)
+    passphrase = session.gcs_passphrase
+    assert passphrase is not None and len(passphrase) == 32 and passphrase != other.gcs_passphrase
+    key_hex = hashlib.sha256(passphrase.encode("ascii")).hexdigest()   # what MAVProxy makes of the passphrase
+    assert _roles_with_gcs_key(session) == {"fsw": key_hex}            # the flight software only
+    path = session.write_gcs_signing(tmp_path)
+    script = tmp_path / "gcs-signing.mavproxy"
+    assert path == tmp_path / "gcs-signing.passphrase" and path.read_text() == passphrase + "\n"
+    assert os.stat(path).st_mode & 0o777 == 0o600 and os.stat(script).st_mode & 0o777 == 0o600
+    assert script.read_text().splitlines()[-1] == f"@signing key {passphrase}"   # MAVProxy's script syntax
+    lines = session.gcs_instructions("udp:127.0.0.1:14550")
+    assert all(passphrase not in line for line in lines)   # printed lines name the files, never the passphrase
+    assert f"`mavproxy.py --master=udpin:127.0.0.1:14550 --cmd='script {script}'`" in lines[0]
+    assert str(path) in lines[1] and "QGroundControl" in lines[1]
+    assert session.describe_gcs() == {"gcs_signing": True, "gcs_key_given": False, "gcs_passphrase_file": str(path),
+                                      "gcs_mavproxy_script": str(script)}
+    assert session.remove_gcs_signing() == [path.name, script.name] and not path.exists() and not script.exists()
+
+
+def test_a_session_uses_a_given_ground_station_key_and_removes_stale_passphrase_files(tmp_path, monkeypatch):
+    from sitl.session import SitlSession
+
+    given = secrets.token_hex(32)
+    monkeypatch.setenv(ENV_GCS_SIGNING_KEY, given)
+    (tmp_path / "gcs-signing.passphrase").write_text("of an earlier session\n")
+    (tmp_path / "gcs-signing.mavproxy").write_text("@signing key of-an-earlier-session\n")
+    session = SitlSession(tmp_path, gcs_signing=True)
+    assert session.gcs_key_given and session.gcs_passphrase is None
+    assert _roles_with_gcs_key(session) == {"fsw": given}
+    assert session.write_gcs_signing(tmp_path) is None and not any(tmp_path.glob("gcs-signing.*"))
+    assert "signed with the VFA_GCS_MAVLINK_KEY given" in session.gcs_instructions("udp:127.0.0.1:14550")[0]
+    monkeypatch.setenv(ENV_GCS_SIGNING_KEY, "abc")
+    with pytest.raises(mavlink_link.SigningKeyError, match=ENV_GCS_SIGNING_KEY):
+        SitlSession(tmp_path, gcs_signing=True)
+
+
+def test_a_session_without_ground_station_signing_removes_an_inherited_key(tmp_path, monkeypatch):
+    from sitl.session import SitlSession
+
+    inherited = secrets.token_hex(32)
+    monkeypatch.setenv(ENV_GCS_SIGNING_KEY, inherited)
+    for session in (SitlSession(tmp_path, gcs_signing=False), SitlSession(tmp_path, insecure=True, gcs_signing=True)):
+        assert session.gcs_signing_key_hex is None and _roles_with_gcs_key(session) == {}
+        why = "--insecure" if session.insecure else "--gcs-unsigned-loopback"
+        [line] = session.gcs_instructions("udp:127.0.0.1:14550")
+        assert line.startswith("warning: ") and f"unsigned ({why})" in line
+        assert line.endswith("MAVProxy: `mavproxy.py --master=udpin:127.0.0.1:14550`")
+    # not the session's business (ProcessPair, the tests): the variable passes on as before
+    assert set(_roles_with_gcs_key(SitlSession(tmp_path)).values()) == {inherited}

@@ -3,20 +3,31 @@ serve`` and ``vfa-fsw run --gcs udp:127.0.0.1:PORT`` (``sitl.bench_processes.Pro
 their own), pymavlink's ``mavutil`` as the ground station (system 255) listening on PORT, the way
 QGroundControl or MAVProxy listen on 14550.
 
-- real time (x4): the heartbeat (fixed wing, custom_mode = the controller mode), PARAM_SET AZ_CMD -1 ->
-  PARAM_VALUE -1, then the NAMED_VALUE_FLOAT ``AZ`` follows to -1; PARAM_SET AZ_CMD 7 -> the unchanged
-  value and a STATUSTEXT with the reason; the list; POWEROFF at the end; the summary's ``gcs`` counters;
-- keyed (``VFA_GCS_MAVLINK_KEY``): an unsigned PARAM_SET is ignored, a signed one accepted;
+- real time (x4), unsigned with ``--gcs-unsigned-loopback-commands``: the heartbeat (fixed wing,
+  custom_mode = the controller mode), PARAM_SET AZ_CMD -1 -> PARAM_VALUE -1, then the NAMED_VALUE_FLOAT
+  ``AZ`` follows to -1; PARAM_SET AZ_CMD 7 -> the unchanged value and a STATUSTEXT with the reason; the
+  list; POWEROFF at the end; the summary's ``gcs`` counters; the warning;
+- keyed (``VFA_GCS_MAVLINK_KEY``): an unsigned PARAM_SET is refused (the unchanged value and a
+  STATUSTEXT saying why), a signed one accepted;
 - lockstep: a run with the endpoint flies bit for bit the run without it, and the telemetry comes at
-  10 Hz of simulation time exactly.
+  10 Hz of simulation time exactly;
+- ``vfa-sitl up`` (issue 25, item 1): signed by default with a key made of a passphrase it writes
+  (mode 0600) beside ``ground.env``; an unsigned PARAM_SET (the issue's CTRL_MODE baseline) refused
+  with a STATUSTEXT, one signed with the SHA-256 of the written passphrase (MAVProxy's key) accepted;
+  ``--gcs-unsigned-loopback``: unsigned, commands from loopback, with the warning.
 
 Loopback only, every test its own ports, every wait bounded.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import secrets
+import signal
 import socket
+import subprocess
+import sys
 import textwrap
 import time
 from collections.abc import Callable, Iterator
@@ -26,6 +37,7 @@ from typing import Any
 
 import pytest
 
+from fsw.gcs import UNSIGNED_LOOPBACK_WARNING
 from proto.generated import vfa_mavlink, vfa_pb2
 from proto.topics import COMMAND_ACK_KEY
 from sitl.bench_processes import ProcessPair
@@ -125,7 +137,8 @@ def test_a_ground_station_sees_the_vehicle_and_commands_az_through_the_parameter
     with _ground_station(monkeypatch) as gcs:
         seen, port = _Seen(gcs), _port(gcs)
         pair = ProcessPair(_scenario(tmp_path, 24.0), small_gain_table_path, tmp_path / "run", lockstep=False,
-                           speedup=4.0, fsw_args=["--eta-cmd", "10", "--gcs", f"udp:127.0.0.1:{port}"])
+                           speedup=4.0, fsw_args=["--eta-cmd", "10", "--gcs", f"udp:127.0.0.1:{port}",
+                                                  "--gcs-unsigned-loopback-commands"])
         acks: list[vfa_pb2.CommandAck] = []
         with pair, pair.observer() as session:
             subscriber = session.declare_subscriber(
@@ -185,8 +198,9 @@ def test_a_ground_station_sees_the_vehicle_and_commands_az_through_the_parameter
     assert counters["param_requests"] == 1 and counters["received"] == 3
     assert counters["malformed"] == counters["ignored_foreign_sysid"] == counters["handling_errors"] == 0
     assert not counters["signing"] and counters["address"] == f"udp:127.0.0.1:{port}"
+    assert counters["commands"] == "unsigned_loopback" and counters["unsigned_commands_refused"] == 0
     assert fsw["commands_accepted"] == 1 and fsw["commands_rejected"] == 1 and fsw["commands_applied"] == 1
-    assert "--gcs: VFA_GCS_MAVLINK_KEY is not set" in pair.stderr("fsw")
+    assert f"vfa-fsw run: {UNSIGNED_LOOPBACK_WARNING}" in pair.stderr("fsw")
 
 
 def test_with_a_gcs_key_only_signed_parameter_commands_are_accepted(
@@ -200,9 +214,11 @@ def test_with_a_gcs_key_only_signed_parameter_commands_are_accepted(
         with pair:
             pair.start_fsw()   # the flight software waits for the simulator: the GCS talks to it meanwhile
             seen.until(_is("HEARTBEAT"), START_TIMEOUT_S, "HEARTBEAT")
-            gcs.mav.param_set_send(1, 1, b"AZ_CMD", -1.0, REAL32)   # unsigned
-            with pytest.raises(AssertionError, match="no PARAM_VALUE"):
-                seen.until(_is("PARAM_VALUE"), 2.0, "PARAM_VALUE")
+            gcs.mav.param_set_send(1, 1, b"AZ_CMD", -1.0, REAL32)   # unsigned: refused, and told why
+            refused = seen.until(_is("PARAM_VALUE", param_id="AZ_CMD"), 5.0, "PARAM_VALUE of the unsigned PARAM_SET")
+            assert refused.param_value == 0.0
+            seen.until(lambda m: any(t.startswith("PARAM_SET AZ_CMD -1 refused: not signed with this vehicle's")
+                                     for t in seen.statustexts()), 5.0, "the refusal's STATUSTEXT")
             gcs.setup_signing(key, sign_outgoing=True)   # from now on our packets are checked with the key too
             gcs.mav.param_set_send(1, 1, b"AZ_CMD", -1.0, REAL32)
             answer = seen.until(_is("PARAM_VALUE", param_id="AZ_CMD"), 5.0, "PARAM_VALUE of the signed PARAM_SET")
@@ -214,6 +230,7 @@ def test_with_a_gcs_key_only_signed_parameter_commands_are_accepted(
     _, fsw = pair.summaries()
     counters = fsw["gcs"]
     assert counters["signing"] and counters["unsigned_dropped"] == 1 and counters["bad_signature_dropped"] == 0
+    assert counters["unsigned_commands_refused"] == 1 and counters["commands"] == "signed"
     assert counters["params_set_accepted"] == 1 and fsw["commands_applied"] == 1
     assert "VFA_GCS_MAVLINK_KEY is not set" not in pair.stderr("fsw")
 
@@ -252,3 +269,126 @@ def test_in_lockstep_the_endpoint_changes_nothing_and_streams_at_10_hz_of_simula
     assert attitude_ms == list(range(0, 3001, 100))   # every 10th step of 301, by simulation time
     az_cmd = [m.value for m in messages if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "AZ_CMD"]
     assert len(az_cmd) == 31 and set(az_cmd) == {-1.0}
+
+
+# -- vfa-sitl up (issue 25, item 1) -----------------------------------------------------------------
+
+UP_START_TIMEOUT_S = 120.0   # router, logger and both processes on a loaded 2-core machine
+UP_STOP_TIMEOUT_S = 90.0
+
+
+def _signed_frame(message: Any) -> bool:
+    """Whether ``message`` came in a signed MAVLink 2 frame (its incompat_flags' MAVLINK_IFLAG_SIGNED; a
+    receiver without the key parses it without checking, ``get_signed()`` is then False)."""
+    frame = bytes(message.get_msgbuf())
+    return frame[0] == vfa_mavlink.PROTOCOL_MARKER_V2 and bool(frame[2] & vfa_mavlink.MAVLINK_IFLAG_SIGNED)
+
+
+def _start_up(tmp_path: Path, gains: Path, port: int, *extra: str) -> subprocess.Popen:
+    """`vfa-sitl up` (its default scenario, real time) streaming to our ground station on ``port``; no
+    Foxglove view; ended by SIGINT (``--duration`` is a bound)."""
+    return subprocess.Popen([sys.executable, "-m", "sitl.cli", "up", "--gains", str(gains), "--duration", "240",
+                             "--out", str(tmp_path / "up"), "--no-live", "--json", "--gcs", f"udp:127.0.0.1:{port}",
+                             *extra], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+
+
+def _stop_up(up: subprocess.Popen) -> tuple[dict[str, Any], str]:
+    """SIGINT, then the summary JSON (the last line of stdout) and stderr."""
+    if up.poll() is None:
+        up.send_signal(signal.SIGINT)
+    try:
+        out, err = up.communicate(timeout=UP_STOP_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        up.kill()
+        out, err = up.communicate()
+        raise AssertionError(f"vfa-sitl up did not stop on SIGINT: {err[-3000:]}") from None
+    lines = out.strip().splitlines()
+    assert lines, f"no summary; exit {up.returncode}; stderr: {err[-3000:]}"
+    return json.loads(lines[-1]), err
+
+
+def _waiting_for(up: subprocess.Popen, seen: _Seen, accept: Callable[[Any], bool], timeout_s: float,
+                 what: str) -> Any:
+    try:
+        return seen.until(accept, timeout_s, what)
+    except AssertionError:
+        if up.poll() is not None:
+            raise AssertionError(f"vfa-sitl up exited with {up.returncode}: {up.stderr.read()[-3000:]}") from None
+        raise
+
+
+def test_up_signs_the_ground_station_link_with_a_passphrase_it_writes_and_refuses_unsigned_commands(
+        tmp_path: Path, small_gain_table_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("VFA_GCS_MAVLINK_KEY", raising=False)
+    out = tmp_path / "up"
+    passphrase_file, script = out / "gcs-signing.passphrase", out / "gcs-signing.mavproxy"
+    with _ground_station(monkeypatch) as gcs:
+        seen, port = _Seen(gcs), _port(gcs)
+        up = _start_up(tmp_path, small_gain_table_path, port)
+        try:
+            heartbeat = _waiting_for(up, seen, _is("HEARTBEAT"), UP_START_TIMEOUT_S, "the flight software's HEARTBEAT")
+            assert _signed_frame(heartbeat)
+            # written before the flight software starts, for the owner only
+            assert passphrase_file.stat().st_mode & 0o777 == 0o600 and script.stat().st_mode & 0o777 == 0o600
+            passphrase = passphrase_file.read_text().strip()
+            # the issue's reproduction: an unsigned PARAM_SET switching CTRL_MODE to baseline
+            gcs.mav.param_set_send(1, 1, b"CTRL_MODE", 0.0, REAL32)
+            refused = _waiting_for(up, seen, _is("PARAM_VALUE", param_id="CTRL_MODE"), 10.0,
+                                   "the refusal's PARAM_VALUE")
+            assert refused.param_value == heartbeat.custom_mode != 0   # unchanged (rd2), not baseline
+            seen.until(lambda m: any(t.startswith("PARAM_SET CTRL_MODE 0 refused: not signed with this vehicle's")
+                                     for t in seen.statustexts()), 10.0, "the refusal's STATUSTEXT")
+            # signed with the key MAVProxy makes of the passphrase (`signing key PASSPHRASE`): accepted
+            gcs.setup_signing(hashlib.sha256(passphrase.encode("ascii")).digest(), sign_outgoing=True)
+            gcs.mav.param_set_send(1, 1, b"AZ_CMD", -0.5, REAL32)
+            accepted = _waiting_for(up, seen, _is("PARAM_VALUE", param_id="AZ_CMD", param_value=-0.5), 10.0,
+                                    "PARAM_VALUE AZ_CMD -0.5")
+            assert accepted.get_signed() and gcs.mav.signing.badsig_count == 0
+            _waiting_for(up, seen, lambda m: any(t.startswith("command.applied:") and "A_z command -0.5" in t
+                                                 for t in seen.statustexts()), 60.0, "the command applied")
+        finally:
+            result, err = _stop_up(up)
+    assert result["ended_by"].startswith("signal SIGINT"), result
+    assert result["exit_codes"] == [0, 0], err[-3000:]
+    assert (result["gcs"], result["gcs_signing"], result["gcs_commands"]) == (f"udp:127.0.0.1:{port}", True, "signed")
+    assert result["gcs_passphrase_file"] == str(passphrase_file) and result["gcs_mavproxy_script"] == str(script)
+    assert not result["gcs_key_given"] and not passphrase_file.exists() and not script.exists()   # removed at the end
+    assert f"MAVProxy: `mavproxy.py --master=udpin:127.0.0.1:{port} --cmd='script {script}'`" in err
+    assert str(passphrase_file) in err and passphrase not in err
+    fsw = json.loads((out / "processes" / "fsw-summary.json").read_text())
+    counters = fsw["gcs"]
+    assert counters["signing"] and counters["commands"] == "signed"
+    assert counters["unsigned_dropped"] == 1 and counters["unsigned_commands_refused"] == 1
+    assert counters["params_set_accepted"] == 1 and counters["bad_signature_dropped"] == 0
+    assert fsw["commands_accepted"] == 1 and fsw["commands_applied"] == 1
+
+
+def test_up_with_gcs_unsigned_loopback_accepts_unsigned_commands_from_loopback_and_warns(
+        tmp_path: Path, small_gain_table_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("VFA_GCS_MAVLINK_KEY", secrets.token_hex(32))   # inherited: the flag removes it
+    out = tmp_path / "up"
+    with _ground_station(monkeypatch) as gcs:
+        seen, port = _Seen(gcs), _port(gcs)
+        up = _start_up(tmp_path, small_gain_table_path, port, "--gcs-unsigned-loopback")
+        try:
+            heartbeat = _waiting_for(up, seen, _is("HEARTBEAT"), UP_START_TIMEOUT_S, "the flight software's HEARTBEAT")
+            assert not _signed_frame(heartbeat) and not list(out.glob("gcs-signing.*"))
+            gcs.mav.param_set_send(1, 1, b"AZ_CMD", -0.5, REAL32)
+            _waiting_for(up, seen, _is("PARAM_VALUE", param_id="AZ_CMD", param_value=-0.5), 10.0,
+                         "PARAM_VALUE AZ_CMD -0.5")
+            # flown: the simulator is up too (stopped while it still starts, it has no summary to check the log by)
+            _waiting_for(up, seen, lambda m: any(t.startswith("command.applied:") and "A_z command -0.5" in t
+                                                 for t in seen.statustexts()), 60.0, "the command applied")
+        finally:
+            result, err = _stop_up(up)
+    assert result["exit_codes"] == [0, 0], err[-3000:]
+    assert result["ok"], result
+    assert (result["gcs_signing"], result["gcs_commands"], result["gcs_passphrase_file"]) == (
+        False, "unsigned_loopback", None)
+    assert f"vfa-sitl up: warning: MAVLink ground station: the flight software streams to udp:127.0.0.1:{port}, " \
+           "unsigned (--gcs-unsigned-loopback)" in err
+    assert f"vfa-fsw run: {UNSIGNED_LOOPBACK_WARNING}" in (out / "processes" / "fsw.stderr").read_text()
+    counters = json.loads((out / "processes" / "fsw-summary.json").read_text())["gcs"]
+    assert not counters["signing"] and counters["commands"] == "unsigned_loopback"
+    assert counters["params_set_accepted"] == 1 and counters["unsigned_commands_refused"] == 0

@@ -63,7 +63,12 @@ def test_sitl_run_equals_inprocess_and_writes_a_standard_mcap(tmp_path: Path, sm
     assert a["sim_time_s"] == b["sim_time_s"] == 30.0
     for key in ("az_rms_error", "eta_max_error_deg", "az_peak_error"):
         assert a[key] == pytest.approx(b[key], rel=0.05), key
-    assert a["speed_factor"] > 0 and a["log_sequence_gaps"] == 0
+    assert a["speed_factor_flight"] > a["speed_factor_including_setup"] > 0 and a["log_sequence_gaps"] == 0
+    assert a["wall_time_s"] == pytest.approx(a["setup_wall_time_s"] + a["flight_wall_time_s"])
+    assert "speed_factor" not in a["sim"] and a["sim"]["loop_speed_factor"] > 0   # issue 25, item 15: named
+    assert Path(a["gain_table"]).is_absolute() and Path(a["log"]).is_absolute()
+    assert Path(a["log_latest"]).resolve() == Path(a["log"]).resolve()          # issue 25, item 14
+    assert not any((tmp_path / "sitl" / "session").glob("*password*")), "issue 25, item 18: no secret left"
     assert a["fsw"]["commands_applied"] == 3 and a["fsw"]["failsafe_entries"] == 0
 
     from mcap.reader import make_reader
@@ -116,7 +121,7 @@ def test_up_serves_the_ground_cli_live(tmp_path: Path, small_gain_table_path: Pa
     gcs.settimeout(0.5)
     gcs_port = gcs.getsockname()[1]
     up = subprocess.Popen([sys.executable, "-m", "sitl.cli", "up", "--gains", str(small_gain_table_path),
-                           "--duration", "20", "--out", str(tmp_path / "up"), "--live-port", "0",
+                           "--duration", "20", "--out", str(tmp_path / "up"), "--live-port", "0", "--json",
                            "--gcs", f"udp:127.0.0.1:{gcs_port}"], stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True)
     ground_env = tmp_path / "up" / "ground.env"
@@ -161,6 +166,8 @@ def test_up_serves_the_ground_cli_live(tmp_path: Path, small_gain_table_path: Pa
     assert up.returncode == 0, err
     result = json.loads(out.strip().splitlines()[-1])
     assert result["ended_by"].startswith("duration") and result["exit_codes"] == [0, 0]
+    assert result["ok"] and result["log_problems"] == [], result   # the log is checked as in run (issue 25, 2)
+    assert not ground_env.exists() and not any((tmp_path / "up" / "session").glob("*password*"))
     assert result["session"]["zenoh_authentication"] and result["session"]["signing"]
     assert Path(result["log"]).stat().st_size > 0
     assert result["live"].startswith("ws://127.0.0.1:") and not result["live"].endswith(":0")

@@ -149,7 +149,8 @@ def test_up_and_run_at_once_each_get_only_their_own_commands_and_telemetry(tmp_p
     solo = _sitl(["run", str(scenario), "--gains", gains, "--out", str(tmp_path / "solo"), "--json"], 240)
     assert solo.returncode == 0, solo.stderr
     up = subprocess.Popen([sys.executable, "-m", "sitl.cli", "up", str(scenario), "--gains", gains, "--duration", "60",
-                           "--out", str(tmp_path / "up"), "--live-port", "0", "--no-gcs"],  # its own ports only
+                           "--out", str(tmp_path / "up"), "--live-port", "0", "--no-gcs",  # its own ports only
+                           "--json"],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
     try:
         ground_env = tmp_path / "up" / "ground.env"
