@@ -23,6 +23,9 @@ from proto.topics import CANCEL_KEY, COMMAND_KEY, PENDING_KEY, STATUS_KEY
 from proto.zenoh_session import encoding_for
 
 DEFAULT_TIMEOUT_S = 2.0
+#: The error reply a Zenoh router sends when a query's timeout passes with nobody answering (seen when the
+#: ACL keeps the query from every queryable): no answer, as when no reply comes at all.
+ZENOH_TIMEOUT_REPLY = "Timeout"
 _RETRY_PAUSE_S = 0.05
 
 
@@ -66,6 +69,8 @@ def query_one(
                         f"{key}: reply of {len(data)} bytes is not a {reply_type.DESCRIPTOR.full_name}: {error}"
                     ) from None
             error_text = reply.err.payload.to_bytes().decode("utf-8", errors="replace") if reply.err else "?"
+            if error_text == ZENOH_TIMEOUT_REPLY:   # the query's timeout, sent back by a router: nobody answered
+                break
             raise QueryReplyError(f"{key}: error reply: {error_text}")
         time.sleep(min(_RETRY_PAUSE_S, max(0.0, deadline - time.monotonic())))
     where = f" ({settings_description})" if settings_description else ""

@@ -103,6 +103,8 @@ def _human_up(result: dict) -> str:
              f"{result['wall_time_s']:.1f} s", f"  log: {result['log']}"]
     if result.get("log_latest"):
         lines.append(f"  latest log: {result['log_latest']}")
+    if result.get("log_unchecked_reason"):
+        lines.append(f"  log not checked: {result['log_unchecked_reason']}")
     lines.append(f"  outputs: {result['out']}")
     return "\n".join(lines)
 

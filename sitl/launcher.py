@@ -122,19 +122,25 @@ class LoggerProcess(_GroundClientProcess):
 UP_NORMAL_ENDS = ("signal", "duration", "scenario end")
 
 
-def up_log_problems(logger: LoggerProcess, logger_code: int, sim_summary: dict, fsw_summary: dict) -> list[str]:
-    """What makes an ``up`` session's log incomplete: the logger failed, wrote no summary, or misses
-    samples the processes say they published (``log_completeness``; the processes stop before the logger)."""
+def up_log_check(logger: LoggerProcess, logger_code: int, sim_summary: dict,
+                 fsw_summary: dict) -> tuple[list[str], str | None]:
+    """(what makes an ``up`` session's log incomplete, why it could not be checked or None). Incomplete:
+    the logger failed, wrote no summary, or misses samples the processes say they published
+    (``log_completeness``; the processes stop before the logger). Not checked: a process has no summary
+    to compare with, because the session was stopped while it was still starting (a process that
+    failed on its own fails the session before this)."""
     if logger.log_path is None:
-        return ["the logger never started writing"]
+        return ["the logger never started writing"], None
     if logger_code not in (0, -signal.SIGINT, 130):
-        return [f"the logger exited with {logger_code}"]
+        return [f"the logger exited with {logger_code}"], None
     summary_path = logger.log_path.with_suffix(".summary.json")
     if not summary_path.exists():
-        return [f"the logger wrote no summary beside {logger.log_path}"]
-    if not sim_summary or not fsw_summary:
-        return ["a process wrote no summary: the log cannot be checked against what was published"]
-    return log_completeness(json.loads(summary_path.read_text()), sim_summary, fsw_summary)
+        return [f"the logger wrote no summary beside {logger.log_path}"], None
+    missing = [PROCESS_NAMES[name] for name, summary in (("sim", sim_summary), ("fsw", fsw_summary)) if not summary]
+    if missing:
+        return [], (f"{' and '.join(missing)} wrote no summary (stopped while starting): the log is not checked "
+                    "against what was published")
+    return log_completeness(json.loads(summary_path.read_text()), sim_summary, fsw_summary), None
 
 
 class LivePortBusyError(LaunchError):
@@ -601,17 +607,16 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
     fsw_summary = json.loads(pair.fsw_summary_path.read_text()) if pair.fsw_summary_path.exists() else {}
     if ended_by == "scenario end" and not sim_summary.get("completed", False):   # e.g. the plant left the envelope
         ended_by = f"the simulator ended the run: {sim_summary.get('end_reason')}"
-    ok = ended_by.startswith(UP_NORMAL_ENDS)
     # issue 25, item 2: a log that stops early is never a success
-    log_problems = up_log_problems(logger, logger_code, sim_summary, fsw_summary)
-    if ok and log_problems:
-        ok = False
+    log_problems, log_unchecked = up_log_check(logger, logger_code, sim_summary, fsw_summary)
+    ok = ended_by.startswith(UP_NORMAL_ENDS) and not log_problems
     error = None if ok else (f"{ended_by}" if not ended_by.startswith(UP_NORMAL_ENDS)
                              else f"the log {logger.log_path} is incomplete: " + "; ".join(log_problems))
     latest_log = link_latest_log(logger.log_path) if logger.log_path is not None and logger.log_path.exists() \
         else None
     return json_safe({"mode": "up", "ok": ok, "error": error, "ended_by": ended_by,
                       "wall_time_s": time.monotonic() - t0, "log_problems": log_problems,
+                      "log_checked": log_unchecked is None, "log_unchecked_reason": log_unchecked,
                       "exit_codes": list(codes), "log": str(logger.log_path),
                       "log_latest": None if latest_log is None else str(latest_log), "out": str(out_dir),
                       "ground_env": str(ground_env), "session": session_summary,

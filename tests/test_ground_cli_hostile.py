@@ -454,3 +454,32 @@ def _no_zenoh_session_is_opened(monkeypatch: pytest.MonkeyPatch) -> Iterator[Non
 
     monkeypatch.setattr(zenoh, "open", refuse)
     yield
+
+
+class _Reply:
+    """A Zenoh reply stub: ``ok`` None and an error payload (what a router sends when a query times out)."""
+
+    def __init__(self, error: bytes) -> None:
+        self.ok = None
+        self.err = type("Err", (), {"payload": type("Payload", (), {"to_bytes": lambda _self: error})()})()
+
+
+class _TimingOutSession:
+    def __init__(self, error: bytes) -> None:
+        self.error, self.queries = error, 0
+
+    def get(self, key: str, payload: bytes, encoding: object, timeout: float) -> list[_Reply]:
+        self.queries += 1
+        return [_Reply(self.error)]
+
+
+def test_a_timeout_reply_from_the_router_is_no_answer_and_other_error_replies_are_bad_answers() -> None:
+    """The router answers a query nobody may receive (the ACL) with the error reply "Timeout" once its
+    timeout passed: that is no answer (exit 3, "no answer on ..."), not a bad answer (seen in CI: the
+    logger role's status query)."""
+    from ground.command_client import NoAnswerError, QueryReplyError, query_status
+
+    with pytest.raises(NoAnswerError, match="no answer on vfa/fsw/status"):
+        query_status(_TimingOutSession(b"Timeout"), timeout_s=0.05)
+    with pytest.raises(QueryReplyError, match="error reply: refused"):
+        query_status(_TimingOutSession(b"refused"), timeout_s=0.05)

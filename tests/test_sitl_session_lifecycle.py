@@ -130,7 +130,8 @@ def test_the_hint_of_an_insecure_up_works(tmp_path: Path, small_gain_table_path:
         up.send_signal(signal.SIGINT)
         stdout, _ = up.communicate(timeout=60)
     assert up.returncode == 0, stderr_path.read_text()
-    assert json.loads(stdout)["ok"] is True
+    result = json.loads(stdout)
+    assert result["ok"] is True and result["log_problems"] == [], result
 
 
 # --- item 6: progress on a terminal, nothing extra with --json -----------------------------------
@@ -216,7 +217,31 @@ def test_vfa_sitl_up_is_documented_flags_exit_codes_and_json():
         for option in action.option_strings:
             if option not in ("-h", "--help"):
                 assert f"`{option}" in section, f"docs/sitl-processes.md does not document vfa-sitl up {option}"
-    for key in ("ok", "error", "ended_by", "log_problems", "exit_codes", "log_latest", "ground_env", "session"):
+    for key in ("ok", "error", "ended_by", "log_problems", "log_checked", "log_unchecked_reason", "exit_codes",
+                "log_latest", "ground_env", "session"):
         assert f"`{key}`" in section, key
     assert "Exit codes" in section
     assert "mcap recover" not in (REPO / "docs" / "sitl-contracts.md").read_text()
+
+
+def test_up_checks_its_log_and_says_when_it_cannot(tmp_path: Path):
+    """Issue 25, item 2: ``up`` holds its log to ``log_completeness`` as ``run`` does; a session stopped
+    while a process was still starting has no summary to check against: said, not a failure."""
+    from proto.topics import CONTROL_KEY, TRUTH_KEY
+    from sitl.launcher import LoggerProcess, up_log_check
+
+    logger = LoggerProcess(tmp_path, None)
+    assert up_log_check(logger, 0, {}, {}) == (["the logger never started writing"], None)
+    logger.log_path = tmp_path / "vfa-1.mcap"
+    problems, _ = up_log_check(logger, 0, {"x": 1}, {"x": 1})
+    assert problems and "wrote no summary" in problems[0]
+    assert up_log_check(logger, -9, {}, {})[0] == ["the logger exited with -9"]
+    sim, fsw = {"control_period_us": 10_000, "sim_time_s": 1.0}, {"steps": 101}
+    record = {"first_seq": 0, "messages": 101, "missing": 0}
+    (tmp_path / "vfa-1.summary.json").write_text(json.dumps({"channels": {TRUTH_KEY: record, CONTROL_KEY: record}}))
+    assert up_log_check(logger, 0, sim, fsw) == ([], None)
+    cut = {"channels": {TRUTH_KEY: {**record, "messages": 60}, CONTROL_KEY: record}}
+    (tmp_path / "vfa-1.summary.json").write_text(json.dumps(cut))
+    assert up_log_check(logger, 0, sim, fsw)[0] == ["vfa/sim/truth: 60 messages logged, 101 published"]
+    problems, unchecked = up_log_check(logger, 0, {}, fsw)
+    assert problems == [] and unchecked.startswith("the simulator wrote no summary (stopped while starting)")
