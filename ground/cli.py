@@ -570,7 +570,10 @@ def _add_session_options(parser: argparse.ArgumentParser, top_level: bool = Fals
 
 
 SESSION_OPTIONS = ("env", "insecure", "zenoh_mode", "zenoh_connect", "zenoh_listen")   # their argparse dests
-MAX_TIMEOUT_S = 86_400.0   # a day: the longest scenario the loader accepts (and within threading.TIMEOUT_MAX)
+#: The longest --timeout: 1e9 s (about 32 years), under threading.TIMEOUT_MAX (about 292 years), past which
+#: ``Event.wait`` raises OverflowError; long enough for a follower that never times out in practice (compose's
+#: ground service echoes events with --timeout 31536000, a year; tests/test_compose.py checks its options).
+MAX_TIMEOUT_S = 1e9
 
 
 class GroundArgumentParser(argparse.ArgumentParser):
@@ -598,7 +601,7 @@ def _is_float(text: str) -> bool:
     return True
 
 
-def _option_problem(args: argparse.Namespace) -> str | None:
+def option_problem(args: argparse.Namespace) -> str | None:
     """What is wrong with the options every subcommand shares (``--timeout``, ``--count``, session
     options given to a subcommand that opens no session), or None; checked before any session."""
     timeout = getattr(args, "timeout", None)
@@ -849,7 +852,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as stop:   # --help (0), or a usage error, printed as one line (2)
         return stop.code if isinstance(stop.code, int) else EXIT_USAGE
-    problem = _option_problem(args)
+    problem = option_problem(args)
     if problem is not None:
         print(f"vfa-ground {args.subcommand}: error: {problem}", file=sys.stderr)
         return EXIT_USAGE

@@ -81,7 +81,10 @@ def _parser_of(program: str) -> argparse.ArgumentParser:
 
 
 def _check_argv(argv: list[str]) -> None:
-    """``argv``'s program is a console script, its subcommand known, and the whole line parses."""
+    """``argv``'s program is a console script, its subcommand known, the whole line parses, and the
+    checks a CLI makes after parsing (``option_problem(args)``, where it has one: ``vfa-ground``'s
+    ranges of --timeout, --count...) find nothing (issue 25: a --timeout bound once stopped compose's
+    ground service at start)."""
     program, *arguments = argv
     assert program in _console_scripts(), f"{program}: not a console script of pyproject.toml"
     parser = _parser_of(program)
@@ -89,9 +92,13 @@ def _check_argv(argv: list[str]) -> None:
     if arguments and arguments[0] not in known:
         pytest.xfail(f"{program} has no subcommand {arguments[0]!r} yet (known: {', '.join(sorted(known))})")
     try:
-        parser.parse_args(arguments)
+        args = parser.parse_args(arguments)
     except SystemExit as error:
         pytest.fail(f"{' '.join(argv)}: rejected by {program}'s parser (exit {error.code})")
+    module_name = _console_scripts()[program].partition(":")[0]
+    option_problem = getattr(importlib.import_module(module_name), "option_problem", None)
+    problem = option_problem(args) if option_problem is not None else None
+    assert problem is None, f"{' '.join(argv)}: refused by {program} after parsing: {problem}"
 
 
 @pytest.mark.parametrize("name", ["docker-compose.yml", OFFLINE, REALTIME])
