@@ -75,7 +75,7 @@ from proto.channels import (
     FIELD_ADAPTATION,
     FIELD_MODE,
 )
-from proto.exit_codes import EXIT_FAILED, EXIT_NO_ANSWER, EXIT_OK, EXIT_USAGE, path_error
+from proto.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NO_ANSWER, EXIT_OK, EXIT_USAGE, path_error
 from proto.generated import vfa_pb2
 from proto.topics import ALL_KEYS, topic_for_key
 from proto.zenoh_session import (
@@ -863,7 +863,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"vfa-ground {args.subcommand}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as error:   # the last resort: a bug, said to be one, in one line (not hidden)
         text = " ".join(zenoh_error_text(error).split())
         print(f"vfa-ground {args.subcommand}: error: internal error ({type(error).__name__}: {text}); "

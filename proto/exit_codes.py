@@ -7,6 +7,7 @@ EXIT_FAILED = 1      # the work failed: the peer was never heard or fell silent,
 EXIT_USAGE = 2       # bad input: flags, files, keys, a peer with another rate or clock
 EXIT_NO_ANSWER = 3   # vfa-ground: nobody answered (no flight software on the Zenoh session)
 EXIT_PEER_LOST = 4   # vfa-sim / vfa-fsw: the peer process died or fell silent for --peer-timeout during the run
+EXIT_INTERRUPTED = 130   # Ctrl-C (SIGINT) before the work was done: 128 + SIGINT, the shells' convention
 
 
 def path_error(error: OSError) -> str:

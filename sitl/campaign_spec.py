@@ -54,7 +54,15 @@ import numpy as np
 
 from fsw.run_config import DEFAULT_ENGINE, ENGINES
 from proto.adaptation import MODIFICATIONS, AdaptationError, merge_overrides
-from proto.scenario import ACTUATOR_MODELS, CONTROLLERS, GustSpec, Scenario, ScenarioError, load_scenario
+from proto.scenario import (
+    ACTUATOR_MODELS,
+    CONTROLLERS,
+    UNCERTAINTY_SCALE_MAX,
+    GustSpec,
+    Scenario,
+    ScenarioError,
+    load_scenario,
+)
 
 MODES = ("inprocess", "sitl")
 #: The parameters a grid can span (each is a field of the resolved scenario).
@@ -212,7 +220,7 @@ def _grid_values(axis: str, values) -> tuple:
     elif axis == "actuator_tau_s":
         out = tuple(_number(item, key, "grid", positive=True, hi=100.0) for item, key in items)
     else:   # uncertainty_scale
-        out = tuple(_number(item, key, "grid", lo=0.0, hi=100.0) for item, key in items)
+        out = tuple(_number(item, key, "grid", lo=0.0, hi=UNCERTAINTY_SCALE_MAX) for item, key in items)
     if len(set(out)) != len(out):
         raise CampaignError(f"{where} has repeated values: {values!r}")
     return out

@@ -218,6 +218,11 @@ def cmd_sensitivity(args) -> int:
 
 def cmd_bench(args) -> int:
     seed = str(Path(__file__).resolve().parents[1] / "scenarios" / "seed-fig1.toml")
+    other = next((flag for flag, given in (("--realtime", args.realtime), ("--campaign", args.campaign),
+                                           ("--processes", args.processes)) if given), None)
+    if other is not None and args.uncertainty_scale is not None:   # it was ignored there, silently
+        raise ScenarioError(f"--uncertainty-scale applies to the in-process benchmark only, not with {other}, "
+                            f"got {args.uncertainty_scale}")
     if args.realtime:
         from sitl.bench_realtime import main as bench_realtime_main
 

@@ -31,7 +31,7 @@ from fsw.control.laws import AdaptationConfig
 from fsw.gcs import DEFAULT_GCS_ADDRESS, UNSIGNED_LOOPBACK_OPTION
 from ground.live import DEFAULT_PORT as DEFAULT_LIVE_PORT  # the Foxglove WebSocket convention
 from proto.adaptation import override_to_args
-from proto.exit_codes import EXIT_PEER_LOST
+from proto.exit_codes import EXIT_INTERRUPTED, EXIT_PEER_LOST
 from proto.scenario import Scenario
 from proto.topics import ADAPTATION_KEY, CONTROL_KEY, TRUTH_KEY
 from proto.zenoh_access import AccessRole
@@ -131,7 +131,7 @@ def up_log_check(logger: LoggerProcess, logger_code: int, sim_summary: dict,
     failed on its own fails the session before this)."""
     if logger.log_path is None:
         return ["the logger never started writing"], None
-    if logger_code not in (0, -signal.SIGINT, 130):
+    if logger_code not in (0, -signal.SIGINT, EXIT_INTERRUPTED):
         return [f"the logger exited with {logger_code}"], None
     summary_path = logger.log_path.with_suffix(".summary.json")
     if not summary_path.exists():
@@ -443,7 +443,7 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
         session_summary = session.describe()
         session.stop()
         session_summary["credentials_removed"] = session.remove_credentials()
-    if logger_code not in (0, -signal.SIGINT, 130):
+    if logger_code not in (0, -signal.SIGINT, EXIT_INTERRUPTED):
         raise LaunchError(f"the logger exited with {logger_code}: {logger._stderr()[-2000:]}")
     log_summary_path = logger.log_path.with_suffix(".summary.json")
     if not log_summary_path.exists():
@@ -599,13 +599,15 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
         session.stop()
         # issue 25, item 18: the session's secrets go with it (its router is gone: they open nothing)
         session_summary["credentials_removed"] = session.remove_credentials()
-        ground_env.unlink(missing_ok=True)
+        if ground_env.exists():
+            ground_env.unlink()
+            session_summary["credentials_removed"].append(ground_env.name)
         session_summary["credentials_removed"] += session.remove_gcs_signing()   # issue 25, items 1 and 18
         for s, handler in previous.items():
             signal.signal(s, handler)
     sim_summary = json.loads(pair.sim_summary_path.read_text()) if pair.sim_summary_path.exists() else {}
     fsw_summary = json.loads(pair.fsw_summary_path.read_text()) if pair.fsw_summary_path.exists() else {}
-    if ended_by == "scenario end" and not sim_summary.get("completed", False):   # e.g. the plant left the envelope
+    if ended_by == "scenario end" and sim_summary and not sim_summary.get("completed", False):   # left the envelope
         ended_by = f"the simulator ended the run: {sim_summary.get('end_reason')}"
     # issue 25, item 2: a log that stops early is never a success
     log_problems, log_unchecked = up_log_check(logger, logger_code, sim_summary, fsw_summary)

@@ -168,6 +168,7 @@ def test_up_serves_the_ground_cli_live(tmp_path: Path, small_gain_table_path: Pa
     assert result["ended_by"].startswith("duration") and result["exit_codes"] == [0, 0]
     assert result["ok"] and result["log_problems"] == [], result   # the log is checked as in run (issue 25, 2)
     assert not ground_env.exists() and not any((tmp_path / "up" / "session").glob("*password*"))
+    assert "ground.env" in result["session"]["credentials_removed"]
     assert result["session"]["zenoh_authentication"] and result["session"]["signing"]
     assert Path(result["log"]).stat().st_size > 0
     assert result["live"].startswith("ws://127.0.0.1:") and not result["live"].endswith(":0")

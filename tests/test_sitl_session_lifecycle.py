@@ -245,3 +245,12 @@ def test_up_checks_its_log_and_says_when_it_cannot(tmp_path: Path):
     assert up_log_check(logger, 0, sim, fsw)[0] == ["vfa/sim/truth: 60 messages logged, 101 published"]
     problems, unchecked = up_log_check(logger, 0, {}, fsw)
     assert problems == [] and unchecked.startswith("the simulator wrote no summary (stopped while starting)")
+
+
+@pytest.mark.parametrize("mode", ["--realtime", "--campaign", "--processes"])
+def test_bench_refuses_an_uncertainty_scale_it_would_ignore(mode: str, capsys: pytest.CaptureFixture):
+    from sitl.cli import main
+
+    assert main(["bench", mode, "--uncertainty-scale", "0.5"]) == 2
+    err = capsys.readouterr().err
+    assert "--uncertainty-scale" in err and mode in err and "0.5" in err
