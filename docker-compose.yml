@@ -115,7 +115,7 @@ services:
   flight-software:
     <<: *vfa-image
     command: ["vfa-fsw", "run", "--gains", "/opt/vfa/gains/gain-table.json",
-              "--link", "udp:simulator:14560", "--rate", "100"]
+              "--link", "udp:simulator:14560", "--scenario", "${VFA_SCENARIO:-/opt/vfa/scenarios/seed-fig1.toml}"]
     environment:
       <<: [*zenoh-client, *numerics]
       VFA_ZENOH_USER: fsw

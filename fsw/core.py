@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from fsw.commands import AcceptedCommand
+from fsw.command_queue import AcceptedCommand
 from fsw.control.flight_controller import (
     Commands,
     ControllerConfig,
@@ -167,7 +167,7 @@ class FlightSoftwareCore:
 
     # -- commands ----------------------------------------------------------------------------
     def apply(self, command: AcceptedCommand, step_us: int) -> None:
-        """Apply one validated command (``fsw.commands.validate_command``) at ``step_us``."""
+        """Apply one validated command (``fsw.command_queue.validate_command``) at ``step_us``."""
         self._handlers[command.channel](command, step_us)
         self.counters.commands_applied += 1
         self._event("INFO", "command.applied", f"command {command.command_id}: {command.describe()}", step_us)
@@ -202,11 +202,12 @@ class FlightSoftwareCore:
     # -- compiled stretches (the in-process engine "compiled", sitl.compiled_loop) ------------
     def can_compile_next_period(self) -> bool:
         """Whether the next periods may be flown by a compiled stretch: past the first sample (eta
-        command known), no sample missed, not failed safe, a compiled law (rd2 or the baseline).
-        A stretch holds no discrete event: commands and faults end it and run through :meth:`cycle`."""
+        command known), no sample missed, not failed safe (every law is compiled: rd2, the baseline and,
+        since project issue 26, rd1). A stretch holds no discrete event: commands and faults end it and
+        run through :meth:`cycle`."""
         watchdog = self.watchdog
         return (self.setpoints.eta_cmd is not None and not self.failsafe and not watchdog.missed_samples
-                and watchdog.last_output is not None and self.controller.mode != "rd1")
+                and watchdog.last_output is not None)
 
     def record_compiled_periods(self, periods: int, last_measurement: Measurement,
                                 last_output: ControlOutput) -> None:
@@ -222,7 +223,7 @@ class FlightSoftwareCore:
         """Whether the adaptive laws were frozen in the period of ``telemetry`` (``vfa/fsw/control``,
         ``vfa/fsw/adaptation``): :attr:`adaptation_frozen`, the baseline mode, or the law itself not
         adapting (frozen at saturation, a held output)."""
-        return self.adaptation_frozen or self.controller.mode == "baseline" or not telemetry.adapting
+        return self.adaptation_frozen or not self.controller.mode_entry.adapts or not telemetry.adapting
 
     @property
     def failsafe(self) -> bool:

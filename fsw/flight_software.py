@@ -4,8 +4,9 @@
 This module is the link, the clock and the rate groups; what the flight software decides each
 period is ``fsw.core.FlightSoftwareCore`` (the same core the in-process loop drives), the lockstep
 rules are ``proto.lockstep``, the telemetry messages ``fsw.telemetry``. Per control period: the
-ground commands due (``fsw.commands``) and the sample (or none) go through the core, the surfaces go
-back in HIL_ACTUATOR_CONTROLS answering the sample's time, then telemetry is published.
+ground commands due (``fsw.command_queue``, ``fsw.command_server``) and the sample (or none) go
+through the core, the surfaces go back in HIL_ACTUATOR_CONTROLS answering the sample's time, then
+telemetry is published.
 
 Clock: ``--lockstep`` steps once per new sample or lockstep tick; ``--realtime`` runs a fixed-step
 ticker on the wall clock (``fsw.realtime_loop``, with the real-time setup) and uses the newest
@@ -31,7 +32,7 @@ from typing import Any
 
 import zenoh
 
-from fsw.commands import CommandServer
+from fsw.command_server import CommandServer
 from fsw.control.flight_controller import ControllerConfig, Measurement, resolve_adaptation
 from fsw.core import CoreEvent, CycleResult, FlightSoftwareCore
 from fsw.gain_table import GainPoint

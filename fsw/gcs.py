@@ -12,7 +12,7 @@ What goes out:
 - HEARTBEAT and SYS_STATUS once per second of wall clock, from the start (also while the flight
   software waits for the simulator): type MAV_TYPE_FIXED_WING, autopilot MAV_AUTOPILOT_GENERIC,
   base_mode MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_HIL_ENABLED, custom_mode the controller
-  mode's index (``CONTROLLER_MODES``: baseline 0, rd1 1, rd2 2), system_status MAV_STATE_STANDBY
+  mode's MAVLink custom mode (``proto.controller_modes``: baseline 0, rd1 1, rd2 2), system_status MAV_STATE_STANDBY
   before the first control step, ACTIVE, CRITICAL in the failsafe, POWEROFF once at the end.
 - ATTITUDE and NAMED_VALUE_FLOAT ``AZ``, ``AZ_CMD`` (ft/s^2), ``ETA``, ``ETA_CMD`` (deg) every
   ``rate / GCS_TELEMETRY_RATE_HZ`` control steps (10 Hz of simulation time: deterministic in lockstep),
@@ -29,7 +29,7 @@ What comes in: the MAVLink parameter protocol (https://mavlink.io/en/services/pa
 PARAM_* descriptions of ``proto/common.xml``) on the three parameters of ``PARAMETERS``.
 PARAM_REQUEST_LIST answers every parameter (PARAM_VALUE, param_count 3, param_index); PARAM_REQUEST_READ
 one (by param_index, or by param_id when the index is -1); PARAM_SET becomes a ``vfa.Command`` (origin
-``gcs``) handed to the flight software's ``fsw.commands.CommandServer.handle_command_payload``: the same
+``gcs``) handed to the flight software's ``fsw.command_server.CommandServer.handle_command_payload``: the same
 validation, queue, counters and acknowledgement (also published on ``vfa/fsw/command_ack`` when there
 is a Zenoh session) as a Zenoh ``vfa/fsw/cmd`` command. Accepted: PARAM_VALUE
 with the new value (the command applies at the next control step); refused: PARAM_VALUE with the
@@ -80,9 +80,10 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
-from fsw.commands import CommandServer
+from fsw.command_server import CommandServer
 from proto import fast_mavlink, mavlink_link
-from proto.channels import CHANNEL_AZ, CHANNEL_BY_NAME, CHANNEL_ETA, CHANNEL_MODE, CONTROLLER_MODES
+from proto.channels import CHANNEL_AZ, CHANNEL_BY_NAME, CHANNEL_ETA, CHANNEL_MODE
+from proto.controller_modes import UnknownControllerMode, controller_mode, mode_by_custom_mode
 from proto.generated import vfa_mavlink as mavlink
 from proto.generated import vfa_pb2
 from proto.mavlink_endpoint import (
@@ -194,12 +195,14 @@ def signing_key_from_passphrase(passphrase: str) -> bytes:
 
 def parameter_command(parameter: GroundParameter, value: float) -> vfa_pb2.Command:
     """The ``vfa.Command`` a PARAM_SET of ``parameter`` to ``value`` asks for: A_z in ft/s^2, eta in rad
-    (the parameter is in deg), a mode by its name (a value that is no mode's index is passed on as text,
-    and the validator refuses it, naming it)."""
+    (the parameter is in deg), a mode by its name (its MAVLink custom mode, proto.controller_modes; a value
+    that is no mode's is passed on as text, and the validator refuses it, naming it)."""
     if parameter.channel == CHANNEL_MODE:
-        known = value.is_integer() and 0 <= value < len(CONTROLLER_MODES)
-        return vfa_pb2.Command(channel=CHANNEL_MODE, mode=CONTROLLER_MODES[int(value)] if known else f"{value:g}",
-                               origin=COMMAND_ORIGIN)
+        try:
+            name = mode_by_custom_mode(int(value)).name if value.is_integer() else f"{value:g}"
+        except UnknownControllerMode:
+            name = f"{value:g}"
+        return vfa_pb2.Command(channel=CHANNEL_MODE, mode=name, origin=COMMAND_ORIGIN)
     return vfa_pb2.Command(channel=parameter.channel, value=CHANNEL_BY_NAME[parameter.channel].to_wire(value),
                            origin=COMMAND_ORIGIN)
 
@@ -210,7 +213,7 @@ def parameter_value(parameter: GroundParameter, core: FlightSoftwareCore) -> flo
         return float(core.setpoints.az_cmd)
     if parameter.channel == CHANNEL_ETA:
         return math.degrees(core.commands().eta_cmd)
-    return float(CONTROLLER_MODES.index(core.controller.mode))
+    return float(controller_mode(core.controller.mode).mavlink_custom_mode)
 
 
 def statustext_chunks(text: str) -> list[str]:
@@ -319,7 +322,7 @@ class GcsLink:
         system_state = (mavlink.MAV_STATE_POWEROFF if self.finished else
                         mavlink.MAV_STATE_STANDBY if core is None or core.counters.steps == 0 else
                         mavlink.MAV_STATE_CRITICAL if core.failsafe else mavlink.MAV_STATE_ACTIVE)
-        mode = 0 if core is None else CONTROLLER_MODES.index(core.controller.mode)
+        mode = 0 if core is None else controller_mode(core.controller.mode).mavlink_custom_mode
         self.link.heartbeat_send(mavlink_link.FSW_MAV_TYPE, mavlink_link.FSW_AUTOPILOT, _BASE_MODE, mode, system_state)
         healthy = core is not None and core.counters.samples_used > 0 and not core.failsafe
         self.link.sys_status_send(_SENSORS, _SENSORS, _SENSORS if healthy else 0, 0, 65_535, -1, -1, 0,

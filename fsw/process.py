@@ -24,7 +24,14 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from fsw.run_config import DEFAULT_CONTROLLER, DEFAULT_ENGINE, DEFAULT_FAILSAFE_PERIODS, DEFAULT_RATE_HZ, ENGINES
+from fsw.run_config import (
+    DEFAULT_CONTROLLER,
+    DEFAULT_ENGINE,
+    DEFAULT_FAILSAFE_PERIODS,
+    DEFAULT_RATE_HZ,
+    ENGINES,
+    resolve_rate_hz,
+)
 from proto.channels import CONTROLLER_MODES
 from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_PEER_LOST, EXIT_USAGE
 from proto.lockstep import DEFAULT_PEER_TIMEOUT_S
@@ -65,8 +72,11 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the simulator's MAVLink address")
     parser.add_argument("--bind", default=None, metavar="HOST:PORT",
                         help="UDP: local address to receive on (default: an ephemeral port)")
-    parser.add_argument("--rate", type=_number("--rate"), default=DEFAULT_RATE_HZ, metavar="HZ",
-                        help=f"control rate (default {DEFAULT_RATE_HZ:g}); must match the simulator's")
+    parser.add_argument("--rate", type=_number("--rate"), default=None, metavar="HZ",
+                        help=f"control rate (default: the --scenario's simulation.control_rate_hz, else "
+                             f"{DEFAULT_RATE_HZ:g}); must match the simulator's")
+    parser.add_argument("--scenario", default=None, metavar="FILE",
+                        help="the scenario the simulator flies: the control rate is its simulation.control_rate_hz")
     parser.add_argument("--controller", choices=CONTROLLER_MODES, default=DEFAULT_CONTROLLER,
                         help=f"initial controller mode (default {DEFAULT_CONTROLLER})")
     clock = parser.add_mutually_exclusive_group()
@@ -167,14 +177,15 @@ def run_command(args: argparse.Namespace) -> int:
     try:
         link = parse_link_address(args.link)
         bind = _parse_bind(args.bind) if args.bind else None
-        control_period_us(args.rate)
+        rate_hz = resolve_rate_hz(args.rate, args.scenario)
+        control_period_us(rate_hz)
         eta_min, eta_max = DEFAULT_COMMAND_LIMITS.of(CHANNEL_ETA)
         az_min, az_max = DEFAULT_COMMAND_LIMITS.of(CHANNEL_AZ)
         if args.eta_cmd is not None and not eta_min <= args.eta_cmd <= eta_max:
             raise RunConfigError(f"--eta-cmd: {args.eta_cmd:g} deg outside [{eta_min:g}, {eta_max:g}] deg")
         if not az_min <= args.az_cmd <= az_max:
             raise RunConfigError(f"--az-cmd: {args.az_cmd:g} ft/s^2 outside [{az_min:g}, {az_max:g}] ft/s^2")
-        options = RunOptions(link=link, bind=bind, rate_hz=args.rate, controller=args.controller, clock=args.clock,
+        options = RunOptions(link=link, bind=bind, rate_hz=rate_hz, controller=args.controller, clock=args.clock,
                              duration_s=args.duration, failsafe_periods=args.failsafe_periods,
                              az_cmd_ft_s2=args.az_cmd,
                              eta_cmd_rad=None if args.eta_cmd is None else math.radians(args.eta_cmd),

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from proto.engines import DEFAULT_ENGINE, ENGINES  # noqa: F401  (vfa-fsw's flags read them from here)
 from proto.lockstep import DEFAULT_PEER_TIMEOUT_S, ControlPeriodError
 from proto.lockstep import control_period_us as _whole_period_us
 
@@ -18,11 +19,7 @@ if TYPE_CHECKING:
 DEFAULT_RATE_HZ = 100.0
 DEFAULT_FAILSAFE_PERIODS = 5
 DEFAULT_CONTROLLER = "rd2"
-# How the controller step is computed (the numbers are the same): "python", the reference; "compiled", the
-# numba kernel of fsw.control.kernels for the rd2 and baseline modes (rd1 and the failsafe step stay Python).
-# The same two names choose the in-process loop of vfa-sitl (sitl.inprocess) and a campaign's engine.
-ENGINES = ("python", "compiled")
-DEFAULT_ENGINE = "compiled"  # the command lines' default (vfa-fsw run, vfa-sitl); ControllerConfig's is "python"
+# How the controller step is computed (the numbers are the same): proto.engines, the one list and default.
 
 
 class RunConfigError(ValueError):
@@ -57,6 +54,26 @@ def control_period_us(rate_hz: float) -> int:
         return _whole_period_us(rate_hz, "--rate")
     except ControlPeriodError as error:
         raise RunConfigError(str(error)) from None
+
+
+def resolve_rate_hz(rate_hz: float | None, scenario_path: str | None) -> float:
+    """The control rate of a run (project issue 26, item 1): ``--rate`` if given, else the ``--scenario``'s
+    ``simulation.control_rate_hz`` (the rate the simulator of that scenario samples at), else
+    DEFAULT_RATE_HZ. Both given and different: ``RunConfigError`` naming both."""
+    if scenario_path is None:
+        return DEFAULT_RATE_HZ if rate_hz is None else rate_hz
+    from proto.scenario import ScenarioError, load_scenario  # only when asked: the flags load no scenario code
+
+    try:
+        scenario_rate_hz = load_scenario(scenario_path).control_rate_hz
+    except ScenarioError as error:
+        raise RunConfigError(f"--scenario: {error}") from None
+    except OSError as error:   # a directory, no permission: load_scenario names only a missing file
+        raise RunConfigError(f"--scenario: {scenario_path}: {error.strerror or error}") from None
+    if rate_hz is not None and rate_hz != scenario_rate_hz:
+        raise RunConfigError(f"--rate: {rate_hz:g} Hz, but --scenario {scenario_path} flies at {scenario_rate_hz:g} Hz "
+                             "(simulation.control_rate_hz); give one or make them agree")
+    return scenario_rate_hz
 
 
 @dataclass(frozen=True)

@@ -23,18 +23,18 @@ from typing import Any
 
 import zenoh
 
-from fsw.commands import CommandServer
+from fsw.command_server import CommandServer
 from fsw.control.flight_controller import ControllerTelemetry
 from fsw.core import CoreEvent, CycleResult, FlightSoftwareCore
 from fsw.link import FswLinkCounters
 from fsw.scheduler import RateGroupSchedule, percentile
+from proto.controller_modes import controller_mode
 from proto.generated import vfa_pb2
 from proto.mavlink_endpoint import MavlinkEndpoint
 from proto.realtime import RealtimeSetup
 from proto.topics import (
     ADAPTATION_KEY,
     CONTROL_KEY,
-    CONTROLLER_MODE_BY_NAME,
     FSW_EVENT_KEY,
     FSW_LINK_KEY,
     STATUS_KEY,
@@ -109,7 +109,7 @@ class FswTelemetry:
         setpoints = core.setpoints
         message = vfa_pb2.ControlTelemetry(
             sim_time_us=cycle.step_us, az_cmd=setpoints.az_cmd, eta_cmd=setpoints.eta_cmd or 0.0,
-            mode=CONTROLLER_MODE_BY_NAME.get(mode, 0), failsafe=core.failsafe, failsafe_reason=core.failsafe_reason,
+            mode=controller_mode(mode).protobuf_value, failsafe=core.failsafe, failsafe_reason=core.failsafe_reason,
             adaptation_frozen=core.adaptation_frozen_for(tel),
             sensor_seq=sensor_seq, missed_samples=core.missed_samples, schedule_eta=float(tel.eta_sched))
         measurement = cycle.measurement
@@ -134,7 +134,7 @@ class FswTelemetry:
             return
         norms = core.controller.adaptation_norms()
         self._put(publisher, vfa_pb2.Adaptation(
-            sim_time_us=step_us, mode=CONTROLLER_MODE_BY_NAME.get(core.controller.mode, 0),
+            sim_time_us=step_us, mode=controller_mode(core.controller.mode).protobuf_value,
             frozen=core.adaptation_frozen_for(telemetry), lambda_norm=norms.lambda_norm, psi1_norm=norms.psi1_norm,
             psi2_norm=norms.psi2_norm or 0.0, psi_m_norm=norms.psi_m_norm or 0.0))
 
@@ -166,7 +166,7 @@ class FswTelemetry:
 def status(core: FlightSoftwareCore, **fields: Any) -> vfa_pb2.Status:
     """``vfa.Status`` from the core's state plus the process's ``fields`` (clock, link, uptime...)."""
     setpoints = core.setpoints
-    return vfa_pb2.Status(process=PROCESS_NAME, mode=CONTROLLER_MODE_BY_NAME.get(core.controller.mode, 0),
+    return vfa_pb2.Status(process=PROCESS_NAME, mode=controller_mode(core.controller.mode).protobuf_value,
                           failsafe=core.failsafe, adaptation_frozen=core.adaptation_frozen, az_cmd=setpoints.az_cmd,
                           eta_cmd=setpoints.eta_cmd or 0.0, **fields)
 

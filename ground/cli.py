@@ -16,8 +16,8 @@ Subcommands::
     vfa-ground pending [--json]                   commands accepted, not yet applied (A_z ft/s^2, eta deg, times s)
     vfa-ground cancel ID|--all [--json]           remove one pending command (its id) or all of them
 
-Commands are validated by the flight software (``fsw/commands.py``) against the limits of
-``proto/topics.py``; this CLI does not second-guess them. Output: an accepted command prints
+Commands are validated by the flight software (``fsw/command_queue.py``) against the limits of
+``proto/channels.py``; this CLI does not second-guess them. Output: an accepted command prints
 ``{"accepted": true, ...}`` with the simulation time it takes effect, a rejected one
 ``{"accepted": false, "reason": ...}``.
 
@@ -43,6 +43,11 @@ ADDRESS``; ``proto.zenoh_session.open_session``); a query nobody answers names t
 Exit codes: 0 accepted / answered; 1 rejected, nothing to recover, or an internal error; 2 bad usage
 or configuration; 3 no answer (flight software not running or not reachable) or Zenoh unavailable
 (no router, authentication refused); 130 interrupted (Ctrl-C).
+
+This module is the parser and the dispatch, and the subcommands that read Zenoh or files (``log``,
+``live``, ``echo``, ``plot``, ``recover``); the command and query subcommands are
+``ground.command_cli``, the ``--env`` file ``ground.env_file``, and what every subcommand that opens a
+session shares (opening it, exit codes, SIGINT/SIGTERM) ``ground.cli_session``.
 """
 
 from __future__ import annotations
@@ -50,302 +55,29 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import signal
-import socket
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from google.protobuf import json_format
-from google.protobuf.message import DecodeError, Message
+from google.protobuf.message import DecodeError
 
-from ground.command_client import DEFAULT_TIMEOUT_S, NoAnswerError, QueryReplyError, query_status, send_command
+from ground.cli_session import EXIT_REJECTED, message_to_dict, print_json, stop_on_signals, with_session
+from ground.command_cli import run_adaptation, run_cancel, run_mode, run_pending, run_play, run_status, run_step
+from ground.command_client import DEFAULT_TIMEOUT_S, NoAnswerError
 from ground.live import DEFAULT_HOST, DEFAULT_PORT
-from ground.status_text import status_json_extras, status_lines
-from proto.channels import (
-    ADAPTATION_ACTIONS,
-    CHANNEL_ADAPTATION,
-    CHANNEL_BY_NAME,
-    CHANNEL_MODE,
-    CHANNELS,
-    CONTROLLER_MODES,
-    FIELD_ADAPTATION,
-    FIELD_MODE,
-)
-from proto.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NO_ANSWER, EXIT_OK, EXIT_USAGE, path_error
-from proto.generated import vfa_pb2
+from proto.channels import ADAPTATION_ACTIONS, CHANNELS, CONTROLLER_MODES
+from proto.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, path_error
 from proto.topics import ALL_KEYS, topic_for_key
 from proto.zenoh_session import (
-    ENV_NAMESPACE,
-    UNAUTHENTICATED_WARNING,
     Role,
-    ZenohSessionError,
     ZenohSettings,
     ZenohSettingsError,
     add_zenoh_arguments,
     check_key_expr,
-    open_session,
-    settings_from_args,
-    unreachable_reason,
     zenoh_error_text,
 )
-
-EXIT_REJECTED = EXIT_FAILED   # the flight software refused the command
-
-
-def message_to_dict(message: Message) -> dict[str, Any]:
-    """A protobuf message as a JSON-ready dict (field names as in the .proto, ints as ints)."""
-    return json_format.MessageToDict(message, always_print_fields_with_no_presence=True,
-                                     preserving_proto_field_name=True, unquote_int64_if_possible=True)
-
-
-def _json_number(value: float) -> float | str:
-    """A float for JSON: non-finite values as strings ("nan", "inf"), which JSON cannot hold."""
-    return value if math.isfinite(value) else str(value)
-
-
-def _print_json(document: dict[str, Any]) -> None:
-    print(json.dumps(document, sort_keys=True), flush=True)
-
-
-def _origin() -> str:
-    return f"vfa-ground@{socket.gethostname()}:{os.getpid()}"
-
-
-# --- commands ------------------------------------------------------------------------------------
-
-def _unit_tag(unit: str) -> str:
-    """``ft/s^2`` -> ``ft_s2``, ``deg/s`` -> ``deg_s``: the suffix of a JSON value key."""
-    return unit.replace("/", "_").replace("^", "")
-
-
-def _command_fields(channel: str, value: float | None, mode: str | None, adaptation: str | None) -> dict[str, Any]:
-    """The JSON fields of a command: numeric values as ``value_<wire unit>`` and, where the unit people
-    use differs, ``value_<unit>`` (``value_rad`` and ``value_deg`` for eta; proto/channels.py)."""
-    fields: dict[str, Any] = {"channel": channel}
-    if value is not None:
-        spec = CHANNEL_BY_NAME.get(channel)
-        if spec is None or not spec.numeric:
-            fields["value"] = _json_number(value)
-        else:
-            fields[f"value_{_unit_tag(spec.wire_unit)}"] = _json_number(value)
-            if spec.unit != spec.wire_unit:
-                fields[f"value_{_unit_tag(spec.unit)}"] = _json_number(spec.from_wire(value))
-    if mode is not None:
-        fields[FIELD_MODE] = mode
-    if adaptation is not None:
-        fields[FIELD_ADAPTATION] = adaptation
-    return fields
-
-
-def _describe_command(fields: dict[str, Any]) -> str:
-    spec = CHANNEL_BY_NAME.get(fields["channel"])
-    if spec is not None and spec.numeric and f"value_{_unit_tag(spec.unit)}" in fields:
-        return f"{spec.quantity} {fields[f'value_{_unit_tag(spec.unit)}']} {spec.unit}"
-    if FIELD_MODE in fields:
-        return f"{CHANNEL_BY_NAME[CHANNEL_MODE].quantity} {fields[FIELD_MODE]}"
-    if FIELD_ADAPTATION in fields:
-        return f"{CHANNEL_BY_NAME[CHANNEL_ADAPTATION].quantity} {fields[FIELD_ADAPTATION]}"
-    return f"channel {fields['channel']} value {fields.get('value')}"
-
-
-def _run_command(args: argparse.Namespace, channel: str, value: float | None = None, mode: str | None = None,
-                 adaptation: str | None = None) -> int:
-    command = vfa_pb2.Command(channel=channel, origin=_origin())
-    if value is not None:
-        command.value = value
-    if mode is not None:
-        command.mode = mode
-    if adaptation is not None:
-        command.adaptation = adaptation
-    if args.at is not None:
-        problem = _at_problem(args.at)
-        if problem is not None:   # issue 25, item 3: --at 1e15 overflowed the uint64 field (a traceback)
-            print(f"vfa-ground {args.subcommand}: error: {problem}", file=sys.stderr)
-            return EXIT_USAGE
-        command.apply_at_sim_time_us = round(args.at * 1e6)
-    fields = _command_fields(channel, value, mode, adaptation)
-
-    def query(session: Any, settings: ZenohSettings) -> int:
-        ack = send_command(session, command, args.timeout, settings.describe())
-        document: dict[str, Any] = {"accepted": ack.accepted, "answered": True, **fields}
-        if ack.accepted:
-            document.update(command_id=ack.command_id, effective_sim_time_us=ack.effective_sim_time_us,
-                            effective_sim_time_s=ack.effective_sim_time_us / 1e6)
-            text = (f"accepted: {_describe_command(fields)}, takes effect at sim t="
-                    f"{ack.effective_sim_time_us / 1e6:.6f} s (command {ack.command_id})")
-        else:
-            document.update(reason=ack.reason, rejected_by="vfa-fsw")
-            text = f"rejected by vfa-fsw: {ack.reason}"
-        if args.json:
-            _print_json(document)
-        else:
-            print(text, flush=True)
-        return EXIT_OK if ack.accepted else EXIT_REJECTED
-
-    return _with_session(args, Role.GROUND, query, fields)
-
-
-APPLY_AT_MAX_US = 2**64 - 1   # Command.apply_at_sim_time_us is a uint64 (proto/vfa.proto)
-
-
-def _at_problem(at_s: float) -> str | None:
-    """Why ``--at`` cannot be sent (not finite, negative, beyond the uint64 of us), or None."""
-    if not math.isfinite(at_s) or at_s < 0 or round(at_s * 1e6) > APPLY_AT_MAX_US:
-        return (f"--at: expected a simulation time from 0 to {APPLY_AT_MAX_US / 1e6:.3g} s (apply_at_sim_time_us "
-                f"is a uint64 of us), got {at_s:g}")
-    return None
-
-
-def _report_local_rejection(args: argparse.Namespace, channel: str, value: float | None, mode: str | None,
-                            adaptation: str | None, reason: str) -> int:
-    if args.json:
-        _print_json({"accepted": False, "answered": False, "rejected_by": "vfa-ground", "reason": reason,
-                     **_command_fields(channel, value, mode, adaptation)})
-    else:
-        print(f"rejected by vfa-ground: {reason}", file=sys.stderr, flush=True)
-    return EXIT_REJECTED
-
-
-def _with_session(args: argparse.Namespace, role: Role, action: Callable[[Any, ZenohSettings], int],
-                  fields: dict[str, Any] | None = None) -> int:
-    """Open the session of ``role``, run ``action``; map Zenoh and no-answer failures to exit codes."""
-    try:
-        settings = settings_from_args(args, role, _environment(args))
-    except (ZenohSettingsError, EnvFileError) as error:
-        print(f"vfa-ground: {error}", file=sys.stderr)
-        return EXIT_USAGE
-    if not settings.authenticated:   # only possible with --insecure
-        print(f"vfa-ground: {UNAUTHENTICATED_WARNING}", file=sys.stderr)
-    try:
-        session = open_session(settings)
-    except ZenohSessionError as error:
-        return _report_no_answer(args, str(error), fields)
-    try:
-        return action(session, settings)
-    except NoAnswerError as error:
-        text, tried = str(error), _what_was_tried(settings)
-        text = f"{text} {tried[0].upper()}{tried[1:]}" if text.endswith("?") else f"{text}; {tried}"
-        return _report_no_answer(args, text, fields)
-    except QueryReplyError as error:
-        return _report_no_answer(args, f"bad answer: {error}", fields)
-    finally:
-        close_bounded(session)
-
-
-def _what_was_tried(settings: ZenohSettings) -> str:
-    """For a query or subscription nobody answered (issue 25, item 8): the namespace tried (a session's
-    processes are heard only in its namespace) and the connect endpoints where nothing listens."""
-    if settings.namespace:
-        tried = (f"namespace tried: {settings.namespace} (a session's processes answer only in its namespace, "
-                 f"{ENV_NAMESPACE} in its ground.env)")
-    else:
-        tried = (f"no namespace tried ({ENV_NAMESPACE} unset; the processes of a vfa-sitl session use "
-                 f"sitl/<id>, in its ground.env)")
-    silent = [endpoint for endpoint in settings.connect if unreachable_reason(endpoint) is not None]
-    if silent:
-        tried += f"; nothing listens at {', '.join(silent)}"
-    return tried
-
-
-SESSION_CLOSE_TIMEOUT_S = 3.0
-
-
-def close_bounded(session: Any, timeout_s: float = SESSION_CLOSE_TIMEOUT_S) -> None:
-    """Close a Zenoh session, but never wait longer than ``timeout_s``: zenoh-python's close or
-    undeclare can block on a peer that went away (issue 10: the logger hung on SIGINT). Everything
-    this tool had to write is written before; a close that does not return ends the process."""
-    closer = threading.Thread(target=session.close, daemon=True)
-    closer.start()
-    closer.join(timeout_s)
-    if closer.is_alive():
-        print(f"vfa-ground: the Zenoh session did not close within {timeout_s:g} s; exiting without waiting",
-              file=sys.stderr, flush=True)
-        sys.stdout.flush()
-        os._exit(EXIT_OK)
-
-
-class EnvFileError(ValueError):
-    """The ``--env`` file cannot be read or has a line that is not ``VFA_ZENOH_NAME=VALUE``."""
-
-
-def read_env_file(path: str) -> dict[str, str]:
-    """The ``VFA_ZENOH_*`` variables of an env file (``vfa-sitl up`` writes ``DIR/ground.env``)."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as error:
-        raise EnvFileError(f"--env {path}: cannot read it: {error.strerror}") from None
-    except UnicodeDecodeError:
-        raise EnvFileError(f"--env {path}: not a UTF-8 text file of VFA_ZENOH_NAME=VALUE lines") from None
-    variables: dict[str, str] = {}
-    for number, line in enumerate(text.splitlines(), start=1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        name, separator, value = line.partition("=")
-        if not separator or not name.startswith("VFA_ZENOH_"):
-            raise EnvFileError(f"--env {path}: line {number}: expected VFA_ZENOH_NAME=VALUE, got {line[:40]!r}")
-        variables[name.strip()] = value.strip()
-    return variables
-
-
-def _environment(args: argparse.Namespace) -> dict[str, str]:
-    environment = dict(os.environ)
-    if getattr(args, "env", None):
-        environment = {k: v for k, v in environment.items() if not k.startswith("VFA_ZENOH_")}
-        environment.update(read_env_file(args.env))
-    return environment
-
-
-def _report_no_answer(args: argparse.Namespace, reason: str, fields: dict[str, Any] | None) -> int:
-    if getattr(args, "json", False):
-        document: dict[str, Any] = {"answered": False, "reason": reason}
-        if fields is not None:
-            document.update(accepted=False, **fields)
-        _print_json(document)
-    print(f"vfa-ground: {reason}", file=sys.stderr, flush=True)
-    return EXIT_NO_ANSWER
-
-
-def run_step(args: argparse.Namespace) -> int:
-    """``step CHANNEL VALUE``: a numeric channel's step, VALUE in the channel's unit (proto/channels.py:
-    A_z in ft/s^2, eta in deg, ...); other channels are sent as given (the flight software refuses them)."""
-    channel = args.channel
-    try:
-        number = float(args.value)
-    except ValueError:
-        return _report_local_rejection(args, channel, None, None, None,
-                                       f"value: {args.value!r} is not a number")
-    spec = CHANNEL_BY_NAME.get(channel)
-    value = spec.to_wire(number) if spec is not None and spec.numeric else number
-    return _run_command(args, channel, value=value)
-
-
-def run_mode(args: argparse.Namespace) -> int:
-    """``mode NAME``: switch the controller."""
-    return _run_command(args, CHANNEL_MODE, mode=args.mode)
-
-
-def run_adaptation(args: argparse.Namespace) -> int:
-    """``adaptation freeze|resume``."""
-    return _run_command(args, CHANNEL_ADAPTATION, adaptation=args.action)
-
-
-def run_status(args: argparse.Namespace) -> int:
-    """``status``: exit 0 when the flight software answers."""
-
-    def query(session: Any, settings: ZenohSettings) -> int:
-        status = query_status(session, args.timeout, settings.describe())
-        if args.json:   # the wire values, plus mode_name, eta_cmd_deg and sim_time_s
-            _print_json({"answered": True, **status_json_extras(status), **message_to_dict(status)})
-        else:   # every field with its unit (issue 25, item 11)
-            print("\n".join(status_lines(status)), flush=True)
-        return EXIT_OK
-
-    return _with_session(args, Role.GROUND, query)
 
 
 def run_echo(args: argparse.Namespace) -> int:
@@ -387,7 +119,7 @@ def run_echo(args: argparse.Namespace) -> int:
                                 f"({settings.describe()})")
         return EXIT_OK
 
-    return _with_session(args, Role.GROUND, listen)
+    return with_session(args, Role.GROUND, listen)
 
 
 # --- logger and plot -------------------------------------------------------------------------------
@@ -413,13 +145,7 @@ def run_log(args: argparse.Namespace) -> int:
     if Path(args.out).exists() and not Path(args.out).is_dir():
         print(f"vfa-ground: --out {args.out}: not a directory", file=sys.stderr)
         return EXIT_USAGE
-    stop = threading.Event()
-
-    def request_stop(signal_number: int, _frame: Any) -> None:
-        stop.set()
-
-    for signal_number in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signal_number, request_stop)
+    stop = stop_on_signals()
 
     def log(session: Any, settings: ZenohSettings) -> int:
         logger = ZenohMcapLogger(session, Path(args.out), key_expr=args.key_expr, chunk_size=args.chunk_size,
@@ -430,10 +156,10 @@ def run_log(args: argparse.Namespace) -> int:
         summary = logger.run(stop, duration_s=args.duration)
         print(f"vfa-ground log: closed {logger.path}: {summary['messages']} messages, "
               f"{summary['gaps']} sequence gaps ({summary['missing']} missing)", file=sys.stderr, flush=True)
-        _print_json(summary)
+        print_json(summary)
         return EXIT_OK
 
-    return _with_session(args, Role.LOGGER, log)
+    return with_session(args, Role.LOGGER, log)
 
 
 LIVE_UNDECLARE_TIMEOUT_S = 2.0
@@ -461,13 +187,7 @@ def run_live(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     for warning in options.warnings:
         print(f"vfa-ground live: {warning}", file=sys.stderr, flush=True)
-    stop = threading.Event()
-
-    def request_stop(signal_number: int, _frame: Any) -> None:
-        stop.set()
-
-    for signal_number in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signal_number, request_stop)
+    stop = stop_on_signals()
 
     def serve(session: Any, settings: ZenohSettings) -> int:
         bridge = LiveBridge()
@@ -504,10 +224,10 @@ def run_live(args: argparse.Namespace) -> int:
         print(f"vfa-ground live: stopped ({stopped_by}): {summary['messages']} messages bridged, {ignored} ignored, "
               f"{summary['clients_seen']} clients subscribed", file=sys.stderr, flush=True)
         if args.json:
-            _print_json(summary)
+            print_json(summary)
         return EXIT_OK
 
-    return _with_session(args, Role.LOGGER, serve)
+    return with_session(args, Role.LOGGER, serve)
 
 
 def run_plot(args: argparse.Namespace) -> int:
@@ -549,7 +269,7 @@ def run_recover(args: argparse.Namespace) -> int:
         print(f"vfa-ground recover: {error}", file=sys.stderr)
         return EXIT_USAGE
     if args.json:
-        _print_json(report.to_json())
+        print_json(report.to_json())
     else:
         print("\n".join(report.lines()), flush=True)
     return EXIT_OK
@@ -626,130 +346,6 @@ def _add_query_options(parser: argparse.ArgumentParser, commands: bool = True) -
         parser.add_argument("--at", type=float, default=None, metavar="SIM_TIME_S",
                             help="apply at this simulation time (default: the next control step)")
     _add_session_options(parser)
-
-
-def run_play(args: argparse.Namespace) -> int:
-    """``play SCENARIO``: queue the scenario's command sequence on the flight software (ground/play.py)."""
-    from ground.play import play_scenario_commands
-    from proto.scenario import ScenarioError, load_scenario
-
-    try:
-        scenario = load_scenario(args.scenario)
-    except ScenarioError as error:
-        print(f"vfa-ground play: {error}", file=sys.stderr)
-        return EXIT_USAGE
-
-    def play(session: Any, _settings: ZenohSettings) -> int:
-        try:
-            acks = play_scenario_commands(session, scenario, args.timeout)
-        except RuntimeError as error:
-            if args.json:
-                _print_json({"accepted": False, "answered": True, "reason": str(error)})
-            print(f"vfa-ground play: {error}", file=sys.stderr)
-            return EXIT_REJECTED
-        if args.json:
-            _print_json({"accepted": True, "answered": True, "commands": len(acks),
-                         "effective_sim_time_us": [ack.effective_sim_time_us for ack in acks]})
-        else:
-            print(f"queued {len(acks)} commands of {scenario.name}", flush=True)
-        return EXIT_OK
-
-    return _with_session(args, Role.GROUND, play)
-
-
-# --- pending commands (issue 25, item 4: a queue filled with far-future commands blocked commanding) ----
-
-COMMAND_ID_MAX = 2**32 - 1   # CancelRequest.command_id is a uint32
-
-
-def _plural(count: int, noun: str) -> str:
-    return f"{count} {noun}" if count == 1 else f"{count} {noun}s"
-
-
-def _pending_fields(entry: vfa_pb2.PendingCommand) -> dict[str, Any]:
-    """The JSON fields of a pending command: its id, the command's fields (values with their units,
-    as ``step`` prints them), when it takes effect, what time was asked for and who sent it."""
-    command = entry.command
-    return {"command_id": entry.command_id,
-            **_command_fields(command.channel, command.value if command.HasField("value") else None,
-                              command.mode or None, command.adaptation or None),
-            "effective_sim_time_us": entry.effective_sim_time_us,
-            "effective_sim_time_s": entry.effective_sim_time_us / 1e6,
-            "apply_at_sim_time_us": command.apply_at_sim_time_us, "origin": command.origin}
-
-
-def _pending_line(entry: vfa_pb2.PendingCommand, when: str) -> str:
-    """``  command 7: A_z command -1.0 ft/s^2, takes effect at sim t=80000.000000 s, from vfa-ground@host:1``."""
-    origin = entry.command.origin or "(no origin)"
-    return (f"  command {entry.command_id}: {_describe_command(_pending_fields(entry))}, {when} at sim "
-            f"t={entry.effective_sim_time_us / 1e6:.6f} s, from {origin}")
-
-
-def run_pending(args: argparse.Namespace) -> int:
-    """``pending``: the commands the flight software has accepted and not yet applied, one line each."""
-    from ground.command_client import query_pending
-
-    def query(session: Any, settings: ZenohSettings) -> int:
-        reply = query_pending(session, args.timeout, settings.describe())
-        if args.json:
-            _print_json({"answered": True, "pending_commands": len(reply.commands), "max_pending": reply.max_pending,
-                         "sim_time_us": reply.sim_time_us, "sim_time_s": reply.sim_time_us / 1e6,
-                         "commands": [_pending_fields(entry) for entry in reply.commands]})
-            return EXIT_OK
-        count = _plural(len(reply.commands), "command") + " pending" if reply.commands else "no commands pending"
-        print(f"vfa-fsw answered: {count} (the limit is {reply.max_pending}), next control step at sim "
-              f"t={reply.sim_time_us / 1e6:.6f} s", flush=True)
-        for entry in reply.commands:
-            print(_pending_line(entry, "takes effect"))
-        return EXIT_OK
-
-    return _with_session(args, Role.GROUND, query)
-
-
-def run_cancel(args: argparse.Namespace) -> int:
-    """``cancel ID|--all``: remove one pending command (its id from ``pending`` or the command's
-    acknowledgement) or all of them; exit 1 when the flight software refuses (an id not pending)."""
-    from ground.command_client import cancel_pending
-
-    if (args.id is None) == (not args.all):
-        given = f"got ID {args.id} and --all" if args.all else "got neither"
-        print(f"vfa-ground cancel: give exactly one of a command ID (`vfa-ground pending` lists them) and --all, "
-              f"{given}", file=sys.stderr)
-        return EXIT_USAGE
-    request = vfa_pb2.CancelRequest(all=args.all, origin=_origin())
-    if args.id is not None:
-        try:
-            command_id = int(args.id)
-        except ValueError:
-            command_id = 0
-        if not 1 <= command_id <= COMMAND_ID_MAX:
-            print(f"vfa-ground cancel: ID: expected a command id, an integer from 1 to {COMMAND_ID_MAX} "
-                  f"(`vfa-ground pending` lists them), got {args.id!r}", file=sys.stderr)
-            return EXIT_USAGE
-        request.command_id = command_id
-    fields: dict[str, Any] = {"all": request.all, "command_id": request.command_id or None}
-
-    def query(session: Any, settings: ZenohSettings) -> int:
-        reply = cancel_pending(session, request, args.timeout, settings.describe())
-        document: dict[str, Any] = {"accepted": reply.accepted, "answered": True, **fields,
-                                    "cancelled_count": len(reply.cancelled),
-                                    "cancelled_ids": [entry.command_id for entry in reply.cancelled],
-                                    "cancelled": [_pending_fields(entry) for entry in reply.cancelled],
-                                    "pending_commands": reply.pending_commands}
-        if not reply.accepted:
-            document.update(reason=reply.reason, rejected_by="vfa-fsw")
-        if args.json:
-            _print_json(document)
-        elif not reply.accepted:
-            print(f"rejected by vfa-fsw: {reply.reason}", flush=True)
-        else:
-            print(f"cancelled {_plural(len(reply.cancelled), 'command')}, {reply.pending_commands} still pending",
-                  flush=True)
-            for entry in reply.cancelled:
-                print(_pending_line(entry, "was to take effect"))
-        return EXIT_OK if reply.accepted else EXIT_REJECTED
-
-    return _with_session(args, Role.GROUND, query, fields)
 
 
 def build_parser() -> argparse.ArgumentParser:

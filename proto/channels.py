@@ -1,7 +1,7 @@
 """The registry of ground-command channels: one entry per channel (its ``vfa.Command`` field, units,
 limits, description), the one place a channel is defined (docs/sitl-contracts.md, "Ground commands").
 
-Every user of a channel reads it from here: the validator (``fsw.commands.validate_command``), the
+Every user of a channel reads it from here: the validator (``fsw.command_queue.validate_command``), the
 flight-software core that applies it (``fsw.core``), ``vfa-ground step`` / ``vfa-ground play`` and
 the scenario loader (``[[commands]]``). Adding a channel is an entry here and its handler in
 ``fsw.core.FlightSoftwareCore`` (the core refuses to start if a channel has no handler).
@@ -18,12 +18,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from proto.controller_modes import CONTROLLER_MODES  # noqa: F401  (the registry of modes: its names, for the mode channel)
+
 FIELD_VALUE = "value"            # optional double vfa.Command.value
 FIELD_MODE = "mode"              # string vfa.Command.mode
 FIELD_ADAPTATION = "adaptation"  # string vfa.Command.adaptation
 COMMAND_FIELDS: tuple[str, ...] = (FIELD_VALUE, FIELD_MODE, FIELD_ADAPTATION)
 
-CONTROLLER_MODES: tuple[str, ...] = ("baseline", "rd1", "rd2")
 ADAPTATION_FREEZE = "freeze"
 ADAPTATION_RESUME = "resume"
 ADAPTATION_ACTIONS: tuple[str, ...] = (ADAPTATION_FREEZE, ADAPTATION_RESUME)

@@ -24,7 +24,7 @@ key expression                message              publisher   rate
 ``vfa/fsw/command_cancel``    CancelReply          vfa-fsw     one per cancel query
 ============================  ===================  ==========  ==========================
 
-Queries (answered by the flight software, ``fsw/commands.py``):
+Queries (answered by the flight software, ``fsw/command_server.py``):
 
 - ``vfa/fsw/cmd``: payload ``Command``, one reply ``CommandAck``.
 - ``vfa/fsw/status``: empty payload, one reply ``Status``.
@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 from google.protobuf.message import Message
 
+from proto.controller_modes import CONTROLLER_MODE_REGISTRY
 from proto.generated import vfa_pb2
 
 KEY_PREFIX = "vfa"
@@ -102,9 +103,7 @@ def topic_for_key(key: str) -> Topic | None:
 # --- controller modes on the wire (the vfa.ControllerMode enum) -------------------------------
 # The command channels and their limits are in proto/channels.py.
 
-CONTROLLER_MODE_BY_NAME: dict[str, int] = {
-    "baseline": vfa_pb2.CONTROLLER_MODE_BASELINE,
-    "rd1": vfa_pb2.CONTROLLER_MODE_RD1,
-    "rd2": vfa_pb2.CONTROLLER_MODE_RD2,
-}
+# The values are the registry's (proto.controller_modes); tests/test_proto_controller_modes.py holds them
+# equal to the vfa.ControllerMode enum. A reader of a log shows 0 (UNSPECIFIED) as "unspecified".
+CONTROLLER_MODE_BY_NAME: dict[str, int] = {mode.name: mode.protobuf_value for mode in CONTROLLER_MODE_REGISTRY}
 CONTROLLER_MODE_NAME_BY_VALUE: dict[int, str] = {value: name for name, value in CONTROLLER_MODE_BY_NAME.items()}

@@ -31,8 +31,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# The seed's uncertainty (Sec. V), rows reordered to [d_ao, d_ec]: defined once, in the scenario contract
-# (import them from proto.scenario; this module only uses them for UncertaintyConfig.seed).
 from proto.aircraft_state import (
     CONTROLLED_INPUTS,
     INPUT_D_AC,
@@ -50,6 +48,10 @@ from proto.aircraft_state import (
     STATE_THETA,
     STATE_V,
 )
+
+# The seed's uncertainty (Sec. V), rows reordered to [d_ao, d_ec]: defined once, in the scenario contract
+# (import them from proto.scenario; this module only uses them for UncertaintyConfig.seed).
+from proto.engines import DEFAULT_ENGINE, ENGINES
 from proto.scenario import ACTUATOR_MODELS, SEED_LAMBDA, SEED_THETA_P_T
 from simulator.model import NO_WIND, ModelConstants, derivatives, vertical_acceleration
 from simulator.trim import TrimPoint
@@ -59,7 +61,7 @@ class PlantConfigError(ValueError):
     """Invalid plant configuration; the message names the field."""
 
 
-PLANT_ENGINES = ("python", "compiled")
+PLANT_ENGINES = ENGINES   # proto.engines: the one list and default (project issue 26, item 6)
 
 
 @dataclass(frozen=True)
@@ -144,7 +146,7 @@ class Plant:
     """Fixed-step RK4 integration of the truth model about a trim."""
 
     def __init__(self, trim: TrimPoint, config: PlantConfig | None = None, wind: WindFunction | None = None,
-                 engine: str = "python"):
+                 engine: str = DEFAULT_ENGINE):
         if engine not in PLANT_ENGINES:
             raise PlantConfigError(f"engine must be one of {PLANT_ENGINES}, got {engine!r}")
         self.engine = engine
@@ -379,7 +381,7 @@ class LinearPlant(Plant):
         self._lin_b = [list(map(float, row)) for row in lin.B]
         self._lin_c = [float(v) for v in lin.C_az[0]]
         self._lin_d = [float(v) for v in lin.D_az[0]]
-        super().__init__(trim, config, None)
+        super().__init__(trim, config, None, engine="python")
 
     def _aircraft_derivatives(self, state, U, t: float):
         dx = [state[i] - self._trim_state[i] for i in range(7)]

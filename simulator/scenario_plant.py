@@ -9,6 +9,7 @@ the sensor errors of ``[sensors]``, the internal step of ``[simulation]`` and th
 
 from __future__ import annotations
 
+from proto.engines import DEFAULT_ENGINE
 from proto.scenario import Scenario
 from simulator.gust import OneMinusCosineGust
 from simulator.plant import (
@@ -32,7 +33,7 @@ def gust_function(scenario: Scenario) -> WindFunction | None:
 
 
 def build_plant(scenario: Scenario, actuator_tau_s: float | None = None, linear: bool = False,
-                engine: str = "python") -> Plant:
+                engine: str = DEFAULT_ENGINE) -> Plant:
     """The scenario's plant at its trim; ``actuator_tau_s`` overrides both true time constants;
     ``linear`` flies the linearized aircraft (:class:`simulator.plant.LinearPlant`, analysis only);
     ``engine`` "compiled" integrates through ``simulator.kernels`` (the same numbers)."""

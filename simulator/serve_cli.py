@@ -21,6 +21,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from proto.engines import DEFAULT_ENGINE
 from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_PEER_LOST, EXIT_USAGE
 from proto.lockstep import DEFAULT_END_TIMEOUT_S, DEFAULT_PEER_TIMEOUT_S, DEFAULT_RESEND_TIMEOUT_S
 from proto.mavlink_link import DEFAULT_SIMULATOR_UDP_PORT
@@ -74,7 +75,7 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--insecure", action="store_true",
                         help="permit an unsigned MAVLink link when no VFA_MAVLINK_KEY / VFA_MAVLINK_KEY_FILE is "
                              "given (warns; default: refuse to start) and an unauthenticated Zenoh session")
-    parser.add_argument("--engine", choices=PLANT_ENGINES, default="compiled",
+    parser.add_argument("--engine", choices=PLANT_ENGINES, default=DEFAULT_ENGINE,
                         help="the plant's integration: the compiled kernels (default; numba, cached on disk) or the "
                         "pure-Python reference, the same numbers (tests/test_sitl_kernels.py)")
     parser.add_argument("--summary-json", default=None, metavar="FILE", help="write the end-of-run record here")

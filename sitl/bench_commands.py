@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from fsw.commands import DEFAULT_MAX_PENDING, DEFAULT_SCHEDULE_HORIZON_US, CommandServer
+from fsw.command_queue import DEFAULT_MAX_PENDING, DEFAULT_SCHEDULE_HORIZON_US
+from fsw.command_server import CommandServer
 from proto.channels import CHANNEL_AZ
 from proto.exit_codes import EXIT_OK, EXIT_USAGE
 from proto.generated import vfa_pb2

@@ -76,6 +76,9 @@ class ProcessPair:
     peer_timeout_s: float | None = None      # None: the processes' default --peer-timeout
     sim_args: Sequence[str] = ()
     fsw_args: Sequence[str] = ()
+    #: pass ``--scenario`` to vfa-fsw (its control rate from the scenario); False only to test the
+    #: simulator's own refusal of a flight software started at another rate
+    fsw_rate_from_scenario: bool = True
     connect_timeout_s: float | None = 30.0   # each process gives up (exit 1) if the other is not heard
     session: SitlSession | None = None
     link_port: int = field(default_factory=free_udp_port)
@@ -132,8 +135,12 @@ class ProcessPair:
 
     def start_fsw(self) -> subprocess.Popen:
         """Start ``vfa-fsw run`` (it waits for the simulator)."""
+        # --scenario: the flight software takes its control rate from the scenario the simulator flies
+        # (issue 26, item 1: a 200 Hz scenario failed through the processes, the rate was never passed)
         argv = [sys.executable, "-m", "fsw.cli", "run", "--gains", str(self.gains), "--link", self.link,
                 "--summary-json", str(self.fsw_summary_path)]
+        if self.fsw_rate_from_scenario:
+            argv += ["--scenario", str(self.scenario)]
         if self.transport == "udp":
             argv += ["--bind", f"127.0.0.1:{self.fsw_bind_port}"]
         if self.connect_timeout_s is not None:

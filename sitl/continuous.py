@@ -30,6 +30,7 @@ from fsw.control.laws import (
 )
 from proto.aircraft_state import INPUT_D_AO, INPUT_D_EC, STATE_ETA, STATE_Q
 from proto.channels import CHANNEL_AZ, CHANNEL_ETA
+from proto.controller_modes import LAW_RD1, controller_mode
 from proto.scenario import Scenario
 from simulator.scenario_plant import build_plant
 
@@ -46,19 +47,21 @@ def run_continuous(scenario: Scenario, fc: FlightController, controller: str, ac
     a11, a10 = fc.a1_1, fc.a1_0
     gamma_rows = rd2_gamma_rows(adapt_cfg, n, m)
     chi_select = chi_selection(n, m, p)
-    adapt_on = controller != "baseline"
+    entry = controller_mode(controller)     # proto.controller_modes: the law and whether it adapts
+    adapt_on = entry.adapts
+    rd1_law = entry.law == LAW_RD1
     t_end = scenario.duration_s if t_end_s is None else t_end_s
     n_plant = len(plant.state)     # the aircraft state (proto.aircraft_state) and the actuator states
     w_slice = slice(n_plant, n_plant + 2)   # the integral states w = [w_eta, w_Az]
 
-    if controller == "rd1":
+    if rd1_law:
         sizes = [n_plant, 2, n1, (m + n1) * m]
     else:
         sizes = [n_plant, 2, 2 * n + m + p, (m + 2 * n) * m, p * m]
     offsets = np.cumsum([0, *sizes])
     x0 = np.zeros(offsets[-1])
     x0[:n_plant] = plant.state
-    if controller == "rd1":
+    if rd1_law:
         x0[offsets[3]:offsets[4]] = Rd1State.nominal(n1, m).lambda_psi.ravel()
     else:
         x0[offsets[3]:offsets[4]] = Rd2State.nominal(n, m, p).psi_lambda.ravel()
@@ -74,7 +77,7 @@ def run_continuous(scenario: Scenario, fc: FlightController, controller: str, ac
         y = v.y_scale * np.array([plant_state[STATE_Q] - trim_state[STATE_Q], w[0], w[1]])
         z_cmd = np.array([eta_cmd - trim_state[STATE_ETA], az_cmd])
         dx = np.zeros_like(x)
-        if controller == "rd1":
+        if rd1_law:
             g1 = Rd1Gains(v.rd1_A, v.rd1_B, v.rd1_Bz, v.rd1_C, v.rd1_K, v.rd1_L, v.rd1_S_m)
             st = Rd1State(x[offsets[2]:offsets[3]], x[offsets[3]:offsets[4]].reshape(m + n1, m))
             r = rd1_rates(g1, st, y, z_cmd, adapt_on, adapt_cfg)

@@ -19,9 +19,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fsw.commands import AcceptedCommand, validate_command
+from fsw.command_queue import AcceptedCommand, validate_command
 from fsw.control.flight_controller import (
-    ENGINES,
     ControllerConfig,
     ControlOutput,
     FlightController,
@@ -32,6 +31,8 @@ from fsw.core import FlightSoftwareCore
 from fsw.run_config import DEFAULT_FAILSAFE_PERIODS
 from ground.play import scenario_commands
 from proto.aircraft_state import SENSOR_AZ, STATE_ALPHA, STATE_ETA, STATE_Q, STATE_V
+from proto.controller_modes import LAW_RD1, controller_mode
+from proto.engines import DEFAULT_ENGINE, ENGINES
 from proto.generated import vfa_pb2
 from proto.mavlink_link import wire_floats
 from proto.scenario import Scenario, ScenarioError
@@ -59,7 +60,7 @@ class RunResult:
 def run_inprocess(scenario: Scenario, points, controller: str | None = None, actuator_tau_s: float | None = None,
                   progress: bool = False, controller_config: ControllerConfig | None = None,
                   initial_estimates: tuple[np.ndarray, np.ndarray] | None = None,
-                  linear_plant: bool = False, engine: str = "python") -> RunResult:
+                  linear_plant: bool = False, engine: str = DEFAULT_ENGINE) -> RunResult:
     """Run the scenario end to end; returns the JSON summary, the trace and the final controller.
     ``initial_estimates`` = (Psi_Lambda, Psi_m) replaces the nominal start of the rd2 law (analysis);
     ``linear_plant`` flies the linearized aircraft (analysis, :class:`simulator.plant.LinearPlant`).
@@ -74,7 +75,7 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
     compiled = engine == "compiled" and fallback is None
     plant = build_plant(scenario, actuator_tau_s, linear=linear_plant, engine="compiled" if compiled else "python")
     cfg = controller_config or ControllerConfig()
-    cfg = replace(cfg, rate_hz=scenario.control_rate_hz, mode=mode, engine="compiled" if compiled else cfg.engine,
+    cfg = replace(cfg, rate_hz=scenario.control_rate_hz, mode=mode, engine="compiled" if compiled else "python",
                   adaptation=resolve_adaptation(points, cfg.adaptation, scenario.adaptation, "scenario.adaptation"))
     eta_trim = plant.trim.eta_rad
     core = FlightSoftwareCore(points, cfg, DEFAULT_FAILSAFE_PERIODS, az_cmd=0.0, eta_cmd=eta_trim)
@@ -188,15 +189,11 @@ def compiled_fallback_reason(scenario: Scenario, mode: str, linear_plant: bool) 
     """Why the compiled engine cannot fly this run (it then runs in Python), or None."""
     if linear_plant:
         return "the linear analysis plant has no compiled engine"
+    if not controller_mode(mode).compiled:
+        return f"the {mode} law is not compiled (proto.controller_modes)"
     if scenario.sensor_latency_s > 0.0:
         return "sensor latency is not compiled"
-    if mode == "rd1":
-        return "the rd1 law is not compiled"
-    try:
-        from fsw.control import kernels  # noqa: F401  (numba present and importable)
-    except ImportError as error:
-        return f"numba is not available ({error})"
-    return None
+    return None   # numba is a dependency (pyproject.toml): no fallback for its absence (issue 26, item 6)
 
 
 def _command_step(time_s: float, h: float, from_step: int) -> int:
@@ -238,9 +235,8 @@ class _Stretches:
 
     def can_start(self, k: int, injector: FaultInjector, t: float) -> bool:
         """A stretch may start at step k: the core allows it (past its first sample, nothing held or
-        failed safe, rd2 or the baseline: ``FlightSoftwareCore.can_compile_next_period``), no fault
-        other than a degradation is active and the plant already has it (applied by the Python step
-        before)."""
+        failed safe: ``FlightSoftwareCore.can_compile_next_period``), no fault other than a degradation is
+        active and the plant already has it (applied by the Python step before)."""
         if k == 0 or not self.core.can_compile_next_period():
             return False
         active = injector.active_at(t)
@@ -262,8 +258,9 @@ class _Stretches:
         sp = core.setpoints
         last, why, plant_time = self.loop.closed_loop_stretch(
             plant._kernel_parameters, state, command, plant.time_s, plant.config.internal_step_s, self.plant_work,
-            self.bias, noise, plant.ideal_sensors, eta_trim, kernel.arguments(fc), float(sp.az_cmd), float(sp.eta_cmd),
-            bool(sp.adaptation_enabled), fc.mode != "baseline", first, stop, self.n_steps, self.h, INTERNALS_EVERY,
+            self.bias, noise, plant.ideal_sensors, eta_trim, kernel.arguments(fc), kernel.rd1_arguments(fc),
+            fc.law == LAW_RD1, float(sp.az_cmd), float(sp.eta_cmd), bool(sp.adaptation_enabled), fc.mode_entry.adapts,
+            first, stop, self.n_steps, self.h, INTERNALS_EVERY,
             self.rows, kernel.surfaces, kernel.u, kernel.telemetry, self.last_measurement)
         ran = last - first + 1
         self.periods += ran
@@ -284,7 +281,7 @@ class _Stretches:
 
 def _scenario_commands(scenario: Scenario, core: FlightSoftwareCore) -> list[tuple[float, AcceptedCommand]]:
     """The scenario's [[commands]] as the flight software would accept them from the ground
-    (``ground.play``, ``fsw.commands.validate_command`` with the core's limits), with their times;
+    (``ground.play``, ``fsw.command_queue.validate_command`` with the core's limits), with their times;
     ``ScenarioError`` naming the first refused one (the SITL launcher refuses it too)."""
     out = []
     for index, (event, message) in enumerate(zip(scenario.commands, scenario_commands(scenario, "scenario"),

@@ -475,7 +475,7 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
         "log": str(logger.log_path), "log_latest": None if latest_log is None else str(latest_log),
         "log_messages": log_summary.get("messages"),
         "log_sequence_gaps": log_summary.get("gaps"), "gain_table": str(Path(gains_path).resolve()),
-        "fsw": {k: fsw_summary.get(k) for k in ("steps", "overruns", "failsafe_entries", "commands_applied",
+        "fsw": {k: fsw_summary.get(k) for k in ("rate_hz", "steps", "overruns", "failsafe_entries", "commands_applied",
                                                  "dropped", "step_time_us")},
         "sim": {**{k: sim_summary.get(k) for k in ("end_reason", "samples_sent", "resends", "duplicates",
                                                     "non_finite_controls")},

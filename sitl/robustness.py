@@ -26,6 +26,7 @@ from pathlib import Path
 from fsw.control.flight_controller import ControllerConfig
 from proto.adaptation import merge_overrides
 from proto.channels import CONTROLLER_MODES
+from proto.controller_modes import LAW_RD1, controller_mode
 from proto.scenario import Scenario
 from sitl.metrics import METRICS, tracks
 
@@ -71,7 +72,7 @@ def _run_one(args: tuple[Scenario, list, GridRun]) -> dict:
                            controller_config=_controller_config(run), engine="compiled")
     s = result.summary
     row = {**run.label(), "diverged": bool(s["diverged"]), "diverged_at_s": s.get("diverged_at_s"),
-           "effective_substeps": s["law_substeps"][1 if run.controller == "rd1" else 0],
+           "effective_substeps": s["law_substeps"][1 if controller_mode(run.controller).law == LAW_RD1 else 0],
            "wall_time_s": s["wall_time_s"], "assumptions_hold": s["assumptions"]["holds"]}
     for key in METRICS:
         value = s[key]

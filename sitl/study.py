@@ -22,6 +22,7 @@ from fsw.gain_table import GainTable
 from ground.plots import plot_adaptation, plot_tracking
 from proto.adaptation import merge_overrides
 from proto.channels import CONTROLLER_MODES
+from proto.engines import DEFAULT_ENGINE
 from proto.scenario import Scenario
 from sitl.inprocess import run_inprocess
 from sitl.metrics import json_safe, tracks
@@ -55,7 +56,7 @@ def _progress(label: str, summary: dict) -> None:
 
 
 def run_controllers(scenario: Scenario, points, tau_s: float | None, progress: bool,
-                    engine: str = "compiled") -> tuple[list[dict], dict]:
+                    engine: str = DEFAULT_ENGINE) -> tuple[list[dict], dict]:
     rows, traces = [], {}
     for ctrl in CONTROLLERS:
         res = run_inprocess(scenario, points, controller=ctrl, actuator_tau_s=tau_s, engine=engine)
@@ -100,7 +101,7 @@ def fly_with_margins(scenario: Scenario, table: GainTable, points, out_dir: Path
 
 
 def run_study(scenario: Scenario, table: GainTable, points, out_dir: Path, progress: bool = True,
-              extra_scenarios: tuple[Scenario, ...] = (), engine: str = "compiled",
+              extra_scenarios: tuple[Scenario, ...] = (), engine: str = DEFAULT_ENGINE,
               margin_scenarios: tuple[Scenario, ...] = (), rd1_override: tuple = ()) -> dict:
     """The study; ``engine``: ``sitl.inprocess.run_inprocess``'s ("compiled", or "python", the reference).
     ``margin_scenarios`` fly like the main one (Figs. 1-3 with the scenario name as a prefix; the

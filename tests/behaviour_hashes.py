@@ -83,7 +83,8 @@ def main(argv: list[str] | None = None) -> int:
             scenario = load_scenario(path)
             if duration is not None:
                 scenario = dataclasses.replace(scenario, duration_s=duration)
-            run = run_inprocess(scenario, points, controller=controller, actuator_tau_s=tau)
+            # the reference engine by name (the default became "compiled" in issue 26; before, it was "python")
+            run = run_inprocess(scenario, points, controller=controller, actuator_tau_s=tau, engine="python")
             key = f"inprocess:{Path(path).stem}:{controller}:tau={tau}:duration={duration}"
             result[key] = {"trace": _trace_hash(run.trace), "steps": len(run.trace["time_s"]),
                            "az_rms_error": run.summary["az_rms_error"]}

@@ -139,6 +139,9 @@ def test_the_default_flies_the_seed_study_and_VFA_SCENARIO_chooses_another() -> 
     simulator, commander = services["simulator"]["command"], services[ONE_SHOT_SERVICE]["command"]
     assert simulator[simulator.index("--scenario") + 1] == default
     assert commander[2] == default   # the commands played are the scenario's own
+    # issue 26, item 1: the flight software takes its rate from the same scenario, never a hard-coded one
+    flight_software = services["flight-software"]["command"]
+    assert flight_software[flight_software.index("--scenario") + 1] == default and "--rate" not in flight_software
     assert (REPO / "scenarios" / "compose-smoke.toml").is_file()
 
 

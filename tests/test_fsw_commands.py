@@ -1,4 +1,4 @@
-"""fsw/commands.py: command validation and the command server over a real Zenoh session."""
+"""fsw/command_queue.py, fsw/command_server.py: command validation and the command server over a real Zenoh session."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ from collections.abc import Iterator
 
 import pytest
 
-from fsw.commands import DEFAULT_MAX_PENDING, AcceptedCommand, CommandServer, validate_command
+from fsw.command_queue import DEFAULT_MAX_PENDING, AcceptedCommand, validate_command
+from fsw.command_server import CommandServer
 from ground.command_client import cancel_pending, query_pending, query_status, send_command
 from proto.channels import CommandLimits
 from proto.generated import vfa_pb2
@@ -268,7 +269,7 @@ def test_every_shipped_scenario_fits_whole_when_queued_at_t0() -> None:
 
 
 def test_the_default_horizon_admits_the_longest_scenario_the_loader_accepts() -> None:
-    from fsw.commands import DEFAULT_SCHEDULE_HORIZON_US
+    from fsw.command_queue import DEFAULT_SCHEDULE_HORIZON_US
     from proto.scenario import ScenarioError, parse_scenario
 
     def scenario(duration_s: float) -> dict[str, object]:

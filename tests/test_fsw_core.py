@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from fsw.commands import AcceptedCommand, validate_command
+from fsw.command_queue import AcceptedCommand, validate_command
 from fsw.control.flight_controller import ControllerConfig, Measurement
 from fsw.core import CoreConfigError, FlightSoftwareCore
 from proto.channels import CHANNEL_ETA, CommandLimits
@@ -116,7 +116,7 @@ def test_compiled_periods_are_counted_as_cycles_would_count_them(small_points) -
     assert not core.can_compile_next_period()
     rd1 = FlightSoftwareCore(small_points, ControllerConfig(mode="rd1"), failsafe_periods=3)
     rd1.cycle(0, _sample(small_points))
-    assert not rd1.can_compile_next_period()                   # rd1 has no compiled law
+    assert rd1.can_compile_next_period()                       # rd1 is compiled too (issue 26, item 5)
 
 
 def test_adaptation_frozen_is_decided_once(small_points) -> None:

@@ -2,7 +2,7 @@
 whatever comes in, each parser returns its result or raises its documented error naming a field,
 never another exception, and never half-applies.
 
-- ground commands: ``vfa.Command`` bytes -> ``fsw.commands.validate_command`` and the server's
+- ground commands: ``vfa.Command`` bytes -> ``fsw.command_queue.validate_command`` and the server's
   receive path ``CommandServer.handle_command_payload`` (docs/sitl-contracts.md section 3): an
   ``AcceptedCommand`` within the limits, or a rejecting ``CommandAck`` whose reason starts with
   the field; a rejected command leaves the server's queue and command ids as they were;
@@ -32,7 +32,8 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from fsw.commands import AcceptedCommand, CommandServer, validate_command
+from fsw.command_queue import AcceptedCommand, validate_command
+from fsw.command_server import CommandServer
 from fsw.gain_table import GainTable, GainTableError, content_hash, load_gain_table, validate_document
 from proto.channels import CHANNEL_BY_NAME, CHANNEL_NAMES, DEFAULT_COMMAND_LIMITS
 from proto.generated import vfa_pb2

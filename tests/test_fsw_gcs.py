@@ -29,7 +29,7 @@ from typing import Any
 
 import pytest
 
-from fsw.commands import CommandServer
+from fsw.command_server import CommandServer
 from fsw.control.flight_controller import ControllerConfig, Measurement
 from fsw.core import CoreEvent, FlightSoftwareCore
 from fsw.gcs import (

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from fsw.commands import CommandServer
+from fsw.command_server import CommandServer
 from proto.generated import vfa_pb2
 from proto.zenoh_session import free_loopback_port, loopback_endpoint, open_session, peer_settings
 

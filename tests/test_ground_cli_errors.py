@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from fsw.commands import CommandServer
+from fsw.command_server import CommandServer
 from proto.generated import vfa_pb2
 from proto.zenoh_access import AccessRole
 from proto.zenoh_session import (

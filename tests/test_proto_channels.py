@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from fsw.commands import validate_command
+from fsw.command_queue import validate_command
 from fsw.core import FlightSoftwareCore
 from ground.play import scenario_commands
 from proto.channels import (

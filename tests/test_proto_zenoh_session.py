@@ -131,7 +131,7 @@ def test_lockstep_telemetry_is_lossless_and_real_time_drops() -> None:
     import zenoh
 
     from fsw.telemetry import FswTelemetry
-    from simulator.serve import SimulatorTelemetry
+    from simulator.telemetry import SimulatorTelemetry
 
     with open_session(peer_settings(listen_ports=[free_loopback_port()])) as session:
         assert TopicPublisher(session, TOPIC_BY_KEY[CONTROL_KEY])._publisher.congestion_control == \

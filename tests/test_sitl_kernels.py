@@ -202,8 +202,8 @@ def test_compiled_run_with_gust_noise_and_faults_equals_the_reference(seed_scena
 def test_compiled_engine_reports_its_fallbacks(seed_scenario, default_points):
     """What the compiled engine does not fly runs in Python, and the summary says why."""
     short = replace(seed_scenario, duration_s=0.5)
-    rd1 = run_inprocess(short, default_points, controller="rd1", engine="compiled")
-    assert rd1.summary["engine"] == "python" and "rd1" in rd1.summary["engine_fallback"]
+    rd1 = run_inprocess(short, default_points, controller="rd1", engine="compiled")   # compiled (issue 26)
+    assert rd1.summary["engine"] == "compiled" and rd1.summary["engine_fallback"] is None
     latency = run_inprocess(replace(short, sensor_latency_s=0.02), default_points, engine="compiled")
     assert latency.summary["engine"] == "python" and "latency" in latency.summary["engine_fallback"]
     with pytest.raises(ValueError, match="engine must be one of"):

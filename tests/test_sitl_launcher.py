@@ -178,3 +178,18 @@ def test_up_serves_the_ground_cli_live(tmp_path: Path, small_gain_table_path: Pa
     control = [message for _, message in read_log(Path(result["log"])).messages[CONTROL_KEY]]
     applied = [message.sim_time_us for message in control if message.az_cmd == LIVE_STEP_FT_S2]
     assert applied and applied[0] == ack["effective_sim_time_us"], (applied[:1], ack)
+
+
+def test_a_200_hz_scenario_flies_through_the_processes_at_its_own_rate(tmp_path: Path, small_gain_table_path: Path):
+    """Issue 26, item 1: the launcher never passed the scenario's rate, so a 200 Hz scenario failed
+    ("--rate: the simulator samples every 5000 us (200 Hz), this flight software runs at 100 Hz")."""
+    scenario = tmp_path / "fast.toml"
+    scenario.write_text(SHORT.replace('duration_s = 30.0', 'duration_s = 8.0').replace('time_s = 20.0', 'time_s = 6.0')
+                        .replace('evaluation_start_s = 10.0', 'evaluation_start_s = 2.0\n[simulation]\n'
+                                 'control_rate_hz = 200.0\ninternal_step_s = 0.005'))
+    sitl = _run(["run", str(scenario), "--gains", str(small_gain_table_path), "--out", str(tmp_path / "sitl"),
+                 "--json"], timeout=240)
+    assert sitl.returncode == 0, sitl.stderr
+    result = json.loads(sitl.stdout)
+    assert result["fsw"]["rate_hz"] == 200.0 and result["sim_time_s"] == 8.0, result
+    assert result["log_sequence_gaps"] == 0 and result["log_problems"] == [], result

@@ -57,17 +57,19 @@ from fsw.control.laws import (
     rd2_rates,
 )
 from fsw.control.schedule import GainSchedule
-from fsw.run_config import DEFAULT_CONTROLLER, DEFAULT_RATE_HZ, ENGINES
+from fsw.run_config import DEFAULT_CONTROLLER, DEFAULT_RATE_HZ
 from proto.aircraft_state import INPUT_D_AO, INPUT_D_EC, STATE_ETA, STATE_Q
 from proto.channels import CONTROLLER_MODES
+from proto.controller_modes import LAW_RD1, ControllerMode, controller_mode
+from proto.engines import DEFAULT_ENGINE, ENGINES
 
 if TYPE_CHECKING:
     from fsw.gain_table import GainPoint
 
 MODES = CONTROLLER_MODES
-# ENGINES (from fsw.run_config, which vfa-fsw's flags import without loading this module): how the step is
-# computed, "python" (the reference) or "compiled" (the numba kernel of fsw.control.kernels for the rd2 and
-# baseline modes; rd1 and the failsafe step stay Python); the numbers are the same.
+# ENGINES (proto.engines, the one list and default): how the step is computed, "python" (the reference) or
+# "compiled" (the numba kernels of fsw.control.kernels: rd2_step for the rd2 and baseline modes, rd1_step for
+# rd1; the failsafe step stays Python); the numbers are the same.
 
 # Indices into the design state x = [x_p, u_p, w] (control-design.md "Design model": x_p = [V, alpha,
 # theta, q, eta, eta_dot], u_p the two actuator states, w = [w_eta, w_Az]) and the relative-degree-one
@@ -95,7 +97,7 @@ class ControllerConfig:
     # point, lambda_max the fastest eigenvalue of the law's linear part (CRM, filters).
     law_substeps: int | None = None
     substep_h_lambda: float = 1.0
-    engine: str = "python"                                   # ENGINES
+    engine: str = DEFAULT_ENGINE                             # ENGINES (proto.engines)
 
     def validate(self) -> ControllerConfig:
         if self.engine not in ENGINES:
@@ -345,10 +347,20 @@ class FlightController:
         self._last_u = np.zeros(self.m)
         self.steps = 0
 
+    @property
+    def mode_entry(self) -> ControllerMode:
+        """The registry's entry of the mode flown (proto.controller_modes): its law, adapts, compiled."""
+        return controller_mode(self.mode)
+
+    @property
+    def law(self) -> str:
+        """The law that flies the mode (proto.controller_modes.LAWS)."""
+        return controller_mode(self.mode).law
+
     def adaptation_norms(self) -> AdaptationNorms:
         """Frobenius norms of the current adaptive estimates of the active law (telemetry)."""
         m, n = self.m, self.n
-        if self.mode == "rd1":
+        if self.law == LAW_RD1:
             lp = self.rd1_state.lambda_psi
             return AdaptationNorms(_fro(lp[:m]), _fro(lp[m:]))
         pl = self.rd2_state.psi_lambda
@@ -372,14 +384,14 @@ class FlightController:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if mode == self.mode:
             return
-        if mode == "rd1":
+        if controller_mode(mode).law == LAW_RD1:
             x_m = self.rd2_state.crm_state
             self.rd1_state = Rd1State.nominal(self.n1, self.m)
             self.rd1_state.crm_state[RD1_AIRFRAME_STATES] = x_m[DESIGN_AIRFRAME_STATES]
             self.rd1_state.crm_state[RD1_INTEGRATOR_STATES] = x_m[DESIGN_INTEGRATOR_STATES]
         else:
             crm = self.rd2_state.crm_state.copy()
-            if self.mode == "rd1":
+            if self.law == LAW_RD1:
                 crm[DESIGN_AIRFRAME_STATES] = self.rd1_state.crm_state[RD1_AIRFRAME_STATES]
                 crm[DESIGN_INTEGRATOR_STATES] = self.rd1_state.crm_state[RD1_INTEGRATOR_STATES]
             self.rd2_state = Rd2State.nominal(self.n, self.m, self.p)
@@ -391,7 +403,7 @@ class FlightController:
              with_internals: bool = True) -> ControlOutput:
         """One control period. ``with_internals`` adds the adaptive-parameter norms and e_y to the
         telemetry (the flight software asks for them at its telemetry rate only)."""
-        if self._kernel is not None and not failsafe and self.mode != "rd1":
+        if self._kernel is not None and not failsafe and self.mode_entry.compiled:
             return self._kernel.step(self, meas, cmd, with_internals)
         sched = self.schedule.at(meas.eta)              # gains on the measured eta
         trim_state, trim_input = self._trim_point(cmd.eta_cmd)
@@ -409,10 +421,10 @@ class FlightController:
         v = sched.values
         y = v.y_scale * np.array((meas.q - trim_state[STATE_Q], self.w_eta, self.w_az))
         z_cmd = np.array((eta_ref - trim_state[STATE_ETA], cmd.az_cmd))
-        adapt = cmd.adaptation_enabled and self.mode != "baseline"
+        adapt = cmd.adaptation_enabled and self.mode_entry.adapts
         if self.config.freeze_adaptation_when_saturated and self._saturated:
             adapt = False
-        law = self._rd1_period(v, y, z_cmd, adapt, with_internals) if self.mode == "rd1" else \
+        law = self._rd1_period(v, y, z_cmd, adapt, with_internals) if self.law == LAW_RD1 else \
             self._rd2_period(v, y, z_cmd, adapt, with_internals)
         u_cmd, saturated = self._limit(law.u, trim_input)
         self._saturated = saturated
@@ -519,20 +531,23 @@ class FlightController:
 
 
 class _KernelArrays:
-    """The arrays of the compiled step (``fsw.control.kernels.rd2_step``) for one controller: the
-    stacked gain and trim tables, the configuration vector and scratch. The controller's state stays
-    in the controller (its arrays are passed in place; its scalars are packed per call, or once per
-    stretch by ``sitl.compiled_loop``)."""
+    """The arrays of the compiled steps (``fsw.control.kernels.rd2_step``, ``rd1_step``) for one
+    controller: the stacked gain and trim tables, the configuration vector and scratch. The
+    controller's state stays in the controller (its arrays, rd2_state's or rd1_state's, are passed in
+    place; its scalars are packed per call, or once per stretch by ``sitl.compiled_loop``), so a mode
+    switch (:meth:`FlightController.set_mode`) carries the states as in the Python engine."""
 
     def __init__(self, fc: FlightController) -> None:
         from fsw.control import kernels
 
         self.kernels = kernels
         sched, trim = fc.schedule, fc.trim_schedule
-        # The rd2 fields of the schedule's stacked table, in kernels.O_* order, each matrix transposed
-        # (the kernel's column loops); interpolation is per element, so the values are the schedule's.
+        # The rd2 fields, then the rd1 fields, of the schedule's stacked table, in kernels.O_* order, each
+        # matrix transposed (the kernel's column loops); interpolation is per element, so the values are
+        # the schedule's.
         order = ("y_scale", "rd2_out_map", "rd2_error_map", "rd2_xi_matrix", "rd2_xi_input", "rd2_phi", "rd2_gamma",
-                 "rd2_phi_sub", "rd2_gamma_sub")
+                 "rd2_phi_sub", "rd2_gamma_sub", "rd1_C", "rd1_K", "rd1_S_m", "rd1_phi", "rd1_gamma", "rd1_phi_sub",
+                 "rd1_gamma_sub")
         blocks, starts, offset = [], [], 0
         for name in order:
             values = sched._table[:, sched._slices[name]].reshape((-1, *sched._shapes[name]))
@@ -551,6 +566,8 @@ class _KernelArrays:
         self.trim_buffer = np.empty(trim._table.shape[1])
         self.gamma_rows = fc._gamma_rows
         self.weights = fc._rd2_weights
+        self.rd1_gamma = fc._rd1_gamma
+        self.rd1_weights = fc._rd1_weights
         self.norms2 = np.zeros(4)
         self.scalars = np.zeros(kernels.S_SIZE)
         self.surfaces = np.empty(5)
@@ -559,18 +576,24 @@ class _KernelArrays:
         self._config_of: ControllerConfig | None = None
         self.config = np.empty(kernels.C_SIZE)
         self.leak_gains = np.empty(0)
+        self.rd1_leak_gains = np.empty(0)
         self._warm_up(fc)
 
     def _warm_up(self, fc: FlightController) -> None:
-        """Load (or compile) the kernel now, on copies of the controller's state, not at the first period."""
+        """Load (or compile) the kernels now, on copies of the controller's state, not at the first period."""
         self.configure(fc)
+        eta = float(self.gain_etas[0])
         self.scalars[:] = 0.0
         self.scalars[self.kernels.S_TRIM_REF_ETA] = math.nan
         arguments = list(self.arguments(fc, Rd2State.nominal(fc.n, fc.m, fc.p)))
         arguments[-1] = fc._rd2_points.copy()
-        eta = float(self.gain_etas[0])
         self.kernels.rd2_step(*arguments, 0.0, eta, 0.0, 0.0, eta, True, True, True, self.surfaces, self.u,
                               self.telemetry)
+        self.scalars[:] = 0.0
+        self.scalars[self.kernels.S_TRIM_REF_ETA] = math.nan
+        arguments = list(self.rd1_arguments(fc, Rd1State.nominal(fc.n1, fc.m)))
+        arguments[-1] = fc._rd1_points.copy()
+        self.kernels.rd1_step(*arguments, 0.0, eta, 0.0, 0.0, eta, True, True, self.surfaces, self.u, self.telemetry)
 
     def configure(self, fc: FlightController) -> None:
         """The configuration vector of ``fc.config`` (rebuilt when the config object changes)."""
@@ -596,7 +619,9 @@ class _KernelArrays:
         c[k.C_LAMBDA_EDGE2] = (a.lambda_max * (1 - 1e-6)) ** 2
         c[k.C_PSI_EDGE2] = (a.psi_max * (1 - 1e-6)) ** 2
         c[k.C_WEIGHT_SUM] = float(self.weights.sum())
+        c[k.C_RD1_WEIGHT_SUM] = float(self.rd1_weights.sum())
         self.leak_gains = a.leakage_gains(self.gamma_rows, fc.m)
+        self.rd1_leak_gains = a.leakage_gains(self.rd1_gamma, fc.m)
         self._config_of = cfg
 
     def pack(self, fc: FlightController) -> None:
@@ -637,14 +662,25 @@ class _KernelArrays:
                 self.trim_slopes, self.trim_etas, self.trim_buffer, self.config, self.gamma_rows, self.leak_gains,
                 self.weights, st.xi, st.psi_lambda, st.psi_m, self.norms2, self.scalars, fc._rd2_points)
 
+    def rd1_arguments(self, fc: FlightController, state: Rd1State | None = None) -> tuple:
+        """The rd1 kernel's leading arguments (``kernels.rd1_step``) for ``fc`` (its rd1 state, or ``state``)."""
+        st = state or fc.rd1_state
+        return (self.gain_table, self.gain_slopes, self.gain_etas, self.gain_buffer, self.offsets, self.trim_table,
+                self.trim_slopes, self.trim_etas, self.trim_buffer, self.config, self.rd1_gamma, self.rd1_leak_gains,
+                self.rd1_weights, st.crm_state, st.lambda_psi, self.scalars, fc._rd1_points)
+
     def step(self, fc: FlightController, meas: Measurement, cmd: Commands, with_internals: bool) -> ControlOutput:
-        """FlightController.step through the kernel (rd2 / baseline, not failsafe)."""
+        """FlightController.step through the kernel of the mode (rd2 / baseline, or rd1; not failsafe)."""
         k = self.kernels
         self.configure(fc)
         self.pack(fc)
-        k.rd2_step(*self.arguments(fc), float(meas.q), float(meas.eta), float(meas.az), float(cmd.az_cmd),
-                   float(cmd.eta_cmd), bool(cmd.adaptation_enabled), fc.mode != "baseline", with_internals,
-                   self.surfaces, self.u, self.telemetry)
+        sample = (float(meas.q), float(meas.eta), float(meas.az), float(cmd.az_cmd), float(cmd.eta_cmd),
+                  bool(cmd.adaptation_enabled))
+        if fc.law == LAW_RD1:
+            k.rd1_step(*self.rd1_arguments(fc), *sample, with_internals, self.surfaces, self.u, self.telemetry)
+        else:
+            k.rd2_step(*self.arguments(fc), *sample, fc.mode_entry.adapts, with_internals, self.surfaces, self.u,
+                       self.telemetry)
         self.unpack(fc)
         return ControlOutput(self.surfaces.copy(), self.u.copy(), self.telemetry_of(fc, with_internals))
 
@@ -652,12 +688,17 @@ class _KernelArrays:
         k, t = self.kernels, self.telemetry
         internals = None
         if with_internals:
-            p, m, n = fc.p, fc.m, fc.n
+            p, m = fc.p, fc.m
             norms = t[k.T_NORMS:k.T_NORMS + 4]
+            if fc.law == LAW_RD1:   # Lambda and Psi only (FlightController.adaptation_norms)
+                crm_size = fc.n1
+                adaptation = AdaptationNorms(float(norms[0]), float(norms[1]))
+            else:
+                crm_size = fc.n
+                adaptation = AdaptationNorms(float(norms[0]), float(norms[1]), float(norms[2]), float(norms[3]))
             internals = ControllerInternals(
                 t[k.T_E_Y:k.T_E_Y + p].copy(), t[k.T_U_BL:k.T_U_BL + m].copy(), t[k.T_Y:k.T_Y + p].copy(),
-                t[k.T_X_CRM:k.T_X_CRM + n].copy(),
-                AdaptationNorms(float(norms[0]), float(norms[1]), float(norms[2]), float(norms[3])))
+                t[k.T_X_CRM:k.T_X_CRM + crm_size].copy(), adaptation)
         return ControllerTelemetry(
             failsafe=False, mode=fc.mode, eta_sched=float(t[k.T_ETA_SCHED]), in_envelope=bool(t[k.T_IN_ENVELOPE]),
             w_eta=fc.w_eta, w_az=fc.w_az, adapting=bool(t[k.T_ADAPTING]), saturated=bool(t[k.T_SATURATED]),

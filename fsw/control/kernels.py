@@ -1,9 +1,10 @@
-"""The controller step compiled to machine code with numba (project issue 11, item 1).
+"""The controller step compiled to machine code with numba (project issue 11, item 1; rd1: issue 26).
 
 One call is one control period of :meth:`fsw.control.flight_controller.FlightController.step` in the
-rd2 or baseline mode (the baseline is rd2 with adaptation off: control-design.md, "Baseline"), with
-the same equations in the same floating-point order as the pure-Python reference, which stays the
-reference (tests/test_sitl_kernels.py holds the two equal over whole runs):
+rd2 or baseline mode (:func:`rd2_step`; the baseline is rd2 with adaptation off: control-design.md,
+"Baseline") or the rd1 mode (:func:`rd1_step`), with the same equations in the same floating-point
+order as the pure-Python reference, which stays the reference (tests/test_sitl_kernels.py and
+tests/test_control_rd1_kernel.py hold the two equal over whole runs):
 
 - gain scheduling on measured eta and the trim point on the rate-limited eta command
   (``fsw.control.schedule.GainSchedule.at``: one linear interpolation of the stacked table);
@@ -15,6 +16,13 @@ reference (tests/test_sitl_kernels.py holds the two equal over whole runs):
   the trapezoidal quadrature of (35), the exact leakage decay, the projection set
   (control-design.md, "Discretizing the adaptive law"); or one full-step ZOH while nothing adapts;
 - the surface position and rate limits of ``FlightController._limit``.
+
+:func:`rd1_step` has the same structure (the helpers are shared) with the relative-degree-one law
+(seed ref. [14]; control-design.md, "Relative-degree-one adaptive controller";
+``fsw.control.laws.rd1_rates``, ``FlightController._rd1_period``): u = Lambda^T u_bl - Psi^T x_m at
+the sample, then the 8-state CRM at the sub-steps and the trapezoidal quadrature of
+[Lambda; Psi]_dot = -Gamma [u_bl; -x_m] (S_m e_y)^T with the leakage and the clip to the projection
+set (``fsw.control.adaptive_period.rd1_period_update``), or one full-step ZOH while nothing adapts.
 
 Matrix products are plain loops that add the terms of each sum in index order, with the scheduled
 matrices stored transposed so that each product is a sequence of vector loops (:func:`_tmv_into`).
@@ -47,18 +55,20 @@ S_SIZE = 11
 # -- the configuration (ControllerConfig, AdaptationConfig, the filter) --------------------------
 C_STEP_S, C_TRIM_RATE, C_SHAPE_ETA, C_FREEZE_SATURATED, C_SURFACE_LIMIT, C_SURFACE_RATE_LIMIT, C_GAMMA_M, \
     C_LAMBDA_MAX, C_PSI_MAX, C_MODIFICATION, C_SIGMA, C_DEAD_ZONE, C_A11, C_A10, C_LAMBDA_EDGE2, C_PSI_EDGE2, \
-    C_WEIGHT_SUM = range(17)
-C_SIZE = 17
+    C_WEIGHT_SUM, C_RD1_WEIGHT_SUM = range(18)
+C_SIZE = 18
 MODIFICATION_CODES = {"none": 0, "sigma": 1, "e-modification": 2, "dead-zone": 3}
 # -- offsets of the scheduled fields in the gain table's stacked row (ScheduledGains order) -------
 O_Y_SCALE, O_OUT_MAP, O_ERROR_MAP, O_XI_MATRIX, O_XI_INPUT, O_PHI, O_GAMMA, O_PHI_SUB, O_GAMMA_SUB, O_END = range(10)
+# ... and the rd1 fields after them (O_END, the end of the rd2 fields, is where rd1's C starts)
+O_RD1_C, O_RD1_K, O_RD1_S_M, O_RD1_PHI, O_RD1_GAMMA, O_RD1_PHI_SUB, O_RD1_GAMMA_SUB, O_RD1_END = range(9, 17)
 # -- telemetry out -------------------------------------------------------------------------------
 T_ETA_SCHED, T_IN_ENVELOPE, T_ADAPTING, T_SATURATED = range(4)
 T_E_Y = 4            # p
 T_U_BL = 7           # m
 T_Y = 9              # p
-T_X_CRM = 12         # n
-T_NORMS = 22         # 4: ||Lambda||, ||Psi_1||, ||Psi_2||, ||Psi_m||
+T_X_CRM = 12         # n (rd2), n1 (rd1)
+T_NORMS = 22         # 4: ||Lambda||, ||Psi_1||, ||Psi_2||, ||Psi_m|| (rd1: ||Lambda||, ||Psi||, NaN, NaN)
 T_SIZE = 26
 
 
@@ -163,6 +173,36 @@ def _row_norms2(e_y):
 
 
 @njit(cache=True)
+def _leak_and_mask(config, e_y, weights, weight_sum):
+    """fsw.control.adaptive_period._leak_and_mask: (int sigma_eff dt, the weights with the dead zone
+    applied) over the sub-step points (``e_y`` one row per point; ``weight_sum`` = sum of ``weights``)."""
+    code = config[C_MODIFICATION]
+    w = weights
+    leak_integral = 0.0
+    if code != 0.0:
+        norms = np.sqrt(_row_norms2(e_y))
+        if code == 3.0:                                                       # dead zone
+            w = np.where(norms >= config[C_DEAD_ZONE], weights, 0.0)
+        elif code == 1.0:                                                     # sigma
+            leak_integral = config[C_SIGMA] * weight_sum
+        else:                                                                 # e-modification
+            leak_integral = config[C_SIGMA] * _vv(weights, norms)
+    return leak_integral, w
+
+
+@njit(cache=True)
+def _decay_towards_nominal(new, old, leak_integral, leak_gains):
+    """The exact leakage decay of a stacked estimate towards its nominal [I; 0] (first m rows
+    Lambda): new -= (1 - exp(-leak_integral gain_i)) (old - nominal), row by row
+    (fsw.control.adaptive_period, with fsw.control.laws.deviation_from_nominal)."""
+    for i in range(new.shape[0]):
+        decay = -math.expm1(-leak_integral * leak_gains[i])
+        for j in range(new.shape[1]):
+            deviation = old[i, j] - 1.0 if i == j else old[i, j] - 0.0
+            new[i, j] -= decay * deviation
+
+
+@njit(cache=True)
 def rd2_period_update(points, y, c_out_t, s2_t, weights, gamma_rows, leak_gains, n, m, psi_lambda, psi_m, config,
                       norms2):
     """fsw.control.adaptive_period.rd2_period_update: (35) over one period; psi_lambda, psi_m and the
@@ -175,17 +215,7 @@ def rd2_period_update(points, y, c_out_t, s2_t, weights, gamma_rows, leak_gains,
         _tmv_into(c_out_t, points[j, :n], e_y[j])
         for i in range(p):
             e_y[j, i] = y[i] - e_y[j, i]
-    code = config[C_MODIFICATION]
-    w = weights
-    leak_integral = 0.0
-    if code != 0.0:
-        norms = np.sqrt(_row_norms2(e_y))
-        if code == 3.0:                                                       # dead zone
-            w = np.where(norms >= config[C_DEAD_ZONE], weights, 0.0)
-        elif code == 1.0:                                                     # sigma
-            leak_integral = config[C_SIGMA] * config[C_WEIGHT_SUM]
-        else:                                                                 # e-modification
-            leak_integral = config[C_SIGMA] * _vv(weights, norms)
+    leak_integral, w = _leak_and_mask(config, e_y, weights, config[C_WEIGHT_SUM])
     # (S2 e_y)^T dt at each point (s2_t = S2^T), then int xi (S2 e_y)^T dt over the points in order.
     s2e_w = np.empty((count, m))
     for j in range(count):
@@ -216,11 +246,7 @@ def rd2_period_update(points, y, c_out_t, s2_t, weights, gamma_rows, leak_gains,
         for j in range(m):
             new_m[i, j] = psi_m[i, j] + gamma_m * ebar_integral[i, j]                      # (35)
     if leak_integral > 0.0:   # the exact leakage decay towards Psi_0 = [I; 0; 0], 0
-        for i in range(m + 2 * n):
-            decay = -math.expm1(-leak_integral * leak_gains[i])
-            for j in range(m):
-                deviation = psi_lambda[i, j] - 1.0 if i == j else psi_lambda[i, j] - 0.0
-                new_lambda[i, j] -= decay * deviation
+        _decay_towards_nominal(new_lambda, psi_lambda, leak_integral, leak_gains)
         decay_m = -math.expm1(-leak_integral * gamma_m)
         for i in range(p):
             for j in range(m):
@@ -436,6 +462,46 @@ def _limit(config, scalars, u, trim_input):
 
 
 @njit(cache=True)
+def _sample(config, scalars, gain_buffer, offsets, trim_table, trim_slopes, trim_etas, trim_buffer, p, q, eta, az,
+            az_cmd, eta_cmd, adaptation_enabled):
+    """What FlightController.step does before the law (the gains on the measured eta already in
+    ``gain_buffer``): the trim point, the integrators (seed eqs. (9)-(10)), the measured y (control-
+    design.md: y = diag(y_scale) [q - q_trim, w_eta, w_Az]), z_cmd = [eta_ref - eta_trim, A_z_cmd] and
+    whether the law may adapt (held while the last period saturated). (trim_input, y, z_cmd, adapt)."""
+    trim_state, trim_input, eta_ref = _trim_point(config, scalars, eta_cmd, trim_table, trim_slopes, trim_etas,
+                                                  trim_buffer)
+    saturated_before = _integrate(config, scalars, eta, az, eta_ref, az_cmd)
+    y_scale = gain_buffer[offsets[O_Y_SCALE]:offsets[O_Y_SCALE] + p]
+    y = np.empty(p)
+    y[0] = y_scale[0] * (q - trim_state[STATE_Q])
+    y[1] = y_scale[1] * scalars[S_W_ETA]
+    y[2] = y_scale[2] * scalars[S_W_AZ]
+    z_cmd = np.empty(2)
+    z_cmd[0] = eta_ref - trim_state[STATE_ETA]
+    z_cmd[1] = az_cmd
+    adapt = adaptation_enabled
+    if config[C_FREEZE_SATURATED] != 0.0 and saturated_before:
+        adapt = False
+    return trim_input, y, z_cmd, adapt
+
+
+@njit(cache=True)
+def _output(config, scalars, u, trim_input, eta_sched, in_env, adapt, surfaces, u_out, telemetry):
+    """What FlightController.step does after the law: the limits, the surfaces, the step count and
+    the telemetry flags."""
+    u0, u1, saturated = _limit(config, scalars, u, trim_input)
+    surfaces[:] = trim_input
+    surfaces[INPUT_D_AO] += u0
+    surfaces[INPUT_D_EC] += u1
+    u_out[0], u_out[1] = u0, u1
+    scalars[S_STEPS] += 1.0
+    telemetry[T_ETA_SCHED] = eta_sched
+    telemetry[T_IN_ENVELOPE] = 1.0 if in_env else 0.0
+    telemetry[T_ADAPTING] = 1.0 if adapt else 0.0
+    telemetry[T_SATURATED] = 1.0 if saturated else 0.0
+
+
+@njit(cache=True)
 def rd2_step(gain_table, gain_slopes, gain_etas, gain_buffer, offsets, trim_table, trim_slopes, trim_etas,
              trim_buffer, config, gamma_rows, leak_gains, weights, xi, psi_lambda, psi_m, norms2, scalars, points,
              q, eta, az, az_cmd, eta_cmd, adaptation_enabled, law_adapts, with_internals, surfaces, u_out, telemetry):
@@ -449,34 +515,14 @@ def rd2_step(gain_table, gain_slopes, gain_etas, gain_buffer, offsets, trim_tabl
     # Gains on the measured eta: the fields the law reads (the rates, then the period's ZOH).
     eta_sched, in_env = interpolate(gain_table, gain_slopes, gain_etas, eta, offsets[O_Y_SCALE],
                                     offsets[O_PHI], gain_buffer)
-    trim_state, trim_input, eta_ref = _trim_point(config, scalars, eta_cmd, trim_table, trim_slopes, trim_etas,
-                                                  trim_buffer)
-    saturated_before = _integrate(config, scalars, eta, az, eta_ref, az_cmd)
-    y_scale = gain_buffer[offsets[O_Y_SCALE]:offsets[O_Y_SCALE] + p]
-    y = np.empty(p)
-    y[0] = y_scale[0] * (q - trim_state[STATE_Q])
-    y[1] = y_scale[1] * scalars[S_W_ETA]
-    y[2] = y_scale[2] * scalars[S_W_AZ]
-    z_cmd = np.empty(2)
-    z_cmd[0] = eta_ref - trim_state[STATE_ETA]
-    z_cmd[1] = az_cmd
-    adapt = adaptation_enabled and law_adapts
-    if config[C_FREEZE_SATURATED] != 0.0 and saturated_before:
-        adapt = False
+    trim_input, y, z_cmd, adapt = _sample(config, scalars, gain_buffer, offsets, trim_table, trim_slopes, trim_etas,
+                                          trim_buffer, p, q, eta, az, az_cmd, eta_cmd,
+                                          adaptation_enabled and law_adapts)
     u, e_y, u_bl, inputs = _rd2_law(gain_buffer, offsets, config, scalars, gamma_rows, leak_gains, norms2, xi,
                                     psi_lambda, psi_m, y, z_cmd, adapt)
     _advance_period(gain_table, gain_slopes, gain_etas, gain_buffer, offsets, config, weights, gamma_rows, leak_gains,
                     scalars, norms2, points, xi, psi_lambda, psi_m, eta, y, inputs, adapt)
-    u0, u1, saturated = _limit(config, scalars, u, trim_input)
-    surfaces[:] = trim_input
-    surfaces[INPUT_D_AO] += u0
-    surfaces[INPUT_D_EC] += u1
-    u_out[0], u_out[1] = u0, u1
-    scalars[S_STEPS] += 1.0
-    telemetry[T_ETA_SCHED] = eta_sched
-    telemetry[T_IN_ENVELOPE] = 1.0 if in_env else 0.0
-    telemetry[T_ADAPTING] = 1.0 if adapt else 0.0
-    telemetry[T_SATURATED] = 1.0 if saturated else 0.0
+    _output(config, scalars, u, trim_input, eta_sched, in_env, adapt, surfaces, u_out, telemetry)
     if with_internals:
         telemetry[T_E_Y:T_E_Y + p] = e_y
         telemetry[T_U_BL:T_U_BL + m] = u_bl
@@ -486,3 +532,117 @@ def rd2_step(gain_table, gain_slopes, gain_etas, gain_buffer, offsets, trim_tabl
         telemetry[T_NORMS + 1] = math.sqrt(_fro2(psi_lambda[m:m + n]))
         telemetry[T_NORMS + 2] = math.sqrt(_fro2(psi_lambda[m + n:]))
         telemetry[T_NORMS + 3] = math.sqrt(_fro2(psi_m))
+
+
+@njit(cache=True)
+def rd1_period_update(points, y, c_t, k_t, s_m_t, weights, gamma, leak_gains, lambda_psi, config):
+    """fsw.control.adaptive_period.rd1_period_update: [Lambda; Psi] after one period, in place,
+    [Lambda; Psi]_dot = -Gamma [u_bl; -x_m] (S_m e_y)^T, u_bl = -K x_m (control-design.md,
+    "Relative-degree-one adaptive controller"), integrated over the sub-step points of the CRM with the
+    trapezoidal weights, the exact leakage decay, then the clip to the projection set. ``c_t`` = C^T,
+    ``k_t`` = K^T, ``s_m_t`` = S_m^T."""
+    p = y.shape[0]
+    count, n1 = points.shape
+    m = lambda_psi.shape[1]
+    e_y = np.empty((count, p))
+    for j in range(count):
+        _tmv_into(c_t, points[j], e_y[j])
+        for i in range(p):
+            e_y[j, i] = y[i] - e_y[j, i]                                      # e_y = y - C x_m
+    leak_integral, w = _leak_and_mask(config, e_y, weights, config[C_RD1_WEIGHT_SUM])
+    s_e_w = np.empty((count, m))                                              # (S_m e_y)^T dt, weighted
+    for j in range(count):
+        _tmv_into(s_m_t, e_y[j], s_e_w[j])
+        for i in range(m):
+            s_e_w[j, i] = s_e_w[j, i] * w[j]
+    # int [u_bl; -x_m] (S_m e_y)^T dt over the points in order, u_bl = -K x_m
+    integral = np.zeros((m + n1, m))
+    k_x = np.empty(m)
+    for j in range(count):
+        point, sw = points[j], s_e_w[j]
+        _tmv_into(k_t, point, k_x)
+        for a in range(m):
+            u_bl = -k_x[a]
+            row = integral[a]
+            for b in range(m):
+                row[b] += u_bl * sw[b]
+        for c in range(n1):
+            minus_x = -point[c]
+            row = integral[m + c]
+            for b in range(m):
+                row[b] += minus_x * sw[b]
+    new = np.empty_like(lambda_psi)
+    for i in range(m + n1):
+        for j in range(m):
+            new[i, j] = lambda_psi[i, j] - gamma[i] * integral[i, j]
+    if leak_integral > 0.0:   # the exact leakage decay towards [I; 0], as in rd2_period_update
+        _decay_towards_nominal(new, lambda_psi, leak_integral, leak_gains)
+    _clip(new[:m], config[C_LAMBDA_MAX])
+    _clip(new[m:], config[C_PSI_MAX])
+    lambda_psi[:, :] = new
+
+
+@njit(cache=True)
+def rd1_step(gain_table, gain_slopes, gain_etas, gain_buffer, offsets, trim_table, trim_slopes, trim_etas,
+             trim_buffer, config, gamma, leak_gains, weights, crm_state, lambda_psi, scalars, points,
+             q, eta, az, az_cmd, eta_cmd, adaptation_enabled, with_internals, surfaces, u_out, telemetry):
+    """One control period of FlightController.step in the rd1 mode (not failsafe), in its order (as
+    :func:`rd2_step`): trim reference, integration, the rd1 law at the sample (fsw.control.laws.rd1_rates:
+    u = Lambda^T u_bl - Psi^T x_m, u_bl = -K x_m, e_y = y - C x_m), the law over the period
+    (FlightController._rd1_period: the CRM at the sub-steps of the exact ZOH and
+    :func:`rd1_period_update`, or one full-step ZOH of the CRM while nothing adapts), limits. The
+    controller's rd1 state (``crm_state``, ``lambda_psi``) and scalars in place. ``gamma``: the rows of
+    Gamma (FlightController._rd1_gamma); ``leak_gains`` their leakage gains."""
+    m = lambda_psi.shape[1]
+    n1 = crm_state.shape[0]
+    p = offsets[O_OUT_MAP] - offsets[O_Y_SCALE]
+    k_in = (offsets[O_RD1_PHI_SUB] - offsets[O_RD1_GAMMA]) // n1       # [y; z_cmd]
+    # Gains on the measured eta: y_scale and the rd1 fields the law reads at the sample.
+    eta_sched, in_env = interpolate(gain_table, gain_slopes, gain_etas, eta, offsets[O_Y_SCALE],
+                                    offsets[O_OUT_MAP], gain_buffer)
+    interpolate(gain_table, gain_slopes, gain_etas, eta, offsets[O_RD1_C], offsets[O_RD1_PHI], gain_buffer)
+    trim_input, y, z_cmd, adapt = _sample(config, scalars, gain_buffer, offsets, trim_table, trim_slopes, trim_etas,
+                                          trim_buffer, p, q, eta, az, az_cmd, eta_cmd, adaptation_enabled)
+    c_t = gain_buffer[offsets[O_RD1_C]:offsets[O_RD1_K]].reshape((n1, p))
+    k_t = gain_buffer[offsets[O_RD1_K]:offsets[O_RD1_S_M]].reshape((n1, m))
+    s_m_t = gain_buffer[offsets[O_RD1_S_M]:offsets[O_RD1_PHI]].reshape((p, m))
+    # The law at the sample (rd1_rates; u does not use the rate).
+    k_x = _tmv(k_t, crm_state)
+    regressor = np.empty(m + n1)                         # [u_bl; -x_m]
+    for i in range(m):
+        regressor[i] = -k_x[i]                           # u_bl = -K x_m, seed eq. (18) on the rd1 model
+    for i in range(n1):
+        regressor[m + i] = -crm_state[i]
+    e_y = y - _tmv(c_t, crm_state)                       # e_y = y - C x_m
+    u = _tmv(lambda_psi, regressor)                      # u = Lambda^T u_bl - Psi^T x_m
+    yz = np.empty(k_in)                                  # [y; z_cmd]
+    yz[:p] = y
+    yz[p:] = z_cmd
+    if adapt:   # the law over the period (fsw.control.adaptive_period)
+        interpolate(gain_table, gain_slopes, gain_etas, eta, offsets[O_RD1_PHI_SUB], offsets[O_RD1_END], gain_buffer)
+        phi_sub_t = gain_buffer[offsets[O_RD1_PHI_SUB]:offsets[O_RD1_GAMMA_SUB]].reshape((n1, n1))
+        gamma_sub_t = gain_buffer[offsets[O_RD1_GAMMA_SUB]:offsets[O_RD1_END]].reshape((k_in, n1))
+        drive = _tmv(gamma_sub_t, yz)
+        points[0] = crm_state
+        for j in range(points.shape[0] - 1):
+            following = points[j + 1]
+            _tmv_into(phi_sub_t, points[j], following)
+            for i in range(n1):
+                following[i] += drive[i]
+        rd1_period_update(points, y, c_t, k_t, s_m_t, weights, gamma, leak_gains, lambda_psi, config)
+        crm_state[:] = points[-1]
+    else:       # nothing adapts: one exact ZOH step over the period
+        interpolate(gain_table, gain_slopes, gain_etas, eta, offsets[O_RD1_PHI], offsets[O_RD1_PHI_SUB], gain_buffer)
+        phi_t = gain_buffer[offsets[O_RD1_PHI]:offsets[O_RD1_GAMMA]].reshape((n1, n1))
+        gamma_t = gain_buffer[offsets[O_RD1_GAMMA]:offsets[O_RD1_PHI_SUB]].reshape((k_in, n1))
+        crm_state[:] = _tmv(phi_t, crm_state) + _tmv(gamma_t, yz)
+    _output(config, scalars, u, trim_input, eta_sched, in_env, adapt, surfaces, u_out, telemetry)
+    if with_internals:
+        telemetry[T_E_Y:T_E_Y + p] = e_y
+        telemetry[T_U_BL:T_U_BL + m] = regressor[:m]
+        telemetry[T_Y:T_Y + p] = y
+        telemetry[T_X_CRM:T_X_CRM + n1] = crm_state
+        telemetry[T_NORMS] = math.sqrt(_fro2(lambda_psi[:m]))
+        telemetry[T_NORMS + 1] = math.sqrt(_fro2(lambda_psi[m:]))
+        telemetry[T_NORMS + 2] = math.nan
+        telemetry[T_NORMS + 3] = math.nan

@@ -1,57 +1,34 @@
-"""Server side of the ground-command contract: validation, acknowledgement, hand-off to the control loop.
+"""Validation and the queue of ground commands (the flight software's side of the command contract,
+docs/sitl-contracts.md section 3; the channels, their units and limits in ``proto/channels.py``).
+No Zenoh here: the queryables that bring commands, pending lists and cancel requests in are
+``fsw.command_server.CommandServer``, a ``CommandQueue`` with a Zenoh session; the in-process loop
+and the benchmarks feed a queue directly (``handle_command_payload``).
 
-Contract (docs/sitl-contracts.md; key expressions in ``proto/topics.py``, the channels, their units
-and limits in the registry ``proto/channels.py``):
+- Validation: ``validate_command`` parses a ``vfa.Command`` payload and checks the channel, its
+  own field (a finite value within the limits, or a known choice) and that the other channels'
+  fields are empty; a rejection is a ``vfa.CommandAck`` whose reason names the field and the value.
+  ``cancel_request_problem`` checks a ``vfa.CancelRequest`` the same way.
+- The queue (``CommandQueue``): accepted commands wait for their control step, numbered, with the
+  effective time their acknowledgement states. Bounds (project issue 10; docs/sitl-contracts.md
+  section 3): at most ``max_pending`` accepted commands wait for their step, future ones included
+  (default ``DEFAULT_MAX_PENDING``), and a command may ask for a time at most
+  ``schedule_horizon_us`` after the next control step (default ``DEFAULT_SCHEDULE_HORIZON_US``). A
+  command over either bound is rejected as a whole (reason ``queue: ...`` or
+  ``apply_at_sim_time_us: ...``) and counted; nothing of it is queued. Pending commands sit in a
+  heap ordered by (effective time, command id): ``take_due`` costs one look at the heap's head when
+  nothing is due and O(log n) per due command, however many are pending. The query threads and the
+  control loop share one lock, held only for a heap push or pop and the counters (microseconds):
+  the query thread never waits for the loop's work, nor the loop for a query's validation.
+  Cancelling one command (issue 25, item 4) finds it in the heap (at most ``max_pending`` entries)
+  and restores the heap under the same lock; cancelling all swaps the heap for an empty one; the
+  replies' messages are built after the lock is released. A cancelled command is never applied:
+  removal and ``take_due`` take the same lock, so a command is either handed to the loop or
+  cancelled, never both. The refusal of a full queue names the CLI that lists and removes pending
+  commands, ``vfa-ground pending`` and ``vfa-ground cancel ID|--all``.
 
-- A ground command is a Zenoh query on ``vfa/fsw/cmd`` whose payload is a serialized
-  ``vfa.Command``; the flight software answers exactly one ``vfa.CommandAck``: accepted, with
-  the simulation time of the first control step that applies it, or rejected with a reason that
-  names the field and the value. A rejected command is never applied.
-- A query on ``vfa/fsw/status`` (empty payload) is answered with a ``vfa.Status``.
-- Every acknowledgement is also published on ``vfa/fsw/command_ack`` so the log records it.
-- Pending commands (issue 25, item 4: one client's far-future commands could fill the queue and
-  block commanding for the rest of the session): a query on ``vfa/fsw/pending`` (empty payload) is
-  answered with a ``vfa.PendingCommands``, every accepted command not yet handed to the control
-  loop in the order it will be applied (effective time, command id), each with its id, effective
-  time and the command as accepted (channel, value, origin, ...). A query on ``vfa/fsw/cancel``
-  whose payload is a ``vfa.CancelRequest`` (one ``command_id``, or ``all``) is answered with a
-  ``vfa.CancelReply``: accepted, listing exactly the commands removed (``all`` with nothing
-  pending: accepted, none), or refused with a reason naming the field and the value (an id that
-  is not pending: never accepted, or applied or cancelled already); a refused request removes
-  nothing. Every reply is also published on ``vfa/fsw/command_cancel`` so the log records each
-  cancelled command. A cancelled command is never applied: removal and ``take_due`` take the same
-  lock, so a command is either handed to the loop or cancelled, never both. The refusal of a full
-  queue names these queries' CLI, ``vfa-ground pending`` and ``vfa-ground cancel ID|--all``. Only
-  the ACL's ground role may send these queries (``proto/zenoh_access.py``).
-
-Use from the flight software::
-
-    server = CommandServer(session, next_step_sim_time_us=lambda: scheduler.next_step_time_us,
-                           status=build_status_snapshot, limits=limits)
-    ...
-    # in the control step, with the next step's time (acknowledgements never name a step already taken)
-    for command in server.take_due(step_sim_time_us, step_sim_time_us + period_us):   # never blocks
-        apply(command)
-    ...
-    server.close()
-
-The queryable callbacks run on Zenoh threads. The two callbacks the flight software gives
-(``next_step_sim_time_us`` and ``status``) are called there: they must be quick and thread-safe
-(read values the control loop publishes, e.g. an int or a prebuilt message, do not take locks
-the control step holds for long).
-
-Bounds (project issue 10; docs/sitl-contracts.md section 3): at most ``max_pending`` accepted
-commands wait for their step, future ones included (default ``DEFAULT_MAX_PENDING``), and a
-command may ask for a time at most ``schedule_horizon_us`` after the next control step (default
-``DEFAULT_SCHEDULE_HORIZON_US``). A command over either bound is rejected as a whole (reason
-``queue: ...`` or ``apply_at_sim_time_us: ...``) and counted; nothing of it is queued. Pending
-commands sit in a heap ordered by (effective time, command id): ``take_due`` costs one look at
-the heap's head when nothing is due and O(log n) per due command, however many are pending. The
-query threads and the control loop share one lock, held only for a heap push or pop and the
-counters (microseconds): the query thread never waits for the loop's work, nor the loop for a
-query's validation. Cancelling one command finds it in the heap (at most ``max_pending`` entries)
-and restores the heap under the same lock; cancelling all swaps the heap for an empty one; the
-replies' messages are built after the lock is released.
+The ``next_step_sim_time_us`` callback is called on the query threads: it must be quick and
+thread-safe (read a value the control loop publishes, do not take locks the control step holds
+for long).
 """
 
 from __future__ import annotations
@@ -63,9 +40,8 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from dataclasses import field as dataclass_field
-from typing import Any, TypeVar
+from typing import TypeVar
 
-import zenoh
 from google.protobuf import unknown_fields
 from google.protobuf.message import DecodeError, Message
 
@@ -79,16 +55,6 @@ from proto.channels import (
     CommandLimits,
 )
 from proto.generated import vfa_pb2
-from proto.topics import (
-    CANCEL_KEY,
-    COMMAND_ACK_KEY,
-    COMMAND_CANCEL_KEY,
-    COMMAND_KEY,
-    PENDING_KEY,
-    STATUS_KEY,
-    TOPIC_BY_KEY,
-)
-from proto.zenoh_session import TopicPublisher, encoding_for
 
 #: Default bound on the commands accepted and not yet handed to the control loop, future ones
 #: included. A scenario's whole command list must fit: ``vfa-ground play`` and
@@ -103,7 +69,6 @@ DEFAULT_MAX_PENDING = 256
 #: be queued whole at t = 0; a time beyond it (a unit slip, a garbage uint64) would only hold a slot
 #: of the bounded queue for the rest of the run.
 DEFAULT_SCHEDULE_HORIZON_US = 86_400 * 1_000_000
-FSW_PROCESS_NAME = "vfa-fsw"
 UINT64_MAX = 2**64 - 1
 #: What the refusal of a full queue tells the client to do (issue 25, item 4: the ground CLI's
 #: subcommands that list and remove pending commands).
@@ -173,7 +138,7 @@ def _format_number(value: float) -> str:
     return f"{value:g}"
 
 
-def _parse_payload(data: bytes, message_type: type[MessageT]) -> MessageT | tuple[str, MessageT | None]:
+def parse_payload(data: bytes, message_type: type[MessageT]) -> MessageT | tuple[str, MessageT | None]:
     """The ``message_type`` in ``data``, or (the reason it is not one, the message if it parsed)."""
     name = message_type.DESCRIPTOR.full_name
     if not data:
@@ -192,7 +157,7 @@ def _parse_payload(data: bytes, message_type: type[MessageT]) -> MessageT | tupl
 
 def parse_command(payload: bytes | bytearray | memoryview) -> vfa_pb2.Command | vfa_pb2.CommandAck:
     """The ``vfa.Command`` in ``payload``, or a rejection saying why it is not one."""
-    parsed = _parse_payload(bytes(payload), vfa_pb2.Command)
+    parsed = parse_payload(bytes(payload), vfa_pb2.Command)
     if isinstance(parsed, tuple):
         return rejection(*parsed)
     return parsed
@@ -272,29 +237,19 @@ def _check_own_field(command: vfa_pb2.Command, spec: CommandChannel,
     return (float(value),)
 
 
-class CommandServer:
-    """Answers ``vfa/fsw/cmd``, ``vfa/fsw/status``, ``vfa/fsw/pending`` and ``vfa/fsw/cancel`` queries
-    and holds accepted commands for the loop.
+class CommandQueue:
+    """Validates ground commands and holds the accepted ones for the control loop; lists and cancels
+    the pending ones (the transport-free part of ``fsw.command_server.CommandServer``).
 
-    Contract: docs/sitl-contracts.md section 3, "Server side for ``vfa-fsw run``".
-
-    :param session: an open Zenoh session (the server declares queryables and a publisher on it);
-        None: no Zenoh at all, commands come in through ``handle_command_payload`` only (in-process
-        drivers, benchmarks, tests).
     :param next_step_sim_time_us: returns the simulation time (us) of the next control step; a
-        command takes effect at ``max(requested time, next step)``. Called on a Zenoh thread.
-    :param status: returns the current ``vfa.Status`` (a snapshot); the server fills in
-        ``process`` when empty and its own command counters. None: status queries get an error
-        reply. Called on a Zenoh thread.
+        command takes effect at ``max(requested time, next step)``. Called on the query threads.
     :param limits: command limits (``proto.channels.CommandLimits``).
     :param extra_check: optional state-dependent check: returns a rejection reason (naming the
-        field and value) or None to accept; called on a Zenoh thread after the limits passed.
+        field and value) or None to accept; called on a query thread after the limits passed.
     :param max_pending: the most accepted commands not yet handed to the control loop, those
         scheduled for a later step included (``DEFAULT_MAX_PENDING``: why that number); a command
         arriving when that many are pending is rejected (``queue: ...``, naming how to list and
         cancel them).
-    :param publish_acks: also publish every acknowledgement on ``vfa/fsw/command_ack`` and every
-        cancel reply on ``vfa/fsw/command_cancel``.
     :param schedule_horizon_us: the furthest ``apply_at_sim_time_us`` may lie after the next
         control step (``DEFAULT_SCHEDULE_HORIZON_US``: why that number); later is rejected
         (``apply_at_sim_time_us: ...``).
@@ -310,13 +265,10 @@ class CommandServer:
 
     def __init__(
         self,
-        session: zenoh.Session | None,
         next_step_sim_time_us: Callable[[], int],
-        status: Callable[[], vfa_pb2.Status] | None = None,
         limits: CommandLimits = DEFAULT_COMMAND_LIMITS,
         extra_check: Callable[[AcceptedCommand], str | None] | None = None,
         max_pending: int = DEFAULT_MAX_PENDING,
-        publish_acks: bool = True,
         schedule_horizon_us: int = DEFAULT_SCHEDULE_HORIZON_US,
     ) -> None:
         if isinstance(max_pending, bool) or not isinstance(max_pending, int) or max_pending < 1:
@@ -328,7 +280,6 @@ class CommandServer:
         self.max_pending = max_pending
         self.schedule_horizon_us = schedule_horizon_us
         self._next_step_sim_time_us = next_step_sim_time_us
-        self._status = status
         self._extra_check = extra_check
         # heap of (effective_sim_time_us, command_id, command): ids are unique, so commands are never compared
         self._pending: list[tuple[int, int, AcceptedCommand]] = []
@@ -338,21 +289,10 @@ class CommandServer:
         self._ack_seq = 0
         self._status_seq = 0
         self._counts = CommandCounters()
-        self._closed = False
         self._pending_seq = 0
         self._cancel_seq = 0
-        self._ack_publisher: TopicPublisher | None = None
-        self._cancel_publisher: TopicPublisher | None = None
-        self._queryables: list[Any] = []
-        if session is not None:
-            if publish_acks:
-                self._ack_publisher = TopicPublisher(session, TOPIC_BY_KEY[COMMAND_ACK_KEY])
-                self._cancel_publisher = TopicPublisher(session, TOPIC_BY_KEY[COMMAND_CANCEL_KEY])
-            self._queryables = [session.declare_queryable(key, callback) for key, callback in (
-                (COMMAND_KEY, self._on_command_query), (STATUS_KEY, self._on_status_query),
-                (PENDING_KEY, self._on_pending_query), (CANCEL_KEY, self._on_cancel_query))]
 
-    # --- query side (Zenoh threads) ------------------------------------------------------------
+    # --- commands (query threads) ----------------------------------------------------------------
 
     def handle_command_payload(self, payload: bytes | bytearray | memoryview) -> vfa_pb2.CommandAck:
         """Validate, accept or reject one command payload; the acknowledgement to answer with.
@@ -377,7 +317,7 @@ class CommandServer:
         outcome = validate_command(payload, self.limits)
         if isinstance(outcome, vfa_pb2.CommandAck):
             return self._finish_ack(outcome, next_step_us)
-        echo = _command_message(outcome)
+        echo = command_message(outcome)
         beyond = self._beyond_horizon_reason(outcome.requested_sim_time_us, next_step_us)
         if beyond is not None:
             return self._finish_ack(rejection(beyond, echo), next_step_us, beyond_horizon=True)
@@ -485,53 +425,17 @@ class CommandServer:
         """Accepted commands not handed to the control loop yet (at most ``max_pending``)."""
         return len(self._pending)
 
-    def _on_command_query(self, query: zenoh.Query) -> None:
-        try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-        except Exception as error:  # never let a bad query kill the Zenoh callback thread
-            ack = self._finish_ack(rejection(f"payload: unreadable ({type(error).__name__}: {error})"), 0)
-        else:
-            ack = self.handle_command_payload(payload)
-        query.reply(COMMAND_KEY, ack.SerializeToString(), encoding=encoding_for(vfa_pb2.CommandAck))
-        self.publish_ack(ack)
-
-    def publish_ack(self, ack: vfa_pb2.CommandAck) -> None:
-        """Publish ``ack`` on ``vfa/fsw/command_ack`` (so the log records it), when the server has a
-        session and ``publish_acks``: the Zenoh queries' acknowledgements, and those of the other
-        command paths that use ``handle_command_payload`` (the MAVLink ground station, ``fsw.gcs``).
-        The publisher renumbers ``seq`` per key; ``ack`` keeps its own."""
-        if self._ack_publisher is not None:
-            published = vfa_pb2.CommandAck()
-            published.CopyFrom(ack)
-            self._ack_publisher.publish(published)
-
-    def status_snapshot(self) -> vfa_pb2.Status:
-        """The status to answer with: the fsw's snapshot plus the server's command counters."""
-        if self._status is None:
-            raise LookupError("status: the flight software gave no status callback")
-        snapshot = self._status()
-        status = vfa_pb2.Status()
-        status.CopyFrom(snapshot)
-        if not status.process:
-            status.process = FSW_PROCESS_NAME
+    def count_into_status(self, status: vfa_pb2.Status) -> None:
+        """Fill ``status``'s command counters and number it (status replies are numbered by the queue)."""
         with self._lock:
             status.commands_accepted = self._counts.accepted
             status.commands_rejected = self._counts.rejected
             status.pending_commands = len(self._pending)
             status.commands_cancelled = self._counts.cancelled
-            status.seq = self._status_seq  # status replies are numbered by the server
+            status.seq = self._status_seq
             self._status_seq = (self._status_seq + 1) % 2**32
-        return status
 
-    def _on_status_query(self, query: zenoh.Query) -> None:
-        try:
-            status = self.status_snapshot()
-        except Exception as error:
-            query.reply_err(f"status unavailable: {type(error).__name__}: {error}")
-            return
-        query.reply(STATUS_KEY, status.SerializeToString(), encoding=encoding_for(vfa_pb2.Status))
-
-    # --- pending commands and cancelling (issue 25, item 4; Zenoh threads) -----------------------
+    # --- pending commands and cancelling (issue 25, item 4; query threads) -----------------------
 
     def _reply_time_us(self) -> int:
         """The next control step's time, to stamp a pending list or a cancel reply; 0 when the fsw's
@@ -561,7 +465,7 @@ class CommandServer:
             reply = vfa_pb2.PendingCommands(sim_time_us=self._stamp_us(next_step_us), seq=self._pending_seq,
                                             max_pending=self.max_pending)
             self._pending_seq = (self._pending_seq + 1) % 2**32
-        reply.commands.extend(_pending_message(command) for _, _, command in
+        reply.commands.extend(pending_message(command) for _, _, command in
                               sorted(entries, key=lambda entry: entry[:2]))
         return reply
 
@@ -572,7 +476,7 @@ class CommandServer:
         Never raises: an unexpected error is a refusal (``server: internal error ...``) that removed
         nothing. The queryable's path; callable directly (tests, in-process drivers)."""
         try:
-            parsed = _parse_payload(bytes(payload), vfa_pb2.CancelRequest)
+            parsed = parse_payload(bytes(payload), vfa_pb2.CancelRequest)
             if isinstance(parsed, tuple):
                 return self._refuse_cancel(*parsed)
             return self.cancel(parsed)
@@ -610,7 +514,7 @@ class CommandServer:
             self._counts.cancelled += len(removed)
             reply = vfa_pb2.CancelReply(accepted=True, pending_commands=len(self._pending))
             self._number_cancel_reply(reply, request, next_step_us)
-        reply.cancelled.extend(_pending_message(command) for _, _, command in
+        reply.cancelled.extend(pending_message(command) for _, _, command in
                                sorted(removed, key=lambda entry: entry[:2]))
         return reply
 
@@ -642,32 +546,6 @@ class CommandServer:
             reply.pending_commands = len(self._pending)
             self._counts.cancel_refused += 1
         return reply
-
-    def publish_cancel(self, reply: vfa_pb2.CancelReply) -> None:
-        """Publish ``reply`` on ``vfa/fsw/command_cancel`` (so the log records every cancelled command),
-        when the server has a session and ``publish_acks``. The publisher renumbers ``seq`` per key."""
-        if self._cancel_publisher is not None:
-            published = vfa_pb2.CancelReply()
-            published.CopyFrom(reply)
-            self._cancel_publisher.publish(published)
-
-    def _on_pending_query(self, query: zenoh.Query) -> None:
-        try:
-            reply = self.pending_snapshot()
-        except Exception as error:  # never let a bad query kill the Zenoh callback thread
-            query.reply_err(f"pending commands unavailable: {type(error).__name__}: {error}")
-            return
-        query.reply(PENDING_KEY, reply.SerializeToString(), encoding=encoding_for(vfa_pb2.PendingCommands))
-
-    def _on_cancel_query(self, query: zenoh.Query) -> None:
-        try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-        except Exception as error:  # never let a bad query kill the Zenoh callback thread
-            reply = self._refuse_cancel(f"payload: unreadable ({type(error).__name__}: {error})", None)
-        else:
-            reply = self.handle_cancel_payload(payload)
-        query.reply(CANCEL_KEY, reply.SerializeToString(), encoding=encoding_for(vfa_pb2.CancelReply))
-        self.publish_cancel(reply)
 
     # --- control-loop side ---------------------------------------------------------------------
 
@@ -702,34 +580,17 @@ class CommandServer:
             self._earliest_effective_us = sim_time_us + 1 if next_step_us is None else int(next_step_us)
         return due
 
-    def close(self) -> None:
-        """Undeclare the queryables and the acknowledgement and cancel publishers."""
-        if self._closed:
-            return
-        self._closed = True
-        for queryable in self._queryables:
-            queryable.undeclare()
-        for publisher in (self._ack_publisher, self._cancel_publisher):
-            if publisher is not None:
-                publisher.close()
 
-    def __enter__(self) -> CommandServer:
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()
-
-
-def _command_message(command: AcceptedCommand) -> vfa_pb2.Command:
+def command_message(command: AcceptedCommand) -> vfa_pb2.Command:
     message = vfa_pb2.Command(channel=command.channel, origin=command.origin,
                               apply_at_sim_time_us=command.requested_sim_time_us)
     setattr(message, command.spec.field, command.value)
     return message
 
 
-def _pending_message(command: AcceptedCommand) -> vfa_pb2.PendingCommand:
+def pending_message(command: AcceptedCommand) -> vfa_pb2.PendingCommand:
     return vfa_pb2.PendingCommand(command_id=command.command_id, effective_sim_time_us=command.effective_sim_time_us,
-                                  command=_command_message(command))
+                                  command=command_message(command))
 
 
 def seconds_text(time_us: int) -> str:
