@@ -27,19 +27,10 @@ from proto.mavlink_link import (
 )
 from proto.schemas import file_descriptor_set
 from proto.topics import ALL_KEYS, COMMAND_KEY, STATUS_KEY, TOPICS
+from sitl.attack_frames import FrameCapture
 
 REPO = Path(__file__).resolve().parents[1]
 CUSTOM_MESSAGE_IDS = range(41000, 41010)
-
-
-class _Sink:
-    """A MAVLink 'file' that keeps what is written."""
-
-    def __init__(self) -> None:
-        self.packets: list[bytes] = []
-
-    def write(self, data: bytes) -> None:
-        self.packets.append(bytes(data))
 
 
 # --- generated code vs sources ---------------------------------------------------------------------
@@ -144,13 +135,13 @@ def test_key_expressions_are_unique_and_under_vfa() -> None:
 
 def test_sensor_sample_and_actuator_answer_round_trip_signed() -> None:
     key = bytes(range(32))
-    simulator_out, fsw_out = _Sink(), _Sink()
+    simulator_out, fsw_out = FrameCapture(), FrameCapture()
     simulator = new_link(simulator_out, SIMULATOR_COMPONENT_ID, key, link_id=2)
     fsw = new_link(fsw_out, FSW_COMPONENT_ID, key, link_id=FSW_SIGNING_LINK_ID)
 
     simulator.send(mavlink.MAVLink_vfa_sensors_message(1_230_000, 123, 0.01, 0.17, -0.5,
                                                        mavlink.VFA_SENSOR_FLAGS_LOCKSTEP))
-    sample = fsw.decode(bytearray(simulator_out.packets[0]))
+    sample = fsw.decode(bytearray(simulator_out.frames[0]))
     assert (sample.get_type(), sample.seq, sample.sim_time_us) == ("VFA_SENSORS", 123, 1_230_000)
     assert sample.get_srcComponent() == SIMULATOR_COMPONENT_ID
 
@@ -158,18 +149,18 @@ def test_sensor_sample_and_actuator_answer_round_trip_signed() -> None:
     fsw.send(mavlink.MAVLink_hil_actuator_controls_message(sample.sim_time_us, controls,
                                                            mavlink.MAV_MODE_FLAG_HIL_ENABLED,
                                                            mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP))
-    answer = simulator.decode(bytearray(fsw_out.packets[0]))
+    answer = simulator.decode(bytearray(fsw_out.frames[0]))
     assert answer.time_usec == 1_230_000
     assert plant_inputs(answer.controls) == pytest.approx((0.0, 0.01, -0.02, 0.03, 150.0), rel=1e-6)
 
 
 def test_signed_link_rejects_unsigned_and_wrongly_signed_packets() -> None:
-    receiver = new_link(_Sink(), FSW_COMPONENT_ID, bytes(32), link_id=1)
-    unsigned_out, wrong_out = _Sink(), _Sink()
+    receiver = new_link(FrameCapture(), FSW_COMPONENT_ID, bytes(32), link_id=1)
+    unsigned_out, wrong_out = FrameCapture(), FrameCapture()
     new_link(unsigned_out, SIMULATOR_COMPONENT_ID).send(mavlink.MAVLink_vfa_sensors_message(0, 0, 0, 0, 0, 0))
     new_link(wrong_out, SIMULATOR_COMPONENT_ID, b"\x01" * 32, 2).send(
         mavlink.MAVLink_vfa_sensors_message(0, 0, 0, 0, 0, 0))
-    for packet in (unsigned_out.packets[0], wrong_out.packets[0]):
+    for packet in (unsigned_out.frames[0], wrong_out.frames[0]):
         with pytest.raises(mavlink.MAVError, match="signature"):
             receiver.decode(bytearray(packet))
 

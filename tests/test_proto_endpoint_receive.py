@@ -25,17 +25,10 @@ from proto.mavlink_link import (
     SIMULATOR_SIGNING_LINK_ID,
     new_link,
 )
+from sitl.attack_frames import FrameCapture
 
 WAIT_S = 5.0
 KEY = secrets.token_bytes(32)
-
-
-class _Capture:
-    def __init__(self) -> None:
-        self.frames: list[bytes] = []
-
-    def write(self, data: bytes) -> None:
-        self.frames.append(bytes(data))
 
 
 @contextmanager
@@ -53,19 +46,20 @@ def _server_and_sender(key: bytes | None) -> Iterator[tuple[MavlinkEndpoint, soc
 
 
 def _fsw_frames(key: bytes | None) -> dict[str, bytes]:
-    """Datagrams as the flight software (or a forger) would send them: hot messages, good and bad."""
-    genuine = new_link(_Capture(), FSW_COMPONENT_ID, key, FSW_SIGNING_LINK_ID)
+    """Datagrams as the flight software (or a forger) would send them: hot messages, good and bad.
+    Not ``sitl.attack_frames``' kinds on purpose: fast_mavlink's encoder and the hot messages are what is compared."""
+    genuine = new_link(FrameCapture(), FSW_COMPONENT_ID, key, FSW_SIGNING_LINK_ID)
     fast_mavlink.send_hil_actuator_controls(genuine, 10_000, (0.1, -0.2, 0.3, 0.0, 40.0),
                                             mavlink.MAV_MODE_FLAG_HIL_ENABLED, 1)
     genuine.heartbeat_send(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, mavlink.MAV_STATE_ACTIVE)
     fast_mavlink.send_hil_actuator_controls(genuine, 20_000, (0.1, -0.2, 0.3, 0.0, 40.0),
                                             mavlink.MAV_MODE_FLAG_HIL_ENABLED, 1)
     answer, heartbeat, second = genuine.file.frames
-    forger = new_link(_Capture(), FSW_COMPONENT_ID, secrets.token_bytes(32) if key else None, FSW_SIGNING_LINK_ID)
+    forger = new_link(FrameCapture(), FSW_COMPONENT_ID, secrets.token_bytes(32) if key else None, FSW_SIGNING_LINK_ID)
     forger.vfa_sensors_send(1, 2, 0.5, 0.1, -1.0, 3)
-    unsigned = new_link(_Capture(), FSW_COMPONENT_ID, None, FSW_SIGNING_LINK_ID)
+    unsigned = new_link(FrameCapture(), FSW_COMPONENT_ID, None, FSW_SIGNING_LINK_ID)
     unsigned.hil_actuator_controls_send(30_000, [0.0] * 16, 0, 0)
-    foreign_component = new_link(_Capture(), SIMULATOR_COMPONENT_ID, key, FSW_SIGNING_LINK_ID)
+    foreign_component = new_link(FrameCapture(), SIMULATOR_COMPONENT_ID, key, FSW_SIGNING_LINK_ID)
     foreign_component.hil_actuator_controls_send(40_000, [1.0] * 16, 0, 0)
     bad_crc = bytearray(second)
     bad_crc[-(mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if key else 0) - 1] ^= 0x5A
@@ -138,7 +132,7 @@ def test_the_client_still_hears_only_its_server_while_waiting() -> None:
                                  own_component_id=FSW_COMPONENT_ID, peer_component_id=SIMULATOR_COMPONENT_ID,
                                  signing_key=KEY, signing_link_id=FSW_SIGNING_LINK_ID, bind=("127.0.0.1", 0))
         try:
-            forged = new_link(_Capture(), SIMULATOR_COMPONENT_ID, KEY, SIMULATOR_SIGNING_LINK_ID)
+            forged = new_link(FrameCapture(), SIMULATOR_COMPONENT_ID, KEY, SIMULATOR_SIGNING_LINK_ID)
             forged.vfa_sensors_send(0, 0, 0.0, 0.0, 0.0, 0)
             attacker.sendto(forged.file.frames[0], client.local_address)
             deadline = time.monotonic() + WAIT_S

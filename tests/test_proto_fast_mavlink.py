@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from proto import fast_mavlink, mavlink_link
 from proto.generated import vfa_mavlink as mavlink
+from sitl.attack_frames import FrameCapture
 
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 UINT64 = st.integers(0, 2**64 - 1)
@@ -23,22 +24,12 @@ KEYS = st.one_of(st.none(), st.binary(min_size=32, max_size=32))
 SIGNING_TIMESTAMP = st.integers(0, 2**48 - 2)
 
 
-class _Capture:
-    """A transport that keeps what is written."""
-
-    def __init__(self) -> None:
-        self.frames: list[bytes] = []
-
-    def write(self, data: bytes) -> None:
-        self.frames.append(bytes(data))
-
-
 def _twin_links(key: bytes | None, seq: int, system_id: int, component_id: int, link_id: int,
                 timestamp: int) -> tuple[mavlink.MAVLink, mavlink.MAVLink]:
     """Two identically configured links (``proto.mavlink_link.new_link``), one for each encoder."""
     links = []
     for _ in range(2):
-        link = mavlink_link.new_link(_Capture(), component_id, key, link_id)
+        link = mavlink_link.new_link(FrameCapture(), component_id, key, link_id)
         link.srcSystem, link.seq = system_id, seq
         link.signing.timestamp = timestamp
         links.append(link)
@@ -157,7 +148,7 @@ def test_the_five_plant_inputs_pack_as_the_sixteen_controls(surfaces: list[float
 
 
 def test_a_signed_frame_carries_the_wall_clock_timestamp_then_counts_up() -> None:
-    link = mavlink_link.new_link(_Capture(), mavlink_link.SIMULATOR_COMPONENT_ID, bytes(32),
+    link = mavlink_link.new_link(FrameCapture(), mavlink_link.SIMULATOR_COMPONENT_ID, bytes(32),
                                  mavlink_link.SIMULATOR_SIGNING_LINK_ID)
     with mock.patch.object(mavlink_link, "signing_timestamp_now", return_value=1_000):
         link.signing.timestamp = 10
@@ -173,7 +164,7 @@ def test_a_signed_frame_carries_the_wall_clock_timestamp_then_counts_up() -> Non
 @st.composite
 def hot_frames(draw: st.DrawFn) -> bytes:
     """A frame of VFA_SENSORS or HIL_ACTUATOR_CONTROLS as the generated code packs it."""
-    link = mavlink_link.new_link(_Capture(), draw(st.integers(0, 255)), draw(KEYS), draw(st.integers(0, 255)))
+    link = mavlink_link.new_link(FrameCapture(), draw(st.integers(0, 255)), draw(KEYS), draw(st.integers(0, 255)))
     link.srcSystem, link.seq = draw(st.integers(0, 255)), draw(st.integers(0, 255))
     if draw(st.booleans()):
         link.vfa_sensors_send(draw(UINT64), draw(st.integers(0, 2**32 - 1)), draw(FLOAT32), draw(FLOAT32),
@@ -227,7 +218,7 @@ def test_arbitrary_bytes_are_refused_or_decoded_as_pymavlink_does(data: bytes) -
 
 
 def test_other_messages_are_left_to_pymavlink() -> None:
-    link = mavlink_link.new_link(_Capture(), mavlink_link.FSW_COMPONENT_ID, bytes(32), 1)
+    link = mavlink_link.new_link(FrameCapture(), mavlink_link.FSW_COMPONENT_ID, bytes(32), 1)
     link.heartbeat_send(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, mavlink.MAV_STATE_ACTIVE)
     link.system_time_send(1, 2)
     assert [fast_mavlink.decode_frame(frame) for frame in link.file.frames] == [None, None]

@@ -42,6 +42,7 @@ from proto.mavlink_link import (
     SIMULATOR_SIGNING_LINK_ID,
     VEHICLE_SYSTEM_ID,
 )
+from sitl.attack_frames import FOREIGN_SYSTEM_ID, FrameCapture
 
 FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 KEY = bytes(range(1, 33))
@@ -50,7 +51,6 @@ RECEIVER_START = 10**12          # the receivers' start timestamp (10 us ticks s
 FRESH_TIMESTAMP = RECEIVER_START + 1_000
 POOL_SIZE = 12
 WAIT_S = 5.0
-FOREIGN_SYSTEM_ID = 42
 MAX_DATAGRAM_BYTES = 2_000
 
 
@@ -67,21 +67,16 @@ class Frame:
     version: int = 2
 
 
-class _Capture:
-    def __init__(self) -> None:
-        self.frames: list[bytes] = []
-
-    def write(self, data: bytes) -> None:
-        self.frames.append(bytes(data))
-
-
 def _frames(count: int, component_id: int, key: bytes | None, link_id: int, first_timestamp: int,
             system_id: int = VEHICLE_SYSTEM_ID, step: int = 10, version: int = 2) -> list[Frame]:
     """``count`` frames (HEARTBEATs and HIL_ACTUATOR_CONTROLS, some non-finite) with signature timestamps
-    ``first_timestamp + step * i`` (pymavlink's own link: the timestamps are exactly these)."""
+    ``first_timestamp + step * i`` (pymavlink's own link: the timestamps are exactly these).
+
+    Not ``sitl.attack_frames.frame_sender`` on purpose: its timestamps follow the wall clock, and an
+    example must replay exactly."""
     frames = []
     for index in range(count):
-        capture = _Capture()
+        capture = FrameCapture()
         link = mavlink.MAVLink(capture, srcSystem=system_id, srcComponent=component_id)
         timestamp = first_timestamp + step * index
         if key is not None:

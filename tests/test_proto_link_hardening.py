@@ -49,30 +49,19 @@ from proto.mavlink_link import (
     signing_timestamp_now,
 )
 from proto.scenario import load_scenario
-from simulator.serve import ServeOptions, SimulatorProcess
+from simulator.core import ServeOptions
+from simulator.serve import SimulatorProcess
+from sitl.attack_frames import FOREIGN_SYSTEM_ID, FrameCapture, frame_sender, heartbeat_frame
 
 WAIT_S = 5.0
 PERIOD_US = 10_000
 
 
-class _Capture:
-    """A MAVLink 'file' keeping every packed frame."""
-
-    def __init__(self) -> None:
-        self.frames: list[bytes] = []
-
-    def write(self, data: bytes) -> None:
-        self.frames.append(bytes(data))
-
-
 def _heartbeats(component_id: int, key: bytes | None, link_id: int, count: int = 1,
                 system_id: int = mavlink_link.VEHICLE_SYSTEM_ID) -> list[bytes]:
-    sink = _Capture()
-    link = mavlink_link.new_link(sink, component_id, key, link_id)
-    link.srcSystem = system_id
-    for _ in range(count):
-        link.heartbeat_send(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
-    return sink.frames
+    """``count`` HEARTBEATs of one sender (``sitl.attack_frames``), one stream: the timestamps count up."""
+    link, capture = frame_sender(component_id, key, link_id, system_id)
+    return [heartbeat_frame(link, capture) for _ in range(count)]
 
 
 def _timestamp(frame: bytes) -> int:
@@ -161,14 +150,12 @@ def test_outgoing_signature_timestamps_follow_the_wall_clock() -> None:
     """pymavlink adds 1 per packet to the timestamp of configure time: 20 packets and 50 ms later it
     lagged the wall clock by ~5000 ticks."""
     key = secrets.token_bytes(32)
-    sink = _Capture()
-    link = mavlink_link.new_link(sink, FSW_COMPONENT_ID, key, FSW_SIGNING_LINK_ID)
-    for _ in range(20):
-        link.heartbeat_send(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
+    link, capture = frame_sender(FSW_COMPONENT_ID, key, FSW_SIGNING_LINK_ID)
+    frames = [heartbeat_frame(link, capture) for _ in range(20)]
     time.sleep(0.05)
     before = signing_timestamp_now()
-    link.heartbeat_send(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
-    timestamps = [_timestamp(frame) for frame in sink.frames]
+    frames.append(heartbeat_frame(link, capture))
+    timestamps = [_timestamp(frame) for frame in frames]
     assert all(later > earlier for earlier, later in zip(timestamps, timestamps[1:], strict=False))
     assert timestamps[-1] >= before
     # a burst faster than 10 us per packet still counts up by one
@@ -241,7 +228,7 @@ def test_every_datagram_is_counted_once_whatever_it_holds() -> None:
     valid = [_heartbeats(FSW_COMPONENT_ID, key, 20 + i)[0] for i in range(5)]
     corrupted = bytearray(valid[0])
     corrupted[12] ^= 0xFF
-    version_1 = _Capture()
+    version_1 = FrameCapture()   # a MAVLink 1 frame: sitl.attack_frames builds MAVLink 2 only
     mavlink.MAVLink(version_1, srcSystem=1, srcComponent=FSW_COMPONENT_ID).heartbeat_send(
         mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, force_mavlink1=True)
     garbage = [b"", b"\x00" * 20 + b"not mavlink", valid[1][: len(valid[1]) // 2], bytes(corrupted),
@@ -252,7 +239,7 @@ def test_every_datagram_is_counted_once_whatever_it_holds() -> None:
         DropReason.UNSIGNED: _heartbeats(FSW_COMPONENT_ID, None, FSW_SIGNING_LINK_ID, count=2),
         DropReason.BAD_SIGNATURE: _heartbeats(FSW_COMPONENT_ID, secrets.token_bytes(32), FSW_SIGNING_LINK_ID, 2),
         DropReason.FOREIGN: [*_heartbeats(SIMULATOR_COMPONENT_ID, key, 7),
-                             *_heartbeats(FSW_COMPONENT_ID, key, 8, system_id=42)],
+                             *_heartbeats(FSW_COMPONENT_ID, key, 8, system_id=FOREIGN_SYSTEM_ID)],
     }
     datagrams = [*valid, *garbage, *(d for group in expected.values() for d in group)]
     rng.shuffle(datagrams)
@@ -308,10 +295,11 @@ def test_an_unsigned_server_keeps_answering_its_first_peer() -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
             attacker.bind(("127.0.0.1", 0))
             attacker.settimeout(0.3)
+            # finite, out-of-range controls (not sitl.attack_frames' NaN ones): the lock stops steering, not only NaN
             controls = mavlink_link.actuator_controls(9.0, 9.0, 9.0, 9.0, 9e9)
-            sink = _Capture()
-            mavlink_link.new_link(sink, FSW_COMPONENT_ID).hil_actuator_controls_send(0, controls, 0, 0)
-            for frame in (*_heartbeats(FSW_COMPONENT_ID, None, 0, count=2), *sink.frames):
+            link, capture = frame_sender(FSW_COMPONENT_ID, None, 0)
+            link.hil_actuator_controls_send(0, controls, 0, 0)
+            for frame in (*_heartbeats(FSW_COMPONENT_ID, None, 0, count=2), capture.take()):
                 attacker.sendto(frame, server.local_address)
             accepted = _poll_until(server, lambda: server.counters.rx_datagrams >= 4)
             assert accepted == [] and server.counters.dropped[DropReason.FOREIGN] == 3
@@ -345,6 +333,7 @@ def test_an_unsigned_tcp_server_refuses_a_second_connection() -> None:
 
 # -- the flight software's link: POWEROFF and VFA_SIM_CONFIG ------------------------------------
 
+# decoded messages, not sitl.attack_frames' wire frames: FswLink.receive takes what the endpoint accepted
 def _config(period_us: int = PERIOD_US, lockstep: bool = True, scenario: str = "demo"):
     return mavlink.MAVLink_vfa_sim_config_message(period_us, 0.0, int(lockstep), scenario.encode())
 
@@ -421,7 +410,7 @@ def test_non_finite_controls_are_refused_and_the_plant_holds_the_last_good_comma
     try:
         held = process.plant.last_command
         pending = process._sample(0)
-        for bad in (math.nan, math.inf, -math.inf):
+        for bad in (math.nan, math.inf, -math.inf):   # decoded messages (_handle_answer), not wire frames
             controls = mavlink_link.actuator_controls(held[0], bad, held[2], held[3], held[4])
             process._handle_answer(mavlink.MAVLink_hil_actuator_controls_message(0, controls, 0, 0), pending)
         assert process.counters.non_finite_controls == 3 and process.counters.answers == 0

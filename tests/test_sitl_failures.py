@@ -28,10 +28,17 @@ from pathlib import Path
 import pytest
 
 from ground.command_client import query_status
-from proto import mavlink_link
-from proto.generated import vfa_mavlink as mavlink
 from proto.generated import vfa_pb2
 from proto.topics import CONTROL_KEY, FSW_EVENT_KEY
+from sitl.attack_frames import (
+    FOREIGN_SYSTEM_ID,
+    FSW_RECEIVER,
+    SIM_RECEIVER,
+    LinkRole,
+    frame_sender,
+    heartbeat_frame,
+    recorded_frames,
+)
 from sitl.bench_processes import ProcessPair
 
 pytestmark = pytest.mark.sitl
@@ -157,34 +164,21 @@ def test_sensor_loss_enters_failsafe_within_the_watchdog_periods_and_recovers(
 
 # -- hostile datagrams -----------------------------------------------------------------------
 
-def _frames(key: bytes, own_component: int, stream_link_id: int) -> dict[str, list[bytes]]:
-    """Datagrams a receiver expecting ``own_component``'s packets must drop, by the reason expected."""
-
-    class Capture:
-        data = b""
-
-        def write(self, data: bytes) -> None:
-            Capture.data = data
-
-    def heartbeat(link: mavlink.MAVLink) -> bytes:
-        link.heartbeat_send(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
-        return Capture.data
-
-    genuine = heartbeat(mavlink_link.new_link(Capture(), own_component, key, stream_link_id + 10))
+def _frames(key: bytes, role: LinkRole) -> dict[str, list[bytes]]:
+    """Datagrams ``role``'s receiver, expecting its peer's packets, must drop, by the reason expected
+    (``sitl.attack_frames``)."""
+    peer, link_id = role.peer_component_id, role.peer_link_id
+    genuine = heartbeat_frame(*frame_sender(peer, key, link_id + 10))
     bad_crc = bytearray(genuine)
     bad_crc[12] ^= 0xFF
-    foreign = mavlink.MAVLink(Capture(), srcSystem=42, srcComponent=own_component)
-    mavlink_link.configure_signing(foreign, key, stream_link_id)
-    old = mavlink_link.new_link(Capture(), own_component, key, stream_link_id)
     # signed now, before the receiver starts: the first frame of a stream older than the receiver is
     # replayed (timestamps follow the wall clock, so setting an old one here would not stick)
     return {
         "malformed": [b"\x00" * 20 + b"not mavlink", genuine[: len(genuine) // 2], bytes(bad_crc)],
-        "foreign": [heartbeat(foreign)],
-        "unsigned": [heartbeat(mavlink_link.new_link(Capture(), own_component))],
-        "bad_signature": [heartbeat(mavlink_link.new_link(Capture(), own_component, secrets.token_bytes(32),
-                                                          stream_link_id))],
-        "replayed": [heartbeat(old)],
+        "foreign": [heartbeat_frame(*frame_sender(peer, key, link_id, system_id=FOREIGN_SYSTEM_ID))],
+        "unsigned": [heartbeat_frame(*frame_sender(peer, None, link_id))],
+        "bad_signature": [heartbeat_frame(*frame_sender(peer, secrets.token_bytes(32), link_id))],
+        "replayed": recorded_frames(key, role, 1)["replay_same_stream"],
     }
 
 
@@ -203,8 +197,8 @@ def test_malformed_truncated_replayed_and_foreign_datagrams_are_dropped_counted_
 
     pair = ProcessPair(scenario, small_gain_table_path, tmp_path / "hostile", signing_key_hex=key_hex, speedup=1.0,
                        fsw_args=["--eta-cmd", "10"])
-    to_sim = _frames(key, mavlink_link.FSW_COMPONENT_ID, mavlink_link.FSW_SIGNING_LINK_ID)
-    to_fsw = _frames(key, mavlink_link.SIMULATOR_COMPONENT_ID, mavlink_link.SIMULATOR_SIGNING_LINK_ID)
+    to_sim = _frames(key, SIM_RECEIVER)
+    to_fsw = _frames(key, FSW_RECEIVER)
     with pair, pair.observer() as session, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
         pair.start()
@@ -304,7 +298,8 @@ def test_bad_flags_and_keys_are_refused_naming_them(tmp_path: Path, small_gain_t
 
 def test_a_simulator_at_another_control_rate_is_refused(tmp_path: Path, small_gain_table_path: Path) -> None:
     scenario = _scenario(tmp_path, "rate", 1.0)
-    pair = ProcessPair(scenario, small_gain_table_path, tmp_path / "run", fsw_args=["--rate", "50"])
+    pair = ProcessPair(scenario, small_gain_table_path, tmp_path / "run", fsw_args=["--rate", "50"],
+                       fsw_rate_from_scenario=False)
     with pair:
         pair.start()
         deadline = time.monotonic() + REFUSAL_TIMEOUT_S

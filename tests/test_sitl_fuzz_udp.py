@@ -39,16 +39,9 @@ import pytest
 from proto import mavlink_link
 from proto.generated import vfa_mavlink as mavlink
 from proto.mavlink_endpoint import DropReason
+from sitl.attack_frames import FOREIGN_SYSTEM_ID, FSW_RECEIVER, SIM_RECEIVER, FrameCapture, LinkRole, frame_sender
 from sitl.bench_processes import ProcessPair
-from sitl.bench_security import (
-    FSW_RECEIVER,
-    SIM_RECEIVER,
-    FrameCapture,
-    LinkRole,
-    link_counters,
-    send_paced,
-    wait_link_up,
-)
+from sitl.bench_security import link_counters, send_paced, wait_link_up
 
 pytestmark = pytest.mark.sitl
 
@@ -92,19 +85,19 @@ def _scenario(tmp_path: Path) -> Path:
 
 class _FrameSource:
     """A MAVLink 2 sender writing to a capture; ``timestamp`` fixes the signature timestamps (pymavlink's
-    own link: they then count up by one from it); None: the wall clock (``mavlink_link.new_link``)."""
+    own link: they then count up by one from it); None: the wall clock (``sitl.attack_frames.frame_sender``).
+    Its frames are not ``sitl.attack_frames``' fixed ones on purpose: the fuzz draws every field from ``rng``."""
 
     def __init__(self, component_id: int, key: bytes | None, link_id: int,
                  system_id: int = mavlink_link.VEHICLE_SYSTEM_ID, timestamp: int | None = None) -> None:
-        self.capture = FrameCapture()
         if timestamp is None:
-            self.link = mavlink_link.new_link(self.capture, component_id, key, link_id)
+            self.link, self.capture = frame_sender(component_id, key, link_id, system_id)
         else:
+            self.capture = FrameCapture()
             self.link = mavlink.MAVLink(self.capture, srcSystem=system_id, srcComponent=component_id)
             if key is not None:
                 mavlink_link.configure_signing(self.link, key, link_id)
                 self.link.signing.timestamp = timestamp
-        self.link.srcSystem = system_id
 
     def frame(self, rng: random.Random) -> bytes:
         """One frame of a message the receiver's logic would act on, chosen by ``rng``."""
@@ -146,7 +139,8 @@ def fuzz_corpus(key: bytes, role: LinkRole, count: int, rng: random.Random) -> d
     unsigned = _FrameSource(peer, None, link_id)
     other_key = _FrameSource(peer, rng.randbytes(32), link_id)
     recorded = [_FrameSource(peer, key, link_id), _FrameSource(peer, key, link_id + 30)]
-    foreign = [_FrameSource(peer, key, link_id, system_id=42), _FrameSource(role.own_component_id, key, link_id),
+    foreign = [_FrameSource(peer, key, link_id, system_id=FOREIGN_SYSTEM_ID),
+               _FrameSource(role.own_component_id, key, link_id),
                _FrameSource(mavlink.MAV_COMP_ID_CAMERA, None, link_id)]
     old_signed = _FrameSource(peer, key, link_id, timestamp=recorded_timestamp)
     old_signed_other_stream = _FrameSource(peer, key, link_id + 31, timestamp=recorded_timestamp)
