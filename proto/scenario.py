@@ -23,6 +23,7 @@ from typing import Any
 
 from proto.adaptation import OVERRIDE_FIELDS, AdaptationError, parse_overrides
 from proto.channels import CHANNEL_BY_NAME, CHANNEL_BY_SCENARIO_KEY, CONTROLLER_MODES
+from proto.toml_fields import TomlTable, compact, number_value, shown_value
 
 CONTROLLERS = CONTROLLER_MODES
 ACTUATOR_MODELS = ("seed", "unity-dc")   # vfa-model.md "Actuators and uncertainty"; simulator/plant.py
@@ -119,7 +120,9 @@ SENSOR_COMPONENTS = (("q", "rad/s"), ("eta", "rad"), ("A_z", "ft/s^2"))
 #: (name, unit) of the elements of a fault's effectiveness: multipliers on the controlled surfaces u_p.
 SURFACE_MULTIPLIERS = (("d_ao", "unitless"), ("d_ec", "unitless"))
 
-_KNOWN = {
+#: The sections of a scenario file and the fields of each, sorted as messages list them (the array-of-tables
+#: sections check their own).
+_KNOWN: dict[str, tuple[str, ...]] = {section: tuple(sorted(keys)) for section, keys in sorted({
     "scenario": {"name", "description", "duration_s", "evaluation_start_s", "controller"},
     "trim": {"eta_deg", "speed_ft_s", "altitude_ft", "alpha_deg"},
     "actuator": {"time_constant_s", "position_limit_deg", "rate_limit_deg_s", "model"},
@@ -130,104 +133,20 @@ _KNOWN = {
     "adaptation": set(OVERRIDE_FIELDS),
     "commands": set(),
     "faults": set(),
-}
-
-
-def _compact(value: object, limit: int = 60) -> str:
-    """``value`` written the way the file writes it (TOML arrays and numbers), cut at ``limit`` characters."""
-    def text(v: object) -> str:
-        if isinstance(v, list):
-            return "[" + ", ".join(text(x) for x in v) + "]"
-        if isinstance(v, dict):
-            return "{" + ", ".join(f"{k} = {text(x)}" for k, x in v.items()) + "}"
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        return repr(v)
-    out = text(value)
-    return out if len(out) <= limit else out[:limit - 3] + "..."
-
-
-def _shown(value: object) -> str:
-    """A file's value as a person reads it in an error (issue 25, item 17): an array or table says what
-    it is (``an array of 2 numbers [0.0, 0.0]``, ``an array of 1 array [[0.0, 0.0]]``), a scalar is itself."""
-    if isinstance(value, list):
-        if not value:
-            return "an empty array []"
-        if all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
-            kind = "number"
-        elif all(isinstance(x, list) for x in value):
-            kind = "array"
-        else:
-            kind = "item"
-        return f"an array of {len(value)} {kind}{'s' if len(value) != 1 else ''} {_compact(value)}"
-    if isinstance(value, dict):
-        return f"a table {_compact(value)}"
-    return _compact(value)
-
-
-def _is_number(value: object) -> bool:
-    return not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+}.items())}
+_TABLE_ARRAYS = ("commands", "faults")
+_FAULT_FIELDS = ("duration_s", "effectiveness", "kind", "time_s")
 
 
 def check_uncertainty_scale(value: object, field: str = "uncertainty.scale") -> float:
     """``value`` as a Theta_p* scale: a finite number in [0, UNCERTAINTY_SCALE_MAX] (see that constant for
     why); else ScenarioError naming ``field`` (a file field, or an option such as ``--uncertainty-scale``)
     and the value. Issue 25, item 17."""
-    if not _is_number(value):
-        raise ScenarioError(f"{field} must be a finite number, got {_shown(value)}")
-    scale = float(value)
+    scale = number_value(value, field, ScenarioError)
     if not 0.0 <= scale <= UNCERTAINTY_SCALE_MAX:
         raise ScenarioError(f"{field} must be in [0, {UNCERTAINTY_SCALE_MAX:g}] (a factor on the seed's Theta_p*, "
                             f"unitless), got {scale!r}")
     return scale
-
-
-def _num(table: dict, key: str, where: str, default=None, *, lo=None, hi=None, positive=False) -> float:
-    if key not in table:
-        if default is None:
-            raise ScenarioError(f"{where}.{key} is required")
-        return default
-    v = table[key]
-    if not _is_number(v):
-        raise ScenarioError(f"{where}.{key} must be a finite number, got {_shown(v)}")
-    v = float(v)
-    if positive and v <= 0:
-        raise ScenarioError(f"{where}.{key} must be > 0, got {v!r}")
-    if lo is not None and v < lo:
-        raise ScenarioError(f"{where}.{key} must be >= {lo}, got {v!r}")
-    if hi is not None and v > hi:
-        raise ScenarioError(f"{where}.{key} must be <= {hi}, got {v!r}")
-    return v
-
-
-def _matrix(value, rows: int, cols: int, where: str) -> tuple[tuple[float, ...], ...]:
-    shape = f"{where} must be a {rows}x{cols} array of numbers ({rows} arrays of {cols})"
-    if not isinstance(value, list) or len(value) != rows:
-        raise ScenarioError(f"{shape}, got {_shown(value)}")
-    out = []
-    for i, row in enumerate(value):
-        if not isinstance(row, list) or len(row) != cols:
-            raise ScenarioError(f"{shape}: {where}[{i}] must be an array of {cols} numbers, got {_shown(row)}")
-        for j, x in enumerate(row):
-            if not _is_number(x):
-                raise ScenarioError(f"{where}[{i}][{j}] must be a finite number, got {_shown(x)}")
-        out.append(tuple(float(x) for x in row))
-    return tuple(out)
-
-
-def _vector(value, components: tuple[tuple[str, str], ...], where: str, nonneg: bool = False) -> tuple[float, ...]:
-    """An array of one number per component; ``components`` are their (name, unit)."""
-    n = len(components)
-    if not isinstance(value, list) or len(value) != n:
-        layout = ", ".join(f"{name} {unit}" for name, unit in components)
-        raise ScenarioError(f"{where} must be an array of {n} numbers [{layout}], got {_shown(value)}")
-    for i, x in enumerate(value):
-        name, unit = components[i]
-        if not _is_number(x):
-            raise ScenarioError(f"{where}[{i}] ({name}, {unit}) must be a finite number, got {_shown(x)}")
-        if nonneg and x < 0:
-            raise ScenarioError(f"{where}[{i}] ({name}) must be >= 0, got {x!r} {unit}")
-    return tuple(float(x) for x in value)
 
 
 def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
@@ -240,59 +159,46 @@ def parse_scenario(table: dict, source: str = "<scenario>") -> Scenario:
 
 def _parse_table(table: dict, source: str = "<scenario>") -> Scenario:
     """:func:`parse_scenario` without the file name in its messages (``source`` is Scenario.source and
-    gives the default name)."""
-    for section, value in table.items():
-        if section not in _KNOWN:
-            raise ScenarioError(f"unknown section [{section}] (known: {', '.join(sorted(_KNOWN))})")
-        if section in ("commands", "faults"):
-            continue
-        if not isinstance(value, dict):
-            raise ScenarioError(f"[{section}] must be a table, got {_shown(value)}")
-        for key in value:
-            if key not in _KNOWN[section]:
-                raise ScenarioError(f"unknown field {section}.{key} (known: {', '.join(sorted(_KNOWN[section]))})")
-    sc = table.get("scenario", {})
-    name = sc.get("name", Path(source).stem)
-    if not isinstance(name, str) or not name:
-        raise ScenarioError(f"scenario.name must be a non-empty string, got {_shown(name)}")
-    duration = _num(sc, "duration_s", "scenario", positive=True, hi=86_400.0)
-    eval_start = _num(sc, "evaluation_start_s", "scenario", 0.0, lo=0.0)
+    gives the default name). The fields are read with proto.toml_fields (project issue 26, item 8)."""
+    document = TomlTable(table, "", ScenarioError)
+    document.check_sections(_KNOWN, arrays=_TABLE_ARRAYS)
+    sc = document.table("scenario")
+    name = sc.string("name", Path(source).stem, non_empty=True)
+    if not name:   # the default, from a nameless source
+        raise ScenarioError(f"scenario.name must be a non-empty string, got {shown_value(name)}")
+    duration = sc.number("duration_s", positive=True, hi=86_400.0)
+    eval_start = sc.number("evaluation_start_s", 0.0, lo=0.0)
     if eval_start >= duration:
         raise ScenarioError(f"scenario.evaluation_start_s must be < scenario.duration_s ({duration!r} s), "
                             f"got {eval_start!r} s")
-    controller = sc.get("controller", "rd2")
-    if controller not in CONTROLLERS:
-        raise ScenarioError(f"scenario.controller must be one of {CONTROLLERS}, got {_shown(controller)}")
+    controller = sc.string("controller", "rd2", choices=CONTROLLERS)
 
-    tr = table.get("trim", {})
-    eta0 = _num(tr, "eta_deg", "trim", lo=0.0, hi=20.0)
-    speed = _num(tr, "speed_ft_s", "trim", 68.0, positive=True)
-    alt = _num(tr, "altitude_ft", "trim", 40_000.0, lo=0.0)
-    alpha = _num(tr, "alpha_deg", "trim", 2.8, lo=-15.0, hi=15.0)
+    tr = document.table("trim")
+    eta0 = tr.number("eta_deg", lo=0.0, hi=20.0)
+    speed = tr.number("speed_ft_s", 68.0, positive=True)
+    alt = tr.number("altitude_ft", 40_000.0, lo=0.0)
+    alpha = tr.number("alpha_deg", 2.8, lo=-15.0, hi=15.0)
 
-    act = table.get("actuator", {})
-    tau_raw = act.get("time_constant_s", 1.0)
+    act = document.table("actuator")
+    tau_raw = act.raw("time_constant_s", 1.0)
     if isinstance(tau_raw, list):
         if len(tau_raw) != 2:
             raise ScenarioError(f"actuator.time_constant_s must be a number or an array of 2 numbers [d_ao; d_ec] "
-                                f"(s), got {_shown(tau_raw)}")
-        taus = tuple(_num({f"time_constant_s[{i}]": t}, f"time_constant_s[{i}]", "actuator", positive=True)
-                     for i, t in enumerate(tau_raw))
+                                f"(s), got {shown_value(tau_raw)}")
+        taus = act.numbers("time_constant_s", 2, positive=True)
     else:
-        t = _num(act, "time_constant_s", "actuator", 1.0, positive=True)
+        t = act.number("time_constant_s", 1.0, positive=True)
         taus = (t, t)
-    pos_lim = act.get("position_limit_deg")
-    pos_lim = None if pos_lim is None else math.radians(_num(act, "position_limit_deg", "actuator", positive=True))
-    rate_lim = act.get("rate_limit_deg_s")
-    rate_lim = None if rate_lim is None else math.radians(_num(act, "rate_limit_deg_s", "actuator", positive=True))
-    actuator_model = act.get("model", "seed")
-    if actuator_model not in ACTUATOR_MODELS:
-        raise ScenarioError(f"actuator.model must be one of {ACTUATOR_MODELS}, got {_shown(actuator_model)}")
+    pos_lim = act.number("position_limit_deg", None, positive=True)
+    pos_lim = None if pos_lim is None else math.radians(pos_lim)
+    rate_lim = act.number("rate_limit_deg_s", None, positive=True)
+    rate_lim = None if rate_lim is None else math.radians(rate_lim)
+    actuator_model = act.string("model", "seed", choices=ACTUATOR_MODELS)
 
-    un = table.get("uncertainty", {})
-    preset = un.get("preset", "none")
+    un = document.table("uncertainty")
+    preset = un.raw("preset", "none")
     if preset not in ("seed", "none"):
-        raise ScenarioError(f"uncertainty.preset must be 'seed' or 'none', got {_shown(preset)}")
+        raise ScenarioError(f"uncertainty.preset must be 'seed' or 'none', got {shown_value(preset)}")
     theta = SEED_THETA_P_T if preset == "seed" else NO_THETA
     lam = SEED_LAMBDA if preset == "seed" else IDENTITY
     # Explicit matrices override the preset. theta_p: Theta_p*^T, 2x6, rows [d_ao, d_ec], columns
@@ -301,25 +207,19 @@ def _parse_table(table: dict, source: str = "<scenario>") -> Scenario:
     for new, old in (("theta_p", "theta_p_t"), ("lambda", "lambda_star")):
         if new in un and old in un:
             raise ScenarioError(f"uncertainty.{new} and uncertainty.{old} are the same matrix: give one")
-    theta_key = "theta_p" if "theta_p" in un else "theta_p_t"
-    if theta_key in un:
-        theta = _matrix(un[theta_key], 2, 6, f"uncertainty.{theta_key}")
-    lambda_key = "lambda" if "lambda" in un else "lambda_star"
-    if lambda_key in un:
-        lam = _matrix(un[lambda_key], 2, 2, f"uncertainty.{lambda_key}")
-    scale = check_uncertainty_scale(un["scale"]) if "scale" in un else 1.0   # issue 25, item 17
+    theta = un.matrix("theta_p" if "theta_p" in un else "theta_p_t", 2, 6, theta)
+    lam = un.matrix("lambda" if "lambda" in un else "lambda_star", 2, 2, lam)
+    scale = check_uncertainty_scale(un.raw("scale")) if "scale" in un else 1.0   # issue 25, item 17
 
-    se = table.get("sensors", {})
-    noise = _vector(se.get("noise_std", [0.0, 0.0, 0.0]), SENSOR_COMPONENTS, "sensors.noise_std", nonneg=True)
-    bias = _vector(se.get("bias", [0.0, 0.0, 0.0]), SENSOR_COMPONENTS, "sensors.bias")
-    seed = se.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ScenarioError(f"sensors.seed must be an integer >= 0, got {_shown(seed)}")
+    se = document.table("sensors")
+    noise = se.numbers("noise_std", 3, (0.0, 0.0, 0.0), components=SENSOR_COMPONENTS, lo=0.0)
+    bias = se.numbers("bias", 3, (0.0, 0.0, 0.0), components=SENSOR_COMPONENTS)
+    seed = se.integer("seed", 0, lo=0)
 
-    latency = _num(se, "latency_s", "sensors", 0.0, lo=0.0, hi=10.0)
-    sim = table.get("simulation", {})
-    rate = _num(sim, "control_rate_hz", "simulation", 100.0, lo=10.0, hi=2000.0)
-    internal = _num(sim, "internal_step_s", "simulation", 1.0 / rate, positive=True, hi=0.05)
+    latency = se.number("latency_s", 0.0, lo=0.0, hi=10.0)
+    sim = document.table("simulation")
+    rate = sim.number("control_rate_hz", 100.0, lo=10.0, hi=2000.0)
+    internal = sim.number("internal_step_s", 1.0 / rate, positive=True, hi=0.05)
     period = 1.0 / rate
     steps_per_period = period / internal   # inf for a subnormal internal_step_s: not a divisor either
     if not math.isfinite(steps_per_period) or abs(round(steps_per_period) * internal - period) > 1e-9:
@@ -330,10 +230,10 @@ def _parse_table(table: dict, source: str = "<scenario>") -> Scenario:
                             f"got {latency!r} s")
 
     gust = None
-    if "gust" in table:
-        g = table["gust"]
-        gust = GustSpec(_num(g, "start_s", "gust", lo=0.0), _num(g, "duration_s", "gust", positive=True),
-                        _num(g, "amplitude_ft_s", "gust", lo=-50.0, hi=50.0))
+    if "gust" in document:
+        g = document.table("gust")
+        gust = GustSpec(g.number("start_s", lo=0.0), g.number("duration_s", positive=True),
+                        g.number("amplitude_ft_s", lo=-50.0, hi=50.0))
 
     try:
         adaptation = parse_overrides(table.get("adaptation", {}), "adaptation")
@@ -341,56 +241,33 @@ def _parse_table(table: dict, source: str = "<scenario>") -> Scenario:
         raise ScenarioError(str(exc)) from None
 
     commands = []
-    raw_cmds = table.get("commands", [])
-    if not isinstance(raw_cmds, list):
-        raise ScenarioError(f"commands must be an array of tables [[commands]], got {_shown(raw_cmds)}")
-    for i, c in enumerate(raw_cmds):
-        where = f"commands[{i}]"
-        if not isinstance(c, dict):
-            raise ScenarioError(f"{where} must be a table, got {_shown(c)}")
-        keys = tuple(CHANNEL_BY_SCENARIO_KEY)   # proto/channels.py: one key per command channel
-        unknown = set(c) - {"time_s", *keys}
-        if unknown:
-            raise ScenarioError(f"{where}: unknown field(s) {sorted(unknown)} (known: time_s, {', '.join(keys)})")
-        t = _num(c, "time_s", where, lo=0.0, hi=duration)
+    keys = tuple(CHANNEL_BY_SCENARIO_KEY)   # proto/channels.py: one key per command channel
+    for c in document.tables("commands"):
+        c.check_known(("time_s", *keys))
+        t = c.number("time_s", lo=0.0, hi=duration)
         present = [k for k in keys if k in c]
         if len(present) != 1:
-            raise ScenarioError(f"{where} must set exactly one of {', '.join(keys)}, got "
+            raise ScenarioError(f"{c.where} must set exactly one of {', '.join(keys)}, got "
                                 f"{', '.join(present) if present else 'none'}")
         spec = CHANNEL_BY_SCENARIO_KEY[present[0]]
         if spec.numeric:
-            value = _num(c, spec.scenario_key, where, lo=spec.minimum, hi=spec.maximum)
+            value = c.number(spec.scenario_key, lo=spec.minimum, hi=spec.maximum)
             commands.append(CommandEvent(t, spec.name, spec.to_wire(value)))
         else:
-            if c[spec.scenario_key] not in spec.choices:
-                raise ScenarioError(f"{where}.{spec.scenario_key} must be one of {spec.choices}, "
-                                    f"got {_shown(c[spec.scenario_key])}")
-            commands.append(CommandEvent(t, spec.name, c[spec.scenario_key]))
+            commands.append(CommandEvent(t, spec.name, c.string(spec.scenario_key, choices=spec.choices)))
     times = [c.time_s for c in commands]
     if times != sorted(times):
-        raise ScenarioError(f"commands must be in time order, got times_s {_compact(times)}")
+        raise ScenarioError(f"commands must be in time order, got times_s {compact(times)}")
 
     faults = []
-    raw_faults = table.get("faults", [])
-    if not isinstance(raw_faults, list):
-        raise ScenarioError(f"faults must be an array of tables [[faults]], got {_shown(raw_faults)}")
-    for i, f in enumerate(raw_faults):
-        where = f"faults[{i}]"
-        if not isinstance(f, dict):
-            raise ScenarioError(f"{where} must be a table, got {_shown(f)}")
-        unknown = set(f) - {"time_s", "kind", "duration_s", "effectiveness"}
-        if unknown:
-            raise ScenarioError(f"{where}: unknown field(s) {sorted(unknown)} (known: duration_s, effectiveness, "
-                                "kind, time_s)")
-        kind = f.get("kind")
-        if kind not in FAULT_KINDS:
-            raise ScenarioError(f"{where}.kind must be one of {FAULT_KINDS}, got {_shown(kind)}")
+    for f in document.tables("faults"):
+        f.check_known(_FAULT_FIELDS)
+        kind = f.string("kind", choices=FAULT_KINDS)
         eff = (1.0, 1.0)
         if kind == "actuator_degradation":
-            eff = _vector(f.get("effectiveness", [1.0, 1.0]), SURFACE_MULTIPLIERS, f"{where}.effectiveness",
-                          nonneg=True)
-        faults.append(FaultEvent(_num(f, "time_s", where, lo=0.0, hi=duration),
-                                 kind, _num(f, "duration_s", where, positive=True), eff))
+            eff = f.numbers("effectiveness", 2, (1.0, 1.0), components=SURFACE_MULTIPLIERS, lo=0.0)
+        faults.append(FaultEvent(f.number("time_s", lo=0.0, hi=duration), kind, f.number("duration_s", positive=True),
+                                 eff))
 
     return Scenario(
         name=name, duration_s=duration, evaluation_start_s=eval_start, controller=controller,
@@ -399,7 +276,7 @@ def _parse_table(table: dict, source: str = "<scenario>") -> Scenario:
         uncertainty_theta_p_t=theta, uncertainty_lambda=lam, uncertainty_scale=scale,
         noise_std=noise, bias=bias, noise_seed=seed, control_rate_hz=rate, internal_step_s=internal,
         commands=tuple(commands), faults=tuple(faults), gust=gust, source=source,
-        description=str(sc.get("description", "")), sensor_latency_s=latency, actuator_model=actuator_model,
+        description=str(sc.raw("description", "")), sensor_latency_s=latency, actuator_model=actuator_model,
         adaptation=adaptation,
     )
 

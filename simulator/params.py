@@ -12,6 +12,8 @@ import tomllib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from proto.toml_fields import TomlTable
+
 DEFAULT_AIRFRAME_FILE = Path(__file__).with_name("default_airframe.toml")
 
 
@@ -87,21 +89,19 @@ _NON_NEGATIVE = {"cd_0", "kappa_d", "spring_ft_lbf_per_rad", "damper_ft_lbf_s_pe
 
 
 def _flatten(table: dict, source: str) -> dict[str, float]:
+    """The values of a decoded parameter file, by parameter name, read with proto.toml_fields (project issue
+    26, item 8): unknown sections and parameters and non-numbers refused, naming ``source``; NaN and
+    infinities pass here and :func:`validate_params` refuses them."""
+    document = TomlTable(table, "", ParameterError)
     values: dict[str, float] = {}
-    for section, entries in table.items():
-        if section not in _SECTIONS:
-            raise ParameterError(f"{source}: unknown section [{section}] (known: {', '.join(_SECTIONS)})")
-        if not isinstance(entries, dict):
-            raise ParameterError(f"{source}: [{section}] must be a table, got {entries!r}")
-        for key, value in entries.items():
-            if key not in _SECTIONS[section]:
-                raise ParameterError(
-                    f"{source}: unknown parameter {section}.{key} "
-                    f"(known in [{section}]: {', '.join(_SECTIONS[section])})"
-                )
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ParameterError(f"{source}: {section}.{key} must be a number, got {value!r}")
-            values[key] = float(value)
+    try:
+        document.check_sections(_SECTIONS, "parameter")
+        for section in document:
+            entries = document.table(section)
+            for key in entries:
+                values[key] = entries.number(key, finite=False)
+    except ParameterError as error:
+        raise ParameterError(f"{source}: {error}") from None
     return values
 
 

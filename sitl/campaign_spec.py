@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import re
 import tomllib
 from dataclasses import asdict, dataclass, replace
@@ -63,6 +62,7 @@ from proto.scenario import (
     ScenarioError,
     load_scenario,
 )
+from proto.toml_fields import TomlTable, compact, number_value, string_value
 
 MODES = ("inprocess", "sitl")
 #: The parameters a grid can span (each is a field of the resolved scenario).
@@ -72,12 +72,15 @@ ADAPTATION_AXES = ("gamma_scale", "modification")
 MAX_RUNS = 1_000_000
 DEFAULT_GUST_DURATION_S = 5.0
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
-_KNOWN = {
+#: The sections of a campaign file and the keys of each, sorted as messages list them.
+_KNOWN: dict[str, tuple[str, ...]] = {section: tuple(sorted(keys)) for section, keys in sorted({
     "campaign": {"name", "scenario", "duration_s", "mode", "engine", "description"},
     "grid": set(GRID_AXES),
     "monte_carlo": {"runs", "seed", "theta_p_relative_std", "sensor_noise_std", "gust_intensity_ft_s",
                     "gust_duration_s", "gust_start_s"},
-}
+}.items())}
+#: The grid axes whose values are names, and the names each takes.
+_CHOICE_AXES = {"controller": CONTROLLERS, "actuator_model": ACTUATOR_MODELS, "modification": MODIFICATIONS}
 
 
 class CampaignError(ValueError):
@@ -166,86 +169,42 @@ class RunSpec:
         }
 
 
-def _number(table: dict, key: str, where: str, *, lo: float | None = None, hi: float | None = None,
-            positive: bool = False) -> float:
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise CampaignError(f"{where}.{key} must be a finite number, got {value!r}")
-    value = float(value)
-    if positive and value <= 0:
-        raise CampaignError(f"{where}.{key} must be > 0, got {value!r}")
-    if lo is not None and value < lo:
-        raise CampaignError(f"{where}.{key} must be >= {lo:g}, got {value!r}")
-    if hi is not None and value > hi:
-        raise CampaignError(f"{where}.{key} must be <= {hi:g}, got {value!r}")
-    return value
-
-
-def _integer(table: dict, key: str, where: str, lo: int, hi: int) -> int:
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise CampaignError(f"{where}.{key} must be an integer in [{lo}, {hi}], got {value!r}")
-    return value
-
-
-def _string(table: dict, key: str, where: str, choices: tuple[str, ...] | None = None) -> str:
-    value = table[key]
-    if not isinstance(value, str):
-        raise CampaignError(f"{where}.{key} must be a string, got {value!r}")
-    if choices is not None and value not in choices:
-        raise CampaignError(f"{where}.{key} must be one of {list(choices)}, got {value!r}")
-    return value
-
-
-def _numbers(table: dict, key: str, where: str, n: int, lo: float | None = None, hi: float | None = None) -> tuple:
-    value = table[key]
-    if not isinstance(value, list) or len(value) != n:
-        raise CampaignError(f"{where}.{key} must be an array of {n} numbers, got {value!r}")
-    return tuple(_number({f"{key}[{i}]": v}, f"{key}[{i}]", where, lo=lo, hi=hi) for i, v in enumerate(value))
-
-
-def _grid_values(axis: str, values) -> tuple:
-    where = f"grid.{axis}"
-    if not isinstance(values, list) or not values:
-        raise CampaignError(f"{where} must be a non-empty array, got {values!r}")
-    items = [({f"{axis}[{i}]": v}, f"{axis}[{i}]") for i, v in enumerate(values)]
-    if axis == "controller":
-        out = tuple(_string(item, key, "grid", CONTROLLERS) for item, key in items)
-    elif axis == "actuator_model":
-        out = tuple(_string(item, key, "grid", ACTUATOR_MODELS) for item, key in items)
-    elif axis == "modification":
-        out = tuple(_string(item, key, "grid", MODIFICATIONS) for item, key in items)
+def _grid_values(grid: TomlTable, axis: str) -> tuple:
+    """The values of one grid axis, each checked as the scenario field it sets (proto.toml_fields)."""
+    values = grid.array(axis, non_empty=True)
+    items = [(value, f"grid.{axis}[{i}]") for i, value in enumerate(values)]
+    if axis in _CHOICE_AXES:
+        out = tuple(string_value(value, name, CampaignError, choices=_CHOICE_AXES[axis]) for value, name in items)
     elif axis == "gamma_scale":
-        out = tuple(_number(item, key, "grid", positive=True, hi=1e4) for item, key in items)
+        out = tuple(number_value(value, name, CampaignError, positive=True, hi=1e4) for value, name in items)
     elif axis == "actuator_tau_s":
-        out = tuple(_number(item, key, "grid", positive=True, hi=100.0) for item, key in items)
+        out = tuple(number_value(value, name, CampaignError, positive=True, hi=100.0) for value, name in items)
     else:   # uncertainty_scale
-        out = tuple(_number(item, key, "grid", lo=0.0, hi=UNCERTAINTY_SCALE_MAX) for item, key in items)
+        out = tuple(number_value(value, name, CampaignError, lo=0.0, hi=UNCERTAINTY_SCALE_MAX) for value, name in items)
     if len(set(out)) != len(out):
-        raise CampaignError(f"{where} has repeated values: {values!r}")
+        raise CampaignError(f"grid.{axis} has repeated values: {compact(values)}")
     return out
 
 
-def _monte_carlo(table: dict, scenario: Scenario) -> MonteCarlo:
-    where = "monte_carlo"
+def _monte_carlo(table: TomlTable, scenario: Scenario) -> MonteCarlo:
+    where = table.where
     for key in ("runs", "seed"):
         if key not in table:
             raise CampaignError(f"{where}.{key} is required")
-    runs = _integer(table, "runs", where, 1, MAX_RUNS)
-    seed = _integer(table, "seed", where, 0, 2**63 - 1)
-    std = _number(table, "theta_p_relative_std", where, lo=0.0, hi=10.0) if "theta_p_relative_std" in table else 0.0
-    noise = _numbers(table, "sensor_noise_std", where, 3, lo=0.0, hi=1.0) if "sensor_noise_std" in table else None
+    runs = table.integer("runs", lo=1, hi=MAX_RUNS)
+    seed = table.integer("seed", lo=0, hi=2**63 - 1)
+    std = table.number("theta_p_relative_std", 0.0, lo=0.0, hi=10.0)
+    noise = table.numbers("sensor_noise_std", 3, None, lo=0.0, hi=1.0)
     gust = duration = start = None
     if "gust_intensity_ft_s" in table:
-        gust = _numbers(table, "gust_intensity_ft_s", where, 2, lo=-50.0, hi=50.0)
+        gust = table.numbers("gust_intensity_ft_s", 2, lo=-50.0, hi=50.0)
         if gust[0] > gust[1]:
             raise CampaignError(f"{where}.gust_intensity_ft_s must be [low, high] with low <= high, got {list(gust)}")
     elif "gust_duration_s" in table or "gust_start_s" in table:
         raise CampaignError(f"{where}.gust_duration_s and gust_start_s need {where}.gust_intensity_ft_s")
-    duration = (_number(table, "gust_duration_s", where, positive=True) if "gust_duration_s" in table
-                else DEFAULT_GUST_DURATION_S)
+    duration = table.number("gust_duration_s", DEFAULT_GUST_DURATION_S, positive=True)
     if "gust_start_s" in table:
-        start = _numbers(table, "gust_start_s", where, 2, lo=0.0)
+        start = table.numbers("gust_start_s", 2, lo=0.0)
         if start[0] > start[1]:
             raise CampaignError(f"{where}.gust_start_s must be [low, high] with low <= high, got {list(start)}")
     elif gust is not None:
@@ -267,40 +226,37 @@ def load_campaign(path: str | Path) -> Campaign:
 
 
 def parse_campaign(table: dict, path: Path) -> Campaign:
-    for section, value in table.items():
-        if section not in _KNOWN:
-            raise CampaignError(f"unknown section [{section}] (known: {sorted(_KNOWN)})")
-        if not isinstance(value, dict):
-            raise CampaignError(f"{section} must be a table, got {value!r}")
-        unknown = set(value) - _KNOWN[section]
-        if unknown:
-            raise CampaignError(f"unknown key {section}.{sorted(unknown)[0]} (known: {sorted(_KNOWN[section])})")
-    head = table.get("campaign")
-    if head is None:
+    """The campaign of a decoded campaign file at ``path``, its fields read with proto.toml_fields (project
+    issue 26, item 8); :class:`CampaignError` names the first bad field and its value."""
+    document = TomlTable(table, "", CampaignError)
+    document.check_sections(_KNOWN, "key")
+    if "campaign" not in document:
         raise CampaignError("the [campaign] section is required")
+    head = document.table("campaign")
     for key in ("name", "scenario"):
         if key not in head:
             raise CampaignError(f"campaign.{key} is required")
-    name = _string(head, "name", "campaign")
+    name = head.string("name")
     if not _NAME.match(name):
         raise CampaignError(f"campaign.name must be 1-64 characters of letters, digits, '.', '_', '-', got {name!r}")
-    scenario_path = (path.parent / _string(head, "scenario", "campaign")).resolve()
+    scenario_path = (path.parent / head.string("scenario")).resolve()
     try:
         scenario = load_scenario(scenario_path)
     except ScenarioError as error:
-        raise CampaignError(f"campaign.scenario = {head['scenario']!r}: {error}") from None
+        raise CampaignError(f"campaign.scenario = {head.raw('scenario')!r}: {error}") from None
     except OSError as error:
-        raise CampaignError(f"campaign.scenario = {head['scenario']!r}: cannot read {scenario_path}: "
+        raise CampaignError(f"campaign.scenario = {head.raw('scenario')!r}: cannot read {scenario_path}: "
                             f"{error.strerror or error}") from None
     if "duration_s" in head:
-        duration = _number(head, "duration_s", "campaign", positive=True, hi=86_400.0)
+        duration = head.number("duration_s", positive=True, hi=86_400.0)
         scenario = replace(scenario, duration_s=duration,
                            evaluation_start_s=min(scenario.evaluation_start_s, duration))
-    mode = _string(head, "mode", "campaign", MODES) if "mode" in head else "inprocess"
-    engine = _string(head, "engine", "campaign", ENGINES) if "engine" in head else DEFAULT_ENGINE
-    description = _string(head, "description", "campaign") if "description" in head else ""
-    grid = {axis: _grid_values(axis, values) for axis, values in table.get("grid", {}).items()}
-    monte_carlo = _monte_carlo(table["monte_carlo"], scenario) if "monte_carlo" in table else None
+    mode = head.string("mode", "inprocess", choices=MODES)
+    engine = head.string("engine", DEFAULT_ENGINE, choices=ENGINES)
+    description = head.string("description", "")
+    grid_table = document.table("grid")
+    grid = {axis: _grid_values(grid_table, axis) for axis in grid_table}
+    monte_carlo = _monte_carlo(document.table("monte_carlo"), scenario) if "monte_carlo" in document else None
     campaign = Campaign(name, path.resolve(), scenario, scenario_path, mode, engine, grid, monte_carlo, description)
     if campaign.n_runs > MAX_RUNS:
         raise CampaignError(f"the campaign has {campaign.n_runs} runs, more than {MAX_RUNS}")
