@@ -17,12 +17,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
-import signal
 import sys
-from collections.abc import Callable
-from pathlib import Path
 
 from fsw.run_config import (
     DEFAULT_CONTROLLER,
@@ -33,26 +29,13 @@ from fsw.run_config import (
     resolve_rate_hz,
 )
 from proto.channels import CONTROLLER_MODES
-from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_PEER_LOST, EXIT_USAGE
 from proto.lockstep import DEFAULT_PEER_TIMEOUT_S
+from proto.process_bootstrap import ProcessBootstrap, number_argument
 from proto.realtime import add_realtime_arguments, realtime_request
-from proto.zenoh_session import UNAUTHENTICATED_WARNING, add_zenoh_arguments
+from proto.zenoh_session import add_zenoh_arguments
 
+TOOL_NAME = "vfa-fsw run"   # the prefix of its stderr lines
 RUN_HELP = "fly the controller against the simulator (SITL flight-software process)"
-
-
-def _number(name: str, positive: bool = True) -> Callable[[str], float]:
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") from None
-        if not math.isfinite(value) or (positive and value <= 0):
-            raise argparse.ArgumentTypeError(f"{name}: expected a finite number{' > 0' if positive else ''}, "
-                                             f"got {text!r}")
-        return value
-
-    return parse
 
 
 def _periods(text: str) -> int:
@@ -72,7 +55,7 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the simulator's MAVLink address")
     parser.add_argument("--bind", default=None, metavar="HOST:PORT",
                         help="UDP: local address to receive on (default: an ephemeral port)")
-    parser.add_argument("--rate", type=_number("--rate"), default=None, metavar="HZ",
+    parser.add_argument("--rate", type=number_argument("--rate"), default=None, metavar="HZ",
                         help=f"control rate (default: the --scenario's simulation.control_rate_hz, else "
                              f"{DEFAULT_RATE_HZ:g}); must match the simulator's")
     parser.add_argument("--scenario", default=None, metavar="FILE",
@@ -85,21 +68,21 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     clock.add_argument("--realtime", dest="clock", action="store_const", const="realtime",
                        help="run on the wall clock with the newest sample (refuse a lockstep simulator)")
     parser.set_defaults(clock="auto")
-    parser.add_argument("--duration", type=_number("--duration"), default=None, metavar="S",
+    parser.add_argument("--duration", type=number_argument("--duration"), default=None, metavar="S",
                         help="stop after S s of simulation time (default: when the simulator ends the run)")
     parser.add_argument("--failsafe-periods", type=_periods, default=DEFAULT_FAILSAFE_PERIODS, metavar="N",
                         help=f"failsafe after N control periods without a sample (default {DEFAULT_FAILSAFE_PERIODS})")
-    parser.add_argument("--az-cmd", type=_number("--az-cmd", positive=False), default=0.0, metavar="FT_S2",
+    parser.add_argument("--az-cmd", type=number_argument("--az-cmd", positive=False), default=0.0, metavar="FT_S2",
                         help="initial A_z command (ft/s^2, default 0)")
-    parser.add_argument("--eta-cmd", type=_number("--eta-cmd", positive=False), default=None, metavar="DEG",
+    parser.add_argument("--eta-cmd", type=number_argument("--eta-cmd", positive=False), default=None, metavar="DEG",
                         help="initial dihedral command (deg, default: the first measured eta)")
-    parser.add_argument("--connect-timeout", type=_number("--connect-timeout"), default=None, metavar="S",
+    parser.add_argument("--connect-timeout", type=number_argument("--connect-timeout"), default=None, metavar="S",
                         help="exit 1 if no simulator is heard within S s (default: wait)")
-    parser.add_argument("--peer-timeout", dest="peer_timeout", type=_number("--peer-timeout"),
+    parser.add_argument("--peer-timeout", dest="peer_timeout", type=number_argument("--peer-timeout"),
                         default=DEFAULT_PEER_TIMEOUT_S, metavar="S",
                         help="once heard, the simulator silent for S s: failsafe, then exit 4 "
                              f"(default {DEFAULT_PEER_TIMEOUT_S:g})")
-    parser.add_argument("--link-timeout", dest="peer_timeout", type=_number("--link-timeout"),
+    parser.add_argument("--link-timeout", dest="peer_timeout", type=number_argument("--link-timeout"),
                         metavar="S", help="deprecated alias of --peer-timeout")
     parser.add_argument("--insecure", action="store_true",
                         help="permit an unsigned MAVLink link when no VFA_MAVLINK_KEY / VFA_MAVLINK_KEY_FILE is "
@@ -124,11 +107,6 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser)
 
 
-def _error(text: str) -> int:
-    print(f"vfa-fsw run: error: {text}", file=sys.stderr)
-    return EXIT_USAGE
-
-
 def _parse_bind(text: str) -> tuple[str, int]:
     from fsw.run_config import RunConfigError
 
@@ -151,7 +129,14 @@ def _adaptation_override(texts: list[str]) -> tuple:
 
 
 def run_command(args: argparse.Namespace) -> int:
-    """``vfa-fsw run`` (exit codes in the module docstring)."""
+    """``vfa-fsw run`` (exit codes in the module docstring; start-up and exit ``proto.process_bootstrap``)."""
+    from proto.zenoh_session import Role
+
+    bootstrap = ProcessBootstrap(TOOL_NAME, Role.FSW)
+    return bootstrap.run(lambda: _run(bootstrap, args))
+
+
+def _run(bootstrap: ProcessBootstrap, args: argparse.Namespace) -> int:
     from fsw.flight_software import FlightSoftwareProcess
     from fsw.gain_table import GainTableError, load_gain_table
     from fsw.gcs import (
@@ -167,14 +152,11 @@ def run_command(args: argparse.Namespace) -> int:
     from proto import mavlink_link
     from proto.channels import CHANNEL_AZ, CHANNEL_ETA, DEFAULT_COMMAND_LIMITS
     from proto.mavlink_endpoint import LinkAddressError, MavlinkEndpoint, parse_link_address
-    from proto.zenoh_session import Role, ZenohSessionError, ZenohSettingsError, open_session, settings_from_args
 
-    try:
+    with bootstrap.refusing(GainTableError, prefix="--gains: "):
         table = load_gain_table(args.gains)  # validated: version, hash, shapes, certificates
         points = list(table.points)
-    except GainTableError as error:
-        return _error(f"--gains: {error}")
-    try:
+    with bootstrap.refusing(LinkAddressError, RunConfigError, *bootstrap.credential_errors):
         link = parse_link_address(args.link)
         bind = _parse_bind(args.bind) if args.bind else None
         rate_hz = resolve_rate_hz(args.rate, args.scenario)
@@ -192,69 +174,43 @@ def run_command(args: argparse.Namespace) -> int:
                              connect_timeout_s=args.connect_timeout, peer_timeout_s=args.peer_timeout,
                              summary_json=args.summary_json, engine=args.engine,
                              adaptation=_adaptation_override(args.adaptation))
-        signing_key = mavlink_link.signing_key_for_run(args.insecure)
+        signing_key = bootstrap.signing_key(args.insecure)
         gcs_address = parse_gcs_address(args.gcs) if args.gcs else None
         if args.gcs_unsigned_loopback_commands and gcs_address is None:
             raise RunConfigError(f"{UNSIGNED_LOOPBACK_OPTION}: needs --gcs udp:HOST:PORT")
         gcs_key = gcs_signing_key_from_env() if args.gcs else None
-        zenoh_settings = settings_from_args(args, Role.FSW)
+        zenoh_settings = bootstrap.zenoh_settings(args)
         options = dataclasses.replace(options, zenoh_namespace=zenoh_settings.namespace)
-    except (LinkAddressError, RunConfigError, mavlink_link.SigningKeyError, ZenohSettingsError) as error:
-        return _error(str(error))
-    if signing_key is None:   # --insecure without a key
-        print(f"vfa-fsw run: {mavlink_link.INSECURE_WARNING}", file=sys.stderr)
-    if not zenoh_settings.authenticated:   # --insecure without Zenoh credentials
-        print(f"vfa-fsw run: {UNAUTHENTICATED_WARNING}", file=sys.stderr)
+    bootstrap.warn_unsecured(signing_key, zenoh_settings)
     try:
         endpoint = MavlinkEndpoint(link, serve=False, own_component_id=mavlink_link.FSW_COMPONENT_ID,
                                    peer_component_id=mavlink_link.SIMULATOR_COMPONENT_ID, signing_key=signing_key,
                                    signing_link_id=mavlink_link.FSW_SIGNING_LINK_ID, bind=bind)
     except OSError as error:
-        return _error(f"--bind {args.bind or '(ephemeral)'}: cannot open the link socket: {error}")
-    try:
-        session = open_session(zenoh_settings)
-    except ZenohSessionError as error:
-        endpoint.close()
-        return _error(f"zenoh: {error}")
+        raise bootstrap.refuse(f"--bind {args.bind or '(ephemeral)'}: cannot open the link socket: {error}") from None
+    session = bootstrap.open_session(zenoh_settings, endpoint.close)
     try:
         gcs = None if gcs_address is None else GcsLink(gcs_address, gcs_key, args.gcs_unsigned_loopback_commands)
     except OSError as error:   # the host does not resolve, no socket
-        session.close()
-        endpoint.close()
-        return _error(f"--gcs {args.gcs}: cannot open the ground-station socket: {error}")
+        raise bootstrap.refuse(f"--gcs {args.gcs}: cannot open the ground-station socket: {error}",
+                               session.close, endpoint.close) from None
     if gcs is not None and args.gcs_unsigned_loopback_commands:   # issue 25, item 1: who can command through it
-        print(f"vfa-fsw run: {UNSIGNED_LOOPBACK_WARNING if gcs_key is None else UNSIGNED_LOOPBACK_IGNORED}",
+        print(f"{TOOL_NAME}: {UNSIGNED_LOOPBACK_WARNING if gcs_key is None else UNSIGNED_LOOPBACK_IGNORED}",
               file=sys.stderr)
     elif gcs is not None and gcs_key is None:
-        print(f"vfa-fsw run: {UNSIGNED_WARNING}", file=sys.stderr)
+        print(f"{TOOL_NAME}: {UNSIGNED_WARNING}", file=sys.stderr)
     try:
         process = FlightSoftwareProcess(points, table.content_sha256, options, endpoint, session,
                                         realtime=realtime_request(args), gcs=gcs)
     except ValueError as error:  # RunConfigError, or the controller refusing its configuration
-        session.close()
-        endpoint.close()
-        if gcs is not None:
-            gcs.close()
-        return _error(str(error))
-    previous = {sig: signal.signal(sig, lambda *_: process.request_stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
-    refused: RunConfigError | None = None
+        raise bootstrap.refuse(str(error), session.close, endpoint.close,
+                               *(() if gcs is None else (gcs.close,))) from None
     try:
-        summary = process.run()
-    except RunConfigError as error:  # the simulator's VFA_SIM_CONFIG does not match this flight software
-        refused = error
+        # RunConfigError: the simulator's VFA_SIM_CONFIG does not match this flight software (refused
+        # once the handlers are restored and the sockets closed)
+        with bootstrap.refusing(RunConfigError), bootstrap.stopping_on_signals(process.request_stop):
+            summary = process.run()
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
         process.close()   # and the ground-station socket
         endpoint.close()
-    if refused is not None:
-        return _error(str(refused))
-    if options.summary_json:
-        Path(options.summary_json).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    if process.never_heard:
-        print(f"vfa-fsw run: {summary['end_reason']}", file=sys.stderr)
-        return EXIT_FAILED
-    if process.peer_lost:
-        print(f"vfa-fsw run: {summary['end_reason']}", file=sys.stderr)
-        return EXIT_PEER_LOST
-    return EXIT_OK
+    return bootstrap.finish(summary, options.summary_json, process)

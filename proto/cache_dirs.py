@@ -26,7 +26,11 @@ CACHE_DIR_ENV = "VFA_CACHE_DIR"
 JIT_CACHE_DIR_ENV = "VFA_JIT_CACHE_DIR"
 #: The modules of compiled kernels, relative to the repository root: their text keys the JIT cache.
 #: proto/aircraft_state.py is there because the kernels compile its index constants in.
-KERNEL_MODULES = ("simulator/kernels.py", "fsw/control/kernels.py", "sitl/compiled_loop.py", "proto/aircraft_state.py")
+# Every source numba compiles or inlines: the kernels, and since issue 26 the one model definition the plant
+# kernels compile (simulator/model.py, atmosphere.py, gust.py) and the controller-state layout.
+KERNEL_MODULES = ("simulator/kernels.py", "simulator/model.py", "simulator/atmosphere.py", "simulator/gust.py",
+                  "fsw/control/kernels.py", "fsw/control/controller_state.py", "sitl/compiled_loop.py",
+                  "proto/aircraft_state.py")
 _ROOT = Path(__file__).resolve().parents[1]
 
 

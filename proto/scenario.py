@@ -23,11 +23,18 @@ from typing import Any
 
 from proto.adaptation import OVERRIDE_FIELDS, AdaptationError, parse_overrides
 from proto.channels import CHANNEL_BY_NAME, CHANNEL_BY_SCENARIO_KEY, CONTROLLER_MODES
+from proto.fault_kinds import (
+    COMMON_FAULT_FIELDS,
+    EFFECTIVENESS,
+    EXTRA_FAULT_FIELDS,
+    FAULT_KIND_BY_NAME,
+    FAULT_KIND_REGISTRY,
+    FAULT_KINDS,
+)
 from proto.toml_fields import TomlTable, compact, number_value, shown_value
 
 CONTROLLERS = CONTROLLER_MODES
 ACTUATOR_MODELS = ("seed", "unity-dc")   # vfa-model.md "Actuators and uncertainty"; simulator/plant.py
-FAULT_KINDS = ("link_drop", "sensor_freeze", "actuator_degradation")
 
 
 class ScenarioError(ValueError):
@@ -45,8 +52,10 @@ class CommandEvent:
 @dataclass(frozen=True)
 class FaultEvent:
     time_s: float
-    kind: str
+    kind: str             # a proto/fault_kinds.py kind name
     duration_s: float
+    # The kinds' extra fields (proto.fault_kinds.EXTRA_FAULT_FIELDS), at their registry default on the kinds
+    # that do not take them:
     effectiveness: tuple[float, float] = (1.0, 1.0)   # actuator_degradation: multipliers [d_ao, d_ec]
 
 
@@ -118,7 +127,7 @@ UNCERTAINTY_SCALE_MAX = 100.0
 #: (name, unit) of the elements of sensors.noise_std and sensors.bias, in order.
 SENSOR_COMPONENTS = (("q", "rad/s"), ("eta", "rad"), ("A_z", "ft/s^2"))
 #: (name, unit) of the elements of a fault's effectiveness: multipliers on the controlled surfaces u_p.
-SURFACE_MULTIPLIERS = (("d_ao", "unitless"), ("d_ec", "unitless"))
+SURFACE_MULTIPLIERS = EFFECTIVENESS.components   # proto/fault_kinds.py
 
 #: The sections of a scenario file and the fields of each, sorted as messages list them (the array-of-tables
 #: sections check their own).
@@ -135,7 +144,8 @@ _KNOWN: dict[str, tuple[str, ...]] = {section: tuple(sorted(keys)) for section, 
     "faults": set(),
 }.items())}
 _TABLE_ARRAYS = ("commands", "faults")
-_FAULT_FIELDS = ("duration_s", "effectiveness", "kind", "time_s")
+#: The fields of a [[faults]] entry, sorted: the common ones and every kind's extra ones (proto/fault_kinds.py).
+_FAULT_FIELDS = tuple(sorted({*COMMON_FAULT_FIELDS, *(extra.name for extra in EXTRA_FAULT_FIELDS)}))
 
 
 def check_uncertainty_scale(value: object, field: str = "uncertainty.scale") -> float:
@@ -262,12 +272,12 @@ def _parse_table(table: dict, source: str = "<scenario>") -> Scenario:
     faults = []
     for f in document.tables("faults"):
         f.check_known(_FAULT_FIELDS)
-        kind = f.string("kind", choices=FAULT_KINDS)
-        eff = (1.0, 1.0)
-        if kind == "actuator_degradation":
-            eff = f.numbers("effectiveness", 2, (1.0, 1.0), components=SURFACE_MULTIPLIERS, lo=0.0)
+        kind = f.string("kind", choices=FAULT_KINDS)   # proto/fault_kinds.py: the registry of kinds
+        extra = {spec.name: f.numbers(spec.name, len(spec.components), spec.default, components=spec.components,
+                                      lo=spec.minimum)
+                 for spec in FAULT_KIND_BY_NAME[kind].fields}   # the kind's own fields; the others keep the default
         faults.append(FaultEvent(f.number("time_s", lo=0.0, hi=duration), kind, f.number("duration_s", positive=True),
-                                 eff))
+                                 **extra))
 
     return Scenario(
         name=name, duration_s=duration, evaluation_start_s=eval_start, controller=controller,
@@ -471,11 +481,16 @@ def scenario_to_toml(scenario: Scenario) -> str:
         lines += ["", "[[faults]]", f"time_s = {f(fault.time_s, f'{where}.time_s')}",
                   f"kind = {_toml_string(fault.kind, f'{where}.kind')}",
                   f"duration_s = {f(fault.duration_s, f'{where}.duration_s')}"]
-        if fault.kind == "actuator_degradation":
-            lines.append(f"effectiveness = {a(fault.effectiveness, f'{where}.effectiveness')}")
-        elif not _same(fault.effectiveness, (1.0, 1.0)):
-            raise ScenarioError(f"{where}.effectiveness {fault.effectiveness!r} cannot be written: only an "
-                                f"actuator_degradation fault carries one (the loader gives {fault.kind} (1.0, 1.0))")
+        known_kind = FAULT_KIND_BY_NAME.get(fault.kind)   # an unknown kind: the loader below refuses it
+        taken = known_kind.field_names if known_kind is not None else ()
+        for spec in EXTRA_FAULT_FIELDS:
+            value = getattr(fault, spec.name)
+            if spec.name in taken:
+                lines.append(f"{spec.name} = {a(value, f'{where}.{spec.name}')}")
+            elif not _same(value, spec.default):
+                carriers = " or ".join(k.name for k in FAULT_KIND_REGISTRY if spec.name in k.field_names)
+                raise ScenarioError(f"{where}.{spec.name} {value!r} cannot be written: only a fault of kind "
+                                    f"{carriers} carries one (the loader gives {fault.kind} {spec.default!r})")
     text = "\n".join(lines) + "\n"
 
     back = _parse_table(tomllib.loads(text), s.source)   # an invalid scenario raises here, naming the field

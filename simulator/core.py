@@ -28,6 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from proto.engines import DEFAULT_ENGINE
+from proto.fault_kinds import LINK_DROP
 from proto.generated import vfa_mavlink as mavlink
 from proto.generated import vfa_pb2
 from proto.lockstep import DEFAULT_END_TIMEOUT_S, DEFAULT_PEER_TIMEOUT_S, DEFAULT_RESEND_TIMEOUT_S, ControlPeriodError
@@ -74,7 +75,7 @@ def check_lockstep_faults(scenario: Scenario, period_us: int) -> None:
     """A lockstep ``link_drop`` is clocked by SYSTEM_TIME ticks, which carry milliseconds: refuse
     it when two periods could fall in the same millisecond."""
     for index, fault in enumerate(scenario.faults):
-        if fault.kind == "link_drop" and period_us < 1000:
+        if fault.kind == LINK_DROP and period_us < 1000:
             raise ServeConfigError(
                 f"faults[{index}]: a link_drop in lockstep needs a control period >= 1000 us, the scenario's is "
                 f"{period_us} us (simulation.control_rate_hz = {scenario.control_rate_hz:g}); run it --realtime")

@@ -12,6 +12,10 @@ same as the command timeline). At each control period, before the sensors are sa
 
 The sensors are sampled every period, frozen or lost or not, so that the sensor-noise sequence
 does not depend on the faults.
+
+The kinds are the registry ``proto.fault_kinds`` (project issue 26, item 4); this module handles each
+(``HANDLED_KINDS``, checked against the registry at import) and the injector refuses a kind it does not
+know.
 """
 
 from __future__ import annotations
@@ -19,11 +23,27 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from proto.fault_kinds import ACTUATOR_DEGRADATION, EFFECTIVENESS, FAULT_KINDS, LINK_DROP, SENSOR_FREEZE, fault_kind
 from proto.scenario import FaultEvent
 from simulator.plant import Plant
 
 START_TOLERANCE_S = 1e-9
-NO_DEGRADATION = (1.0, 1.0)
+NO_DEGRADATION = EFFECTIVENESS.default
+
+#: The kinds :meth:`FaultInjector.sample` applies: every kind of the registry (checked below).
+HANDLED_KINDS: tuple[str, ...] = (ACTUATOR_DEGRADATION, SENSOR_FREEZE, LINK_DROP)
+
+
+def _check_handlers() -> None:
+    """Every registry kind has its code here (at import: a kind added without it fails at once)."""
+    missing = [name for name in FAULT_KINDS if name not in HANDLED_KINDS]
+    unknown = [name for name in HANDLED_KINDS if name not in FAULT_KINDS]
+    if missing or unknown:
+        raise AssertionError(f"simulator.faults: fault kinds without a handler {missing}, "
+                             f"handlers of no kind {unknown}")
+
+
+_check_handlers()
 
 
 @dataclass(frozen=True)
@@ -45,6 +65,8 @@ class FaultInjector:
 
     def __init__(self, faults: Sequence[FaultEvent]) -> None:
         self.faults = tuple(faults)
+        for fault in self.faults:
+            fault_kind(fault.kind)   # an unknown kind fails loudly (proto.fault_kinds.UnknownFaultKind)
         self._frozen_measurement: tuple[float, float, float] | None = None
 
     def active_at(self, t_s: float) -> tuple[FaultEvent, ...]:
@@ -59,16 +81,16 @@ class FaultInjector:
         active = self.active_at(t_s)
         effectiveness = NO_DEGRADATION
         for fault in active:
-            if fault.kind == "actuator_degradation":
+            if fault.kind == ACTUATOR_DEGRADATION:
                 effectiveness = fault.effectiveness
         if effectiveness != plant.config.actuator.effectiveness:
             plant.set_actuator_effectiveness(effectiveness)
         measurement = plant.sensors()
-        if any(fault.kind == "sensor_freeze" for fault in active):
+        if any(fault.kind == SENSOR_FREEZE for fault in active):
             if self._frozen_measurement is None:
                 self._frozen_measurement = measurement
             measurement = self._frozen_measurement
         else:
             self._frozen_measurement = None
-        sensors_lost = any(fault.kind == "link_drop" for fault in active)
+        sensors_lost = any(fault.kind == LINK_DROP for fault in active)
         return FaultedSample(measurement, active, sensors_lost)

@@ -191,6 +191,21 @@ class Plant:
         self._sensor_delay: deque = deque()
         self._rng.seed(self.config.sensors.seed)
 
+    @property
+    def kernel_parameters(self) -> np.ndarray:
+        """The compiled plant's parameter vector (``simulator.kernels.plant_parameters``; engine "compiled"
+        only): what ``sitl.compiled_loop`` integrates with."""
+        if self._kernels is None:
+            raise PlantConfigError("the plant has no compiled engine (engine 'python')")
+        return self._kernel_parameters
+
+    def adopt(self, state, time_s: float, command) -> None:
+        """Take the state, time and held command a compiled stretch (``sitl.compiled_loop``) ended with."""
+        self.state = [float(v) for v in state]
+        self.time_s = float(time_s)
+        self.set_command(command)
+        self._outputs_cache = None
+
     def set_actuator_effectiveness(self, effectiveness: tuple[float, float]) -> None:
         """Actuator degradation (a scenario fault): multipliers on [d_ao, d_ec] from now on."""
         from dataclasses import replace

@@ -74,6 +74,7 @@ __all__ = ["FSW_ENDED", "PEER_LOST_PREFIX", "PROCESS_NAME", "ServeConfigError", 
 LINK_STATS_INTERVAL_S = 1.0
 PEER_LOST_PREFIX = "peer lost"
 FSW_ENDED = "the flight software ended the run"
+NO_FSW_PREFIX = "no flight software"   # how the end reason starts when none was heard (``_wait_for_fsw``)
 
 
 @dataclass
@@ -294,6 +295,12 @@ class SimulatorProcess:
                 return
             if watch_peer and self._peer_went_silent():
                 return
+
+    @property
+    def never_heard(self) -> bool:
+        """Whether the run ended because no flight software was heard within ``--connect-timeout``
+        (exit 1; ``proto.process_bootstrap``, project issue 26, item 8)."""
+        return self.end_reason.startswith(NO_FSW_PREFIX)
 
     @property
     def peer_gone(self) -> bool:

@@ -14,37 +14,19 @@ flight software ended it: its POWEROFF heartbeat, then silence), 1 no flight sof
 from __future__ import annotations
 
 import argparse
-import json
-import math
-import signal
-import sys
-from collections.abc import Callable
-from pathlib import Path
 
 from proto.engines import DEFAULT_ENGINE
-from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_PEER_LOST, EXIT_USAGE
 from proto.lockstep import DEFAULT_END_TIMEOUT_S, DEFAULT_PEER_TIMEOUT_S, DEFAULT_RESEND_TIMEOUT_S
 from proto.mavlink_link import DEFAULT_SIMULATOR_UDP_PORT
+from proto.process_bootstrap import ProcessBootstrap, number_argument
 from proto.realtime import add_realtime_arguments, peak_rss_mb, realtime_request
-from proto.zenoh_session import UNAUTHENTICATED_WARNING, add_zenoh_arguments
+from proto.zenoh_session import add_zenoh_arguments
 from simulator.plant import PLANT_ENGINES
 
 DEFAULT_LINK = f"udp:127.0.0.1:{DEFAULT_SIMULATOR_UDP_PORT}"
+TOOL_NAME = "vfa-sim serve"   # the prefix of its stderr lines
 SERVE_HELP = "run a scenario as the MAVLink server of the SITL"
 SERVE_DESCRIPTION = "`vfa-sim serve`: the simulator process, MAVLink server of the SITL."
-
-
-def _positive(name: str) -> Callable[[str], float]:
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") from None
-        if not (math.isfinite(value) and value > 0):
-            raise argparse.ArgumentTypeError(f"{name}: expected a finite number > 0, got {text!r}")
-        return value
-
-    return parse
 
 
 def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
@@ -56,20 +38,20 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     clock.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
                        help="advance only when the flight software has answered the last sample (default)")
     clock.add_argument("--realtime", dest="lockstep", action="store_false", help="pace by the wall clock")
-    parser.add_argument("--speedup", type=_positive("--speedup"), default=None, metavar="X",
+    parser.add_argument("--speedup", type=number_argument("--speedup"), default=None, metavar="X",
                         help="real time: simulation seconds per wall second (default 1); "
                              "lockstep: never run faster than X (default: as fast as possible)")
-    parser.add_argument("--actuator-tau", type=_positive("--actuator-tau"), default=None, metavar="S",
+    parser.add_argument("--actuator-tau", type=number_argument("--actuator-tau"), default=None, metavar="S",
                         help="true actuator time constant for d_ao and d_ec, overriding the scenario (s)")
-    parser.add_argument("--resend-timeout", type=_positive("--resend-timeout"), default=DEFAULT_RESEND_TIMEOUT_S,
+    parser.add_argument("--resend-timeout", type=number_argument("--resend-timeout"), default=DEFAULT_RESEND_TIMEOUT_S,
                         metavar="S", help=f"lockstep: re-send an unanswered sample after S s "
                                           f"(default {DEFAULT_RESEND_TIMEOUT_S:g})")
-    parser.add_argument("--connect-timeout", type=_positive("--connect-timeout"), default=None, metavar="S",
+    parser.add_argument("--connect-timeout", type=number_argument("--connect-timeout"), default=None, metavar="S",
                         help="give up (exit 1) if no flight software is heard within S s (default: wait)")
-    parser.add_argument("--end-timeout", type=_positive("--end-timeout"), default=DEFAULT_END_TIMEOUT_S,
+    parser.add_argument("--end-timeout", type=number_argument("--end-timeout"), default=DEFAULT_END_TIMEOUT_S,
                         metavar="S", help="how long to wait for the answer to the final sample "
                                           f"(default {DEFAULT_END_TIMEOUT_S:g})")
-    parser.add_argument("--peer-timeout", type=_positive("--peer-timeout"), default=DEFAULT_PEER_TIMEOUT_S,
+    parser.add_argument("--peer-timeout", type=number_argument("--peer-timeout"), default=DEFAULT_PEER_TIMEOUT_S,
                         metavar="S", help="once heard, the flight software silent for S s ends the run, exit 4 "
                                           f"(default {DEFAULT_PEER_TIMEOUT_S:g})")
     parser.add_argument("--insecure", action="store_true",
@@ -83,17 +65,18 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser)
 
 
-def _error(text: str) -> int:
-    print(f"vfa-sim serve: error: {text}", file=sys.stderr)
-    return EXIT_USAGE
-
-
 def cmd_serve(args: argparse.Namespace) -> int:
-    """``vfa-sim serve`` (exit codes in the module docstring)."""
+    """``vfa-sim serve`` (exit codes in the module docstring; start-up and exit ``proto.process_bootstrap``)."""
+    from proto.zenoh_session import Role
+
+    bootstrap = ProcessBootstrap(TOOL_NAME, Role.SIM)
+    return bootstrap.run(lambda: _serve(bootstrap, args))
+
+
+def _serve(bootstrap: ProcessBootstrap, args: argparse.Namespace) -> int:
     from proto import mavlink_link
     from proto.mavlink_endpoint import LinkAddressError, MavlinkEndpoint, parse_link_address
     from proto.scenario import ScenarioError, load_scenario
-    from proto.zenoh_session import Role, ZenohSessionError, ZenohSettingsError, open_session, settings_from_args
     from simulator.serve import (
         ServeConfigError,
         ServeOptions,
@@ -103,7 +86,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         control_period_us,
     )
 
-    try:
+    with bootstrap.refusing(ScenarioError, LinkAddressError, ServeConfigError, *bootstrap.credential_errors):
         scenario = load_scenario(args.scenario)
         link = parse_link_address(args.link)
         options = ServeOptions(link=link, lockstep=args.lockstep, speedup=args.speedup,
@@ -115,53 +98,31 @@ def cmd_serve(args: argparse.Namespace) -> int:
             check_lockstep_faults(scenario, control_period_us(scenario))
         else:
             control_period_us(scenario)
-        signing_key = mavlink_link.signing_key_for_run(args.insecure)
-        zenoh_settings = settings_from_args(args, Role.SIM)
-    except (ScenarioError, LinkAddressError, ServeConfigError, mavlink_link.SigningKeyError,
-            ZenohSettingsError) as error:
-        return _error(str(error))
-    if signing_key is None:   # --insecure without a key
-        print(f"vfa-sim serve: {mavlink_link.INSECURE_WARNING}", file=sys.stderr)
-    if not zenoh_settings.authenticated:   # --insecure without Zenoh credentials
-        print(f"vfa-sim serve: {UNAUTHENTICATED_WARNING}", file=sys.stderr)
+        signing_key = bootstrap.signing_key(args.insecure)
+        zenoh_settings = bootstrap.zenoh_settings(args)
+    bootstrap.warn_unsecured(signing_key, zenoh_settings)
     try:
         endpoint = MavlinkEndpoint(link, serve=True, own_component_id=mavlink_link.SIMULATOR_COMPONENT_ID,
                                    peer_component_id=mavlink_link.FSW_COMPONENT_ID, signing_key=signing_key,
                                    signing_link_id=mavlink_link.SIMULATOR_SIGNING_LINK_ID)
     except OSError as error:
-        return _error(f"--link {link}: cannot serve there: {error}")
-    try:
-        session = open_session(zenoh_settings)
-    except ZenohSessionError as error:
-        endpoint.close()
-        return _error(f"zenoh: {error}")
+        raise bootstrap.refuse(f"--link {link}: cannot serve there: {error}") from None
+    session = bootstrap.open_session(zenoh_settings, endpoint.close)
     telemetry = SimulatorTelemetry(session, lossless=options.lockstep)
     try:
         process = SimulatorProcess(scenario, options, endpoint, telemetry)
     except ValueError as error:  # trim or plant configuration of the scenario
-        telemetry.close()
-        endpoint.close()
-        return _error(f"scenario {args.scenario}: {error}")
+        raise bootstrap.refuse(f"scenario {args.scenario}: {error}", telemetry.close, endpoint.close) from None
     if not options.lockstep:   # pinned, with cores to spare, to the second CPU from the end (the fsw: the last)
         process.realtime_request = realtime_request(args, pin_cpu_from_end=2)
-    previous = {sig: signal.signal(sig, lambda *_: process.request_stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
-        summary = process.run()
-        process.gc_control.stop()   # whichever way the real-time loop ended
-        summary["realtime"] = process.realtime.to_dict() if process.realtime is not None else None
-        summary["gc"] = process.gc_control.summary()
-        summary["peak_rss_mb"] = peak_rss_mb()
+        with bootstrap.stopping_on_signals(process.request_stop):
+            summary = process.run()
+            process.gc_control.stop()   # whichever way the real-time loop ended
+            summary["realtime"] = process.realtime.to_dict() if process.realtime is not None else None
+            summary["gc"] = process.gc_control.summary()
+            summary["peak_rss_mb"] = peak_rss_mb()
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
         telemetry.close()
         endpoint.close()
-    if options.summary_json:
-        Path(options.summary_json).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    if summary["end_reason"].startswith("no flight software"):
-        print(f"vfa-sim serve: {summary['end_reason']}", file=sys.stderr)
-        return EXIT_FAILED
-    if summary["peer_lost"]:
-        print(f"vfa-sim serve: {summary['end_reason']}", file=sys.stderr)
-        return EXIT_PEER_LOST
-    return EXIT_OK
+    return bootstrap.finish(summary, options.summary_json, process)

@@ -78,7 +78,7 @@ def machine_reference(count: int = 2_000_000) -> dict[str, float]:
 def _step_times(scenario: Scenario, points, controller: str, samples: int) -> dict[str, Any]:
     """Per-call times of the controller step and the plant period, compiled and Python, interleaved."""
     h = 1.0 / scenario.control_rate_hz
-    plant_py, plant_c = build_plant(scenario), build_plant(scenario, engine="compiled")
+    plant_py, plant_c = build_plant(scenario, engine="python"), build_plant(scenario, engine="compiled")
     config = ControllerConfig(rate_hz=scenario.control_rate_hz, mode=controller)
     fc_py = FlightController(points, config)
     fc_c = FlightController(points, replace(config, engine="compiled"))

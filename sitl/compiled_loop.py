@@ -69,19 +69,17 @@ def _diverged(state, eta_trim):
 @njit(cache=True)
 def closed_loop_stretch(plant_parameters, plant_state, plant_command, plant_time, internal_step_s, plant_work,
                         sensor_bias, sensor_noise, ideal_sensors, eta_trim,
-                        controller_arguments, rd1_arguments, rd1_law, az_cmd, eta_cmd, adaptation_enabled,
+                        tables, rd2_arrays, rd1_arrays, scalars, rd1_law, az_cmd, eta_cmd, adaptation_enabled,
                         law_adapts, first_step, last_step, n_steps, step_s, internals_every, rows,
-                        surfaces, u_out, telemetry, last_measurement):
+                        outputs, last_measurement):
     """Periods first_step .. last_step - 1 (k = n_steps is the run's last sample: no advance after it).
     Returns (the period it ended at, why: END_*, the plant time). ``plant_state``, ``plant_command``
     and the controller's arrays are updated in place; ``last_measurement`` holds the last sample.
-    ``controller_arguments``, ``rd1_arguments``: the leading arguments of ``rd2_step`` and ``rd1_step``
-    (``_KernelArrays.arguments``, ``rd1_arguments``); ``rd1_law``: the rd1 mode flies (its kernel),
-    else rd2 or the baseline (``law_adapts`` False)."""
-    (gain_table, gain_slopes, gain_etas, gain_buffer, offsets, trim_table, trim_slopes, trim_etas, trim_buffer,
-     config, gamma_rows, leak_gains, weights, xi, psi_lambda, psi_m, norms2, scalars, points) = controller_arguments
-    (_, _, _, _, _, _, _, _, _, _, rd1_gamma, rd1_leak_gains, rd1_weights, crm_state, lambda_psi, _,
-     rd1_points) = rd1_arguments
+    ``tables``, ``rd2_arrays``, ``rd1_arrays``, ``scalars``, ``outputs``: the controller's
+    (``fsw.control.controller_state``; ``FlightController.compiled``); ``rd1_law``: the rd1 law flies
+    (its kernel), else the rd2 law (``law_adapts`` False: the baseline)."""
+    u_out, telemetry = outputs.u, outputs.telemetry
+    surfaces = outputs.surfaces
     command = np.empty(INPUT_SIZE)
     t_plant = plant_time
     for k in range(first_step, last_step):
@@ -100,15 +98,11 @@ def closed_loop_stretch(plant_parameters, plant_state, plant_command, plant_time
         # 2. The controller.
         with_internals = k % internals_every == 0
         if rd1_law:
-            control_kernels.rd1_step(gain_table, gain_slopes, gain_etas, gain_buffer, offsets, trim_table,
-                                     trim_slopes, trim_etas, trim_buffer, config, rd1_gamma, rd1_leak_gains,
-                                     rd1_weights, crm_state, lambda_psi, scalars, rd1_points, q, eta, az, az_cmd,
-                                     eta_cmd, adaptation_enabled, with_internals, surfaces, u_out, telemetry)
+            control_kernels.rd1_step(tables, rd1_arrays, scalars, q, eta, az, az_cmd, eta_cmd, adaptation_enabled,
+                                     with_internals, outputs)
         else:
-            control_kernels.rd2_step(gain_table, gain_slopes, gain_etas, gain_buffer, offsets, trim_table,
-                                     trim_slopes, trim_etas, trim_buffer, config, gamma_rows, leak_gains, weights, xi,
-                                     psi_lambda, psi_m, norms2, scalars, points, q, eta, az, az_cmd, eta_cmd,
-                                     adaptation_enabled, law_adapts, with_internals, surfaces, u_out, telemetry)
+            control_kernels.rd2_step(tables, rd2_arrays, scalars, q, eta, az, az_cmd, eta_cmd, adaptation_enabled,
+                                     law_adapts, with_internals, outputs)
         # 3. The trace row and the envelope.
         row = rows[k]
         row[R_TIME] = t

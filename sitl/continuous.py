@@ -40,7 +40,7 @@ def run_continuous(scenario: Scenario, fc: FlightController, controller: str, ac
                    sample_step_s: float = 0.01, linear_plant: bool = False) -> dict[str, np.ndarray]:
     """Integrate the continuous closed loop; returns samples every ``sample_step_s``: time_s, az, az_cmd, eta
     (``linear_plant``: the linearized aircraft, :class:`simulator.plant.LinearPlant`)."""
-    plant = build_plant(scenario, actuator_tau_s, linear=linear_plant)
+    plant = build_plant(scenario, actuator_tau_s, linear=linear_plant, engine="python")   # the continuous reference
     sched = fc.schedule
     n, m, p, n1 = fc.n, fc.m, fc.p, fc.n1
     adapt_cfg: AdaptationConfig = fc.config.adaptation

@@ -33,6 +33,7 @@ from ground.play import scenario_commands
 from proto.aircraft_state import SENSOR_AZ, STATE_ALPHA, STATE_ETA, STATE_Q, STATE_V
 from proto.controller_modes import LAW_RD1, controller_mode
 from proto.engines import DEFAULT_ENGINE, ENGINES
+from proto.fault_kinds import COMPILED_STRETCH_KINDS
 from proto.generated import vfa_pb2
 from proto.mavlink_link import wire_floats
 from proto.scenario import Scenario, ScenarioError
@@ -227,7 +228,10 @@ class _Stretches:
 
         self.loop = compiled_loop
         self.plant, self.core, self.h, self.n_steps, self.rows = plant, core, h, n_steps, rows
-        self.kernel = core.controller._kernel
+        compiled = core.controller.compiled
+        if compiled is None:
+            raise ValueError("compiled stretches need the controller's compiled engine (ControllerConfig.engine)")
+        self.compiled = compiled
         self.periods = 0
         self.bias = np.array(plant.config.sensors.bias, dtype=float)
         self.plant_work = np.empty((8, 9))
@@ -235,43 +239,41 @@ class _Stretches:
 
     def can_start(self, k: int, injector: FaultInjector, t: float) -> bool:
         """A stretch may start at step k: the core allows it (past its first sample, nothing held or
-        failed safe: ``FlightSoftwareCore.can_compile_next_period``), no fault other than a degradation is
-        active and the plant already has it (applied by the Python step before)."""
+        failed safe: ``FlightSoftwareCore.can_compile_next_period``), no fault whose registry entry forbids a
+        stretch is active (``proto.fault_kinds``, ``compiled_stretch``: today only an actuator degradation allows
+        one, and the stretch flies its effectiveness) and the plant already has it (applied by the Python step
+        before)."""
         if k == 0 or not self.core.can_compile_next_period():
             return False
         active = injector.active_at(t)
-        if any(f.kind != "actuator_degradation" for f in active):
+        if any(f.kind not in COMPILED_STRETCH_KINDS for f in active):   # proto.fault_kinds: compiled_stretch
             return False
         wanted = active[-1].effectiveness if active else (1.0, 1.0)
         return tuple(wanted) == tuple(self.plant.config.actuator.effectiveness)
 
     def run(self, first: int, stop: int, eta_trim: float) -> tuple[int, str | None]:
         """Steps first .. stop - 1 in one compiled call; returns (the last step run, divergence reason)."""
-        plant, core, kernel = self.plant, self.core, self.kernel
+        plant, core, compiled = self.plant, self.core, self.compiled
         fc = core.controller
-        kernel.configure(fc)
-        kernel.pack(fc)
+        compiled.configure()
         count = stop - first
         noise = plant.draw_sensor_noise(count) if not plant.ideal_sensors else np.zeros((1, 3))
         state = np.array(plant.state)
         command = np.array(plant.last_command)
         sp = core.setpoints
         last, why, plant_time = self.loop.closed_loop_stretch(
-            plant._kernel_parameters, state, command, plant.time_s, plant.config.internal_step_s, self.plant_work,
-            self.bias, noise, plant.ideal_sensors, eta_trim, kernel.arguments(fc), kernel.rd1_arguments(fc),
-            fc.law == LAW_RD1, float(sp.az_cmd), float(sp.eta_cmd), bool(sp.adaptation_enabled), fc.mode_entry.adapts,
-            first, stop, self.n_steps, self.h, INTERNALS_EVERY,
-            self.rows, kernel.surfaces, kernel.u, kernel.telemetry, self.last_measurement)
+            plant.kernel_parameters, state, command, plant.time_s, plant.config.internal_step_s, self.plant_work,
+            self.bias, noise, plant.ideal_sensors, eta_trim, compiled.tables, compiled.rd2_arrays(),
+            compiled.rd1_arrays(), fc.scalars, fc.law == LAW_RD1, float(sp.az_cmd), float(sp.eta_cmd),
+            bool(sp.adaptation_enabled), fc.mode_entry.adapts, first, stop, self.n_steps, self.h, INTERNALS_EVERY,
+            self.rows, compiled.outputs, self.last_measurement)
         ran = last - first + 1
         self.periods += ran
-        plant.state = state.tolist()
-        plant.time_s = float(plant_time)
-        plant.set_command(command.tolist())
-        plant._outputs_cache = None
-        kernel.unpack(fc)
+        plant.adopt(state.tolist(), plant_time, command.tolist())
+        outputs = compiled.outputs
         core.record_compiled_periods(ran, Measurement(*(float(v) for v in self.last_measurement)),
-                                     ControlOutput(kernel.surfaces.copy(), kernel.u.copy(),
-                                                   kernel.telemetry_of(fc, last % INTERNALS_EVERY == 0)))
+                                     ControlOutput(outputs.surfaces.copy(), outputs.u.copy(),
+                                                   compiled.telemetry(last % INTERNALS_EVERY == 0)))
         if why == self.loop.END_DIVERGED:
             return last, divergence_reason(plant.aircraft_state, eta_trim)
         if why == self.loop.END_NON_FINITE_COMMAND:

@@ -94,7 +94,7 @@ def test_a_scenario_adaptation_table_parses_round_trips_and_refuses_bad_values(t
 def test_the_gain_table_carries_validated_adaptation_parameters(small_gain_table_path, small_points):
     table = load_gain_table(small_gain_table_path)
     assert all(p.adaptation == table.adaptation for p in small_points)
-    fc = FlightController(small_points, ControllerConfig())
+    fc = FlightController(small_points, ControllerConfig(engine="python"))
     assert fc.config.adaptation == table.adaptation   # no code default: the table's values
     document = json.loads(small_gain_table_path.read_text())
     bad = json.loads(json.dumps(document))
@@ -120,7 +120,7 @@ def test_the_gain_table_carries_validated_adaptation_parameters(small_gain_table
 def test_points_without_adaptation_parameters_are_refused(small_points):
     bare = [dataclasses.replace(p, adaptation=None) for p in small_points]
     with pytest.raises(ValueError, match="no adaptation parameters"):
-        FlightController(bare, ControllerConfig())
+        FlightController(bare, ControllerConfig(engine="python"))
     assert resolve_adaptation(bare, AdaptationConfig(gamma_m=7.0)).gamma_m == 7.0
 
 

@@ -15,7 +15,7 @@ from fsw.control.laws import AdaptationConfig
 
 def test_at_trim_with_zero_commands_the_controller_holds_trim(small_points, trim_sample):
     meas, pt = trim_sample
-    fc = FlightController(small_points, ControllerConfig(mode="rd2"))
+    fc = FlightController(small_points, ControllerConfig(engine="python", mode="rd2"))
     for _ in range(100):
         out = fc.step(meas, Commands(0.0, meas.eta, True))
     np.testing.assert_allclose(out.surfaces, pt.trim_input, atol=1e-12)
@@ -23,7 +23,7 @@ def test_at_trim_with_zero_commands_the_controller_holds_trim(small_points, trim
 
 def test_failsafe_commands_trim_and_freezes_adaptation(small_points, trim_sample):
     meas, pt = trim_sample
-    fc = FlightController(small_points, ControllerConfig(mode="rd2"))
+    fc = FlightController(small_points, ControllerConfig(engine="python", mode="rd2"))
     for _ in range(50):
         fc.step(dataclasses.replace(meas, az=0.3), Commands(-1.0, meas.eta, True))
     psi_before = fc.rd2_state.psi_lambda.copy()
@@ -37,7 +37,7 @@ def test_failsafe_commands_trim_and_freezes_adaptation(small_points, trim_sample
 
 def test_adaptation_freeze_holds_the_estimates(small_points, trim_sample):
     meas, _ = trim_sample
-    fc = FlightController(small_points, ControllerConfig(mode="rd2"))
+    fc = FlightController(small_points, ControllerConfig(engine="python", mode="rd2"))
     for _ in range(20):
         fc.step(dataclasses.replace(meas, az=0.3), Commands(-1.0, meas.eta, True))
     frozen = fc.rd2_state.psi_lambda.copy()
@@ -52,7 +52,7 @@ def test_adaptation_freeze_holds_the_estimates(small_points, trim_sample):
 def test_surface_limit_and_anti_windup(small_points, trim_sample):
     meas, pt = trim_sample
     limit = math.radians(2.0)
-    fc = FlightController(small_points, ControllerConfig(mode="baseline", surface_limit_rad=limit))
+    fc = FlightController(small_points, ControllerConfig(engine="python", mode="baseline", surface_limit_rad=limit))
     saturated_steps = 0
     for _ in range(3000):
         out = fc.step(dataclasses.replace(meas, az=5.0), Commands(-4.0, meas.eta, True))
@@ -69,7 +69,7 @@ def test_surface_limit_and_anti_windup(small_points, trim_sample):
 
 def test_mode_switch_keeps_the_crm_state(small_points, trim_sample):
     meas, _ = trim_sample
-    fc = FlightController(small_points, ControllerConfig(mode="rd2"))
+    fc = FlightController(small_points, ControllerConfig(engine="python", mode="rd2"))
     for _ in range(30):
         fc.step(dataclasses.replace(meas, az=0.2), Commands(-1.0, meas.eta, True))
     crm = fc.rd2_state.crm_state.copy()
@@ -84,11 +84,11 @@ def test_mode_switch_keeps_the_crm_state(small_points, trim_sample):
 
 def test_bad_controller_configuration_is_refused(small_points):
     with pytest.raises(ValueError, match="controller.rate_hz"):
-        FlightController(small_points, ControllerConfig(rate_hz=float("nan")))
+        FlightController(small_points, ControllerConfig(engine="python", rate_hz=float("nan")))
     with pytest.raises(ValueError, match="adaptation.gamma_m"):
-        FlightController(small_points, ControllerConfig(adaptation=AdaptationConfig(gamma_m=-1.0)))
+        FlightController(small_points, ControllerConfig(engine="python", adaptation=AdaptationConfig(gamma_m=-1.0)))
     with pytest.raises(ValueError, match="controller.mode"):
-        FlightController(small_points, ControllerConfig(mode="lqg"))
+        FlightController(small_points, ControllerConfig(engine="python", mode="lqg"))
 
 
 def test_anti_windup_holds_both_integrators_after_any_saturated_period(small_points) -> None:
@@ -102,7 +102,7 @@ def test_anti_windup_holds_both_integrators_after_any_saturated_period(small_poi
     middle = small_points[len(small_points) // 2]
     trim_deflection = max(abs(float(middle.trim_input[1])), abs(float(middle.trim_input[2])))
     limit = trim_deflection + _math.radians(1.0)
-    fc = FlightController(small_points, ControllerConfig(mode="baseline", surface_limit_rad=limit))
+    fc = FlightController(small_points, ControllerConfig(engine="python", mode="baseline", surface_limit_rad=limit))
     eta0 = middle.eta_rad
     held = integrated = 0
     previous_saturated = False

@@ -46,7 +46,7 @@ def test_compiled_rd1_step_equals_the_reference(default_points, modification, ti
         adaptation = replace(adaptation, lambda_max=1.5, psi_max=2e-4)
     config = ControllerConfig(mode="rd1", adaptation=adaptation, surface_limit_rad=math.radians(4.0),
                               surface_rate_limit_rad_s=math.radians(20.0))
-    reference = FlightController(default_points, config)
+    reference = FlightController(default_points, replace(config, engine="python"))   # the reference, by name
     compiled = FlightController(default_points, replace(config, engine="compiled"))
     switches = {80: "rd2", 140: "rd1", 220: "baseline", 250: "rd1"}
     rng = np.random.default_rng(5)

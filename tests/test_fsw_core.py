@@ -22,7 +22,7 @@ def _accepted(channel: str, **fields: object) -> AcceptedCommand:
 
 
 def _core(points, **kwargs) -> FlightSoftwareCore:
-    return FlightSoftwareCore(points, ControllerConfig(), failsafe_periods=3, **kwargs)
+    return FlightSoftwareCore(points, ControllerConfig(engine="python"), failsafe_periods=3, **kwargs)
 
 
 def _sample(points) -> Measurement:
@@ -114,7 +114,7 @@ def test_compiled_periods_are_counted_as_cycles_would_count_them(small_points) -
     assert core.watchdog.last_output is later[-1].output and core.missed_samples == 0
     core.cycle(40_000, None)                                    # a missed sample ends compiled flight
     assert not core.can_compile_next_period()
-    rd1 = FlightSoftwareCore(small_points, ControllerConfig(mode="rd1"), failsafe_periods=3)
+    rd1 = FlightSoftwareCore(small_points, ControllerConfig(mode="rd1", engine="python"), failsafe_periods=3)
     rd1.cycle(0, _sample(small_points))
     assert rd1.can_compile_next_period()                       # rd1 is compiled too (issue 26, item 5)
 

@@ -67,7 +67,7 @@ def test_period_update_is_the_continuous_integral_and_one_explicit_step_is_not(s
     ref_lambda, ref_m = _continuous_period(g, st, y, z, cfg, gamma_rows)
     ref_step = ref_lambda - st.psi_lambda
 
-    n_sub = law_substep_counts(small_points, ControllerConfig())[0]
+    n_sub = law_substep_counts(small_points, ControllerConfig(engine="python"))[0]
     f, gi = rd2_linear_part(point.rd2)
     phi, gam = zoh(f, gi, H / n_sub)
     r = rd2_rates(g, st, y, z, True, cfg, gamma_rows)
@@ -239,21 +239,21 @@ def test_substep_count_is_the_smallest_with_h_sub_lambda_at_most_one(small_point
     linear part over the table; an explicit count overrides it; a bad count is refused."""
     from fsw.control.laws import rd1_linear_part
 
-    fc = FlightController(small_points, ControllerConfig())
+    fc = FlightController(small_points, ControllerConfig(engine="python"))
     for n_sub, linear_part, gains in ((fc.substeps[0], rd2_linear_part, "rd2"), (fc.substeps[1], rd1_linear_part,
                                                                                   "rd1")):
         lam = max(np.max(np.abs(np.linalg.eigvals(linear_part(getattr(pt, gains))[0]))) for pt in small_points)
         assert (H / n_sub) * lam <= 1.0 < (H / (n_sub - 1)) * lam, (gains, n_sub, lam)
-    assert FlightController(small_points, ControllerConfig(law_substeps=3)).substeps == (3, 3)
+    assert FlightController(small_points, ControllerConfig(engine="python", law_substeps=3)).substeps == (3, 3)
     with pytest.raises(ValueError, match="law_substeps"):
-        FlightController(small_points, ControllerConfig(law_substeps=0))
+        FlightController(small_points, ControllerConfig(engine="python", law_substeps=0))
 
 
 def test_a_non_adapting_period_is_one_exact_step(small_points):
     """Frozen adaptation: the sub-step ZOH composed over the period equals the full-step ZOH."""
     from fsw.control.laws import rd1_linear_part
 
-    fc = FlightController(small_points, ControllerConfig())
+    fc = FlightController(small_points, ControllerConfig(engine="python"))
     for linear_part, gains, n_sub in ((rd2_linear_part, "rd2", fc.substeps[0]), (rd1_linear_part, "rd1",
                                                                                   fc.substeps[1])):
         f, g = linear_part(getattr(small_points[1], gains))

@@ -66,17 +66,19 @@ def test_a_broken_registry_fails_at_import():
 
 
 def test_telemetry_refuses_a_mode_the_registry_does_not_have(small_points):
-    """Before issue 26 an unknown mode went out as UNSPECIFIED (``.get(mode, 0)``)."""
+    """Before issue 26 an unknown mode went out as UNSPECIFIED (``.get(mode, 0)``); now the controller
+    cannot hold one, and telemetry encodes the registry's value."""
     from fsw.core import FlightSoftwareCore
     from fsw.telemetry import status
 
     core = FlightSoftwareCore(small_points, ControllerConfig(), failsafe_periods=3)
     assert status(core).mode == vfa_pb2.CONTROLLER_MODE_RD2
-    core.controller.mode = "rd3"        # what no validated path can do: the registry is the last check
     with pytest.raises(UnknownControllerMode, match="rd3"):
-        status(core)
+        core.controller.mode = "rd3"    # the controller holds its mode as the registry's entry
+    assert status(core).mode == vfa_pb2.CONTROLLER_MODE_RD2
 
 
+@pytest.mark.slow   # the compiled kernels: a cold numba cache compiles them first
 @pytest.mark.parametrize("mode", CONTROLLER_MODES)
 def test_every_mode_flies_on_both_engines_and_adapts_as_the_registry_says(small_points, mode):
     entry = controller_mode(mode)

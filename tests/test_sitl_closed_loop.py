@@ -30,7 +30,7 @@ def _short(scenario, duration_s=20.0, step_at_s=2.0, scale=0.25):
 def test_fixed_step_controller_matches_continuous_reference(seed_scenario, small_points, controller):
     """control-design.md 'Discrete-time implementation': A_z RMS difference < 2 % of the step size."""
     sc = _short(seed_scenario)
-    discrete = run_inprocess(sc, small_points, controller=controller, actuator_tau_s=1.5)
+    discrete = run_inprocess(sc, small_points, controller=controller, actuator_tau_s=1.5, engine="python")
     assert not discrete.summary["diverged"]
     ref = run_continuous(sc, discrete.controller, controller, 1.5, rtol=1e-6, atol=1e-8)
     n = min(ref["az"].size, discrete.trace["az"].size)
@@ -44,11 +44,12 @@ def test_fixed_step_controller_matches_continuous_reference(seed_scenario, small
 
 def test_lockstep_in_process_runs_are_bit_identical(seed_scenario, small_points):
     sc = dataclasses.replace(_short(seed_scenario, duration_s=15.0), noise_std=(1e-4, 1e-4, 1e-3), noise_seed=7)
-    a = run_inprocess(sc, small_points, controller="rd2", actuator_tau_s=4.0)
-    b = run_inprocess(sc, small_points, controller="rd2", actuator_tau_s=4.0)
+    a = run_inprocess(sc, small_points, controller="rd2", actuator_tau_s=4.0, engine="python")
+    b = run_inprocess(sc, small_points, controller="rd2", actuator_tau_s=4.0, engine="python")
     for key in ("az", "eta", "q", "u_ao", "u_ec"):
         np.testing.assert_array_equal(a.trace[key], b.trace[key])
-    c = run_inprocess(dataclasses.replace(sc, noise_seed=8), small_points, controller="rd2", actuator_tau_s=4.0)
+    c = run_inprocess(dataclasses.replace(sc, noise_seed=8), small_points, controller="rd2", actuator_tau_s=4.0,
+                      engine="python")
     assert not np.array_equal(a.trace["az"], c.trace["az"])
 
 
@@ -144,7 +145,7 @@ def test_sensor_latency_delays_the_measurement(seed_scenario):
     from simulator.scenario_plant import build_plant
 
     sc = dataclasses.replace(seed_scenario, sensor_latency_s=0.03)
-    plant = build_plant(sc)
+    plant = build_plant(sc, engine="python")
     command = list(plant.trim.input)
     command[2] += 0.02
     truths, measured = [], []

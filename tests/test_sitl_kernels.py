@@ -39,7 +39,7 @@ def _plant_pair(seed_scenario, **actuator) -> tuple[Plant, Plant]:
     scenario = replace(seed_scenario, gust=GustSpec(0.5, 1.5, 8.0))
     reference = build_plant(scenario)
     config = replace(reference.config, actuator=replace(reference.config.actuator, **actuator))
-    return (Plant(reference.trim, config, reference.wind),
+    return (Plant(reference.trim, config, reference.wind, engine="python"),
             Plant(reference.trim, config, reference.wind, engine="compiled"))
 
 
@@ -88,7 +88,7 @@ def test_compiled_controller_step_equals_the_reference(default_points, modificat
     adaptation = replace(AdaptationConfig(), modification=modification, dead_zone=0.05)
     config = ControllerConfig(adaptation=adaptation, surface_limit_rad=math.radians(4.0),
                               surface_rate_limit_rad_s=math.radians(20.0))
-    reference = FlightController(default_points, config)
+    reference = FlightController(default_points, replace(config, engine="python"))   # the reference, by name
     compiled = FlightController(default_points, replace(config, engine="compiled"))
     rng = np.random.default_rng(7)
     for k in range(300):
@@ -120,7 +120,7 @@ def test_projection_holds_every_estimate_in_its_ball_on_both_engines(default_poi
     lambda_max, psi_max = 1.5, 5e-4          # Lambda starts at I (norm sqrt 2); the Psi blocks at 0
     adaptation = replace(AdaptationConfig(), lambda_max=lambda_max, psi_max=psi_max)
     config = ControllerConfig(adaptation=adaptation)
-    reference = FlightController(default_points, config)
+    reference = FlightController(default_points, replace(config, engine="python"))   # the reference, by name
     compiled = FlightController(default_points, replace(config, engine="compiled"))
     m, n = reference.m, reference.n
     rng = np.random.default_rng(11)

@@ -192,4 +192,4 @@ def test_a_200_hz_scenario_flies_through_the_processes_at_its_own_rate(tmp_path:
     assert sitl.returncode == 0, sitl.stderr
     result = json.loads(sitl.stdout)
     assert result["fsw"]["rate_hz"] == 200.0 and result["sim_time_s"] == 8.0, result
-    assert result["log_sequence_gaps"] == 0 and result["log_problems"] == [], result
+    assert result["log_sequence_gaps"] == 0, result

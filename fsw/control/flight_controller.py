@@ -34,14 +34,33 @@ expects of it, written down where the spec is silent):
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from fsw.control.adaptive_period import propagate, rd1_period_update, rd2_period_update, trapezoid_weights
+from fsw.control.controller_state import (
+    S_HAS_LAST_ERR,
+    S_HAS_NORMS2,
+    S_LAST_ERR_AZ,
+    S_LAST_ERR_ETA,
+    S_LAST_U,
+    S_SATURATED,
+    S_STEPS,
+    S_TRIM_REF_ETA,
+    S_W_AZ,
+    S_W_ETA,
+    ControllerTables,
+    KernelOutputs,
+    Rd1Arrays,
+    Rd2Arrays,
+    nominal_scalars,
+)
 from fsw.control.discrete import zoh
 from fsw.control.laws import (
     AdaptationConfig,
@@ -157,9 +176,9 @@ class Commands:
     adaptation_enabled: bool = True
 
 
-@dataclass(frozen=True)
-class AdaptationNorms:
-    """Frobenius norms of the active law's estimates (rd1: Lambda and Psi; rd2 adds Psi_2, Psi_m)."""
+class AdaptationNorms(NamedTuple):
+    """Frobenius norms of the active law's estimates (rd1: Lambda and Psi; rd2 adds Psi_2, Psi_m).
+    The outputs of a step are NamedTuples (issue 26, item 3): built every period, cheaply."""
 
     lambda_norm: float
     psi1_norm: float                 # rd2: Psi_1; rd1: Psi
@@ -167,8 +186,7 @@ class AdaptationNorms:
     psi_m_norm: float | None = None  # rd2 only
 
 
-@dataclass(frozen=True)
-class ControllerInternals:
+class ControllerInternals(NamedTuple):
     """What the flight software publishes at its telemetry rate (``with_internals``)."""
 
     e_y: np.ndarray
@@ -178,8 +196,7 @@ class ControllerInternals:
     norms: AdaptationNorms
 
 
-@dataclass(frozen=True)
-class ControllerTelemetry:
+class ControllerTelemetry(NamedTuple):
     """Every step's controller telemetry."""
 
     failsafe: bool
@@ -193,8 +210,7 @@ class ControllerTelemetry:
     internals: ControllerInternals | None = None
 
 
-@dataclass(frozen=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):
     surfaces: np.ndarray       # (5,) absolute [d_ac, d_ao, d_ec, d_eo, T]
     u: np.ndarray              # (2,) command deviation [d_ao, d_ec] from trim
     telemetry: ControllerTelemetry
@@ -273,10 +289,49 @@ def law_substep_counts(points: Sequence[GainPoint], config: ControllerConfig) ->
             max(1, math.ceil(h * lam1 / config.substep_h_lambda - 1e-9)))
 
 
+#: The discretized schedule entries of recently built controllers, by the content of their points, step and
+#: sub-steps (project issue 26, item 7): a campaign worker builds its controllers from the same table
+#: again and again, and the exact ZOHs (4 matrix exponentials per point) were most of a run's set-up.
+#: Entries are immutable (each GainSchedule copies them into its own table); at most SCHEDULE_CACHE_SIZE.
+SCHEDULE_CACHE_SIZE = 8
+_schedule_entries: dict[str, list[ScheduledGains]] = {}
+
+
+def _points_key(points: Sequence[GainPoint], step_s: float, substeps: tuple[int, int]) -> str:
+    """A digest of what the discretized schedule depends on: each point's dihedral, output scaling and
+    every field of its rd2 and rd1 designs (the bytes of the arrays), the step and the sub-step counts."""
+    digest = hashlib.sha256(repr((float(step_s), tuple(substeps), len(points))).encode())
+    for pt in points:
+        digest.update(repr(float(pt.eta_deg)).encode())
+        digest.update(np.ascontiguousarray(pt.y_scale, dtype=float).tobytes())
+        for design in (pt.rd2, pt.rd1):
+            for f in dataclasses.fields(design):
+                value = getattr(design, f.name)
+                digest.update(f.name.encode())
+                if isinstance(value, np.ndarray):
+                    digest.update(repr((value.shape, value.dtype.str)).encode() + np.ascontiguousarray(value).tobytes())
+                else:
+                    digest.update(repr(value).encode())
+    return digest.hexdigest()
+
+
 def _build_schedule(points: Sequence[GainPoint], step_s: float,
                     substeps: tuple[int, int]) -> GainSchedule[ScheduledGains]:
     """Per point: the full-step ZOH (exact while nothing adapts) and the sub-step ZOH of the adaptive
-    laws, whose parameters are integrated together with the CRM and filters."""
+    laws, whose parameters are integrated together with the CRM and filters. The entries come from
+    :data:`_schedule_entries` when the same points, step and sub-steps were discretized before."""
+    key = _points_key(points, step_s, substeps)
+    entries = _schedule_entries.get(key)
+    if entries is None:
+        entries = _discretized_entries(points, step_s, substeps)
+        while len(_schedule_entries) >= SCHEDULE_CACHE_SIZE:
+            _schedule_entries.pop(next(iter(_schedule_entries)))
+        _schedule_entries[key] = entries
+    return GainSchedule(np.array([p.eta_rad for p in points]), entries)
+
+
+def _discretized_entries(points: Sequence[GainPoint], step_s: float, substeps: tuple[int, int]) -> list[ScheduledGains]:
+    """The schedule's entries, computed: the exact ZOHs of both laws at the step and the sub-step."""
     entries = []
     for pt in points:
         g2, g1 = pt.rd2, pt.rd1
@@ -292,7 +347,7 @@ def _build_schedule(points: Sequence[GainPoint], step_s: float,
             rd2_xi_input=st2.xi_input, rd2_phi=phi2, rd2_gamma=gam2, rd2_phi_sub=phi2_sub, rd2_gamma_sub=gam2_sub,
             rd1_A=g1.A, rd1_B=g1.B, rd1_Bz=g1.Bz, rd1_C=g1.C, rd1_K=g1.K, rd1_L=g1.L, rd1_S_m=g1.S_m,
             rd1_phi=phi1, rd1_gamma=gam1, rd1_phi_sub=phi1_sub, rd1_gamma_sub=gam1_sub))
-    return GainSchedule(np.array([p.eta_rad for p in points]), entries)
+    return entries
 
 
 class FlightController:
@@ -329,9 +384,16 @@ class FlightController:
         self._rd2_gains = Rd2Stacked(v.rd2_out_map, v.rd2_error_map, v.rd2_xi_matrix, v.rd2_xi_input,
                                      chi_selection(self.n, self.m, self.p), self.a1_1, self.a1_0)
         self._rd1_gains = Rd1Gains(v.rd1_A, v.rd1_B, v.rd1_Bz, v.rd1_C, v.rd1_K, v.rd1_L, v.rd1_S_m)
-        self._kernel: _KernelArrays | None = None
+        # The scalar state (fsw.control.controller_state.S_*): the attributes below are views of it, and
+        # the compiled kernels update it in place (issue 26, item 3).
+        self.scalars = nominal_scalars()
+        self.mode = self.config.mode
+        self.rd2_state = Rd2State.nominal(self.n, self.m, self.p)
+        self.rd1_state = Rd1State.nominal(self.n1, self.m)
+        #: the compiled engine (``config.engine == "compiled"``): what its kernels take; None for the reference
+        self.compiled: CompiledController | None = None
         if self.config.engine == "compiled":
-            self._kernel = _KernelArrays(self)
+            self.compiled = CompiledController(self)
         self.reset()
 
     # -- state ---------------------------------------------------------------------------------
@@ -339,23 +401,88 @@ class FlightController:
         self.mode = self.config.mode
         self.rd2_state = Rd2State.nominal(self.n, self.m, self.p)
         self.rd1_state = Rd1State.nominal(self.n1, self.m)
-        self.w_eta = 0.0                         # int(eta - eta_cmd) dt, rad s
-        self.w_az = 0.0                          # int(A_z - A_z_cmd) dt, ft/s
-        self._last_tracking_error: tuple[float, float] | None = None
-        self._saturated = False
-        self.trim_reference_eta: float | None = None   # set from the first eta command
-        self._last_u = np.zeros(self.m)
-        self.steps = 0
+        # w_eta = int(eta - eta_cmd) dt (rad s), w_az = int(A_z - A_z_cmd) dt (ft/s), no last tracking
+        # error, not saturated, no trim reference (set from the first eta command), u = 0, no steps
+        self.scalars[:] = nominal_scalars()
+
+    # -- the scalar state, views of self.scalars (fsw.control.controller_state) -----------------
+    @property
+    def mode(self) -> str:
+        return self._mode_entry.name
+
+    @mode.setter
+    def mode(self, name: str) -> None:
+        self._mode_entry = controller_mode(name)
+
+    @property
+    def w_eta(self) -> float:
+        return float(self.scalars[S_W_ETA])
+
+    @w_eta.setter
+    def w_eta(self, value: float) -> None:
+        self.scalars[S_W_ETA] = value
+
+    @property
+    def w_az(self) -> float:
+        return float(self.scalars[S_W_AZ])
+
+    @w_az.setter
+    def w_az(self, value: float) -> None:
+        self.scalars[S_W_AZ] = value
+
+    @property
+    def _last_tracking_error(self) -> tuple[float, float] | None:
+        s = self.scalars
+        return (float(s[S_LAST_ERR_ETA]), float(s[S_LAST_ERR_AZ])) if s[S_HAS_LAST_ERR] else None
+
+    @_last_tracking_error.setter
+    def _last_tracking_error(self, value: tuple[float, float] | None) -> None:
+        s = self.scalars
+        s[S_HAS_LAST_ERR] = 0.0 if value is None else 1.0
+        s[S_LAST_ERR_ETA], s[S_LAST_ERR_AZ] = (0.0, 0.0) if value is None else value
+
+    @property
+    def _saturated(self) -> bool:
+        return bool(self.scalars[S_SATURATED])
+
+    @_saturated.setter
+    def _saturated(self, value: bool) -> None:
+        self.scalars[S_SATURATED] = 1.0 if value else 0.0
+
+    @property
+    def trim_reference_eta(self) -> float | None:
+        value = float(self.scalars[S_TRIM_REF_ETA])
+        return None if math.isnan(value) else value
+
+    @trim_reference_eta.setter
+    def trim_reference_eta(self, value: float | None) -> None:
+        self.scalars[S_TRIM_REF_ETA] = math.nan if value is None else value
+
+    @property
+    def _last_u(self) -> np.ndarray:
+        return self.scalars[S_LAST_U].copy()
+
+    @_last_u.setter
+    def _last_u(self, value: np.ndarray) -> None:
+        self.scalars[S_LAST_U] = value
+
+    @property
+    def steps(self) -> int:
+        return int(self.scalars[S_STEPS])
+
+    @steps.setter
+    def steps(self, value: int) -> None:
+        self.scalars[S_STEPS] = value
 
     @property
     def mode_entry(self) -> ControllerMode:
         """The registry's entry of the mode flown (proto.controller_modes): its law, adapts, compiled."""
-        return controller_mode(self.mode)
+        return self._mode_entry
 
     @property
     def law(self) -> str:
         """The law that flies the mode (proto.controller_modes.LAWS)."""
-        return controller_mode(self.mode).law
+        return self._mode_entry.law
 
     def adaptation_norms(self) -> AdaptationNorms:
         """Frobenius norms of the current adaptive estimates of the active law (telemetry)."""
@@ -378,6 +505,7 @@ class FlightController:
         self.rd2_state.psi_lambda = psi_lambda.copy()
         self.rd2_state.psi_m = psi_m.copy()
         self.rd2_state.block_norms2 = None   # unknown until the next update
+        self.scalars[S_HAS_NORMS2] = 0.0     # (the compiled engine's copy of them too)
 
     def set_mode(self, mode: str) -> None:
         if mode not in MODES:
@@ -395,6 +523,7 @@ class FlightController:
                 crm[DESIGN_AIRFRAME_STATES] = self.rd1_state.crm_state[RD1_AIRFRAME_STATES]
                 crm[DESIGN_INTEGRATOR_STATES] = self.rd1_state.crm_state[RD1_INTEGRATOR_STATES]
             self.rd2_state = Rd2State.nominal(self.n, self.m, self.p)
+            self.scalars[S_HAS_NORMS2] = 0.0     # a new estimate: the compiled engine's block norms unknown
             self.rd2_state.xi[:self.n] = crm
         self.mode = mode
 
@@ -403,8 +532,8 @@ class FlightController:
              with_internals: bool = True) -> ControlOutput:
         """One control period. ``with_internals`` adds the adaptive-parameter norms and e_y to the
         telemetry (the flight software asks for them at its telemetry rate only)."""
-        if self._kernel is not None and not failsafe and self.mode_entry.compiled:
-            return self._kernel.step(self, meas, cmd, with_internals)
+        if self.compiled is not None and not failsafe and self._mode_entry.compiled:
+            return self.compiled.step(meas, cmd, with_internals)
         sched = self.schedule.at(meas.eta)              # gains on the measured eta
         trim_state, trim_input = self._trim_point(cmd.eta_cmd)
         if failsafe:
@@ -530,17 +659,20 @@ class FlightController:
         return np.array((u0, u1)), saturated
 
 
-class _KernelArrays:
-    """The arrays of the compiled steps (``fsw.control.kernels.rd2_step``, ``rd1_step``) for one
-    controller: the stacked gain and trim tables, the configuration vector and scratch. The
-    controller's state stays in the controller (its arrays, rd2_state's or rd1_state's, are passed in
-    place; its scalars are packed per call, or once per stretch by ``sitl.compiled_loop``), so a mode
-    switch (:meth:`FlightController.set_mode`) carries the states as in the Python engine."""
+class CompiledController:
+    """The compiled engine of one controller (``fsw.control.kernels.rd2_step``, ``rd1_step``; project
+    issues 11 and 26): the stacked gain and trim tables, the configuration vector and the scratch, as the
+    NamedTuples of ``fsw.control.controller_state``. The state is the controller's own: its scalar vector
+    (``FlightController.scalars``) and its laws' arrays (``rd2_state``, ``rd1_state``) are passed in place,
+    nothing is packed or unpacked, so a mode switch (:meth:`FlightController.set_mode`) carries the states
+    as in the Python engine. ``sitl.compiled_loop`` takes the same objects (:meth:`rd2_arrays`,
+    :meth:`rd1_arrays`, :attr:`tables`, :attr:`outputs`)."""
 
     def __init__(self, fc: FlightController) -> None:
         from fsw.control import kernels
 
         self.kernels = kernels
+        self.controller = fc
         sched, trim = fc.schedule, fc.trim_schedule
         # The rd2 fields, then the rd1 fields, of the schedule's stacked table, in kernels.O_* order, each
         # matrix transposed (the kernel's column loops); interpolation is per element, so the values are
@@ -550,58 +682,42 @@ class _KernelArrays:
                  "rd1_gamma_sub")
         blocks, starts, offset = [], [], 0
         for name in order:
-            values = sched._table[:, sched._slices[name]].reshape((-1, *sched._shapes[name]))
+            values = sched.field_values(name)
             if values.ndim == 3:
                 values = values.transpose(0, 2, 1)
             blocks.append(values.reshape(values.shape[0], -1))
             starts.append(offset)
             offset += blocks[-1].shape[1]
-        self.gain_table = np.ascontiguousarray(np.hstack(blocks))
-        self.gain_slopes = np.diff(self.gain_table, axis=0) if self.gain_table.shape[0] > 1 else \
-            np.zeros((0, offset))
-        self.gain_etas = sched.etas_rad
-        self.gain_buffer = np.empty(offset)
-        self.offsets = np.array([*starts, offset], dtype=np.int64)
-        self.trim_table, self.trim_slopes, self.trim_etas = trim._table, trim._slopes, trim.etas_rad
-        self.trim_buffer = np.empty(trim._table.shape[1])
-        self.gamma_rows = fc._gamma_rows
-        self.weights = fc._rd2_weights
-        self.rd1_gamma = fc._rd1_gamma
-        self.rd1_weights = fc._rd1_weights
-        self.norms2 = np.zeros(4)
-        self.scalars = np.zeros(kernels.S_SIZE)
-        self.surfaces = np.empty(5)
-        self.u = np.empty(2)
-        self.telemetry = np.zeros(kernels.T_SIZE)
+        gain_table = np.ascontiguousarray(np.hstack(blocks))
+        self._gain_arrays = (gain_table, np.diff(gain_table, axis=0) if gain_table.shape[0] > 1 else
+                             np.zeros((0, offset)), sched.etas_rad, np.empty(offset),
+                             np.array([*starts, offset], dtype=np.int64), trim.table, trim.slopes, trim.etas_rad,
+                             np.empty(trim.table.shape[1]))
+        self.outputs = KernelOutputs(np.empty(5), np.empty(2), np.zeros(kernels.T_SIZE))
+        self.norms2 = np.zeros(4)     # the rd2 law's cached squared block norms (valid if S_HAS_NORMS2)
         self._config_of: ControllerConfig | None = None
-        self.config = np.empty(kernels.C_SIZE)
-        self.leak_gains = np.empty(0)
-        self.rd1_leak_gains = np.empty(0)
-        self._warm_up(fc)
+        self.tables: ControllerTables
+        self._leak_gains = self._rd1_leak_gains = np.empty(0)
+        self.configure()
+        self._warm_up()
 
-    def _warm_up(self, fc: FlightController) -> None:
-        """Load (or compile) the kernels now, on copies of the controller's state, not at the first period."""
-        self.configure(fc)
-        eta = float(self.gain_etas[0])
-        self.scalars[:] = 0.0
-        self.scalars[self.kernels.S_TRIM_REF_ETA] = math.nan
-        arguments = list(self.arguments(fc, Rd2State.nominal(fc.n, fc.m, fc.p)))
-        arguments[-1] = fc._rd2_points.copy()
-        self.kernels.rd2_step(*arguments, 0.0, eta, 0.0, 0.0, eta, True, True, True, self.surfaces, self.u,
-                              self.telemetry)
-        self.scalars[:] = 0.0
-        self.scalars[self.kernels.S_TRIM_REF_ETA] = math.nan
-        arguments = list(self.rd1_arguments(fc, Rd1State.nominal(fc.n1, fc.m)))
-        arguments[-1] = fc._rd1_points.copy()
-        self.kernels.rd1_step(*arguments, 0.0, eta, 0.0, 0.0, eta, True, True, self.surfaces, self.u, self.telemetry)
+    def _warm_up(self) -> None:
+        """Load (or compile) the kernels now, on nominal copies of the state, not at the first period."""
+        fc, k = self.controller, self.kernels
+        eta = float(self.tables.gain_etas[0])
+        rd2 = self.rd2_arrays(Rd2State.nominal(fc.n, fc.m, fc.p))._replace(points=fc._rd2_points.copy())
+        k.rd2_step(self.tables, rd2, nominal_scalars(), 0.0, eta, 0.0, 0.0, eta, True, True, True, self.outputs)
+        rd1 = self.rd1_arrays(Rd1State.nominal(fc.n1, fc.m))._replace(points=fc._rd1_points.copy())
+        k.rd1_step(self.tables, rd1, nominal_scalars(), 0.0, eta, 0.0, 0.0, eta, True, True, self.outputs)
 
-    def configure(self, fc: FlightController) -> None:
-        """The configuration vector of ``fc.config`` (rebuilt when the config object changes)."""
+    def configure(self) -> None:
+        """The configuration vector of the controller's config (rebuilt when the config object changes)."""
+        fc = self.controller
         cfg = fc.config
         if cfg is self._config_of:
             return
         k, a = self.kernels, cfg.adaptation
-        c = self.config
+        c = np.empty(k.C_SIZE)
         c[k.C_STEP_S] = cfg.step_s
         c[k.C_TRIM_RATE] = cfg.trim_reference_rate_rad_s
         c[k.C_SHAPE_ETA] = 1.0 if cfg.shape_eta_command else 0.0
@@ -618,74 +734,47 @@ class _KernelArrays:
         # The projection edges of rd2_rates, evaluated as there.
         c[k.C_LAMBDA_EDGE2] = (a.lambda_max * (1 - 1e-6)) ** 2
         c[k.C_PSI_EDGE2] = (a.psi_max * (1 - 1e-6)) ** 2
-        c[k.C_WEIGHT_SUM] = float(self.weights.sum())
-        c[k.C_RD1_WEIGHT_SUM] = float(self.rd1_weights.sum())
-        self.leak_gains = a.leakage_gains(self.gamma_rows, fc.m)
-        self.rd1_leak_gains = a.leakage_gains(self.rd1_gamma, fc.m)
+        c[k.C_WEIGHT_SUM] = float(fc._rd2_weights.sum())
+        c[k.C_RD1_WEIGHT_SUM] = float(fc._rd1_weights.sum())
+        self._leak_gains = a.leakage_gains(fc._gamma_rows, fc.m)
+        self._rd1_leak_gains = a.leakage_gains(fc._rd1_gamma, fc.m)
+        self.tables = ControllerTables(*self._gain_arrays, c)
         self._config_of = cfg
 
-    def pack(self, fc: FlightController) -> None:
-        """The controller's scalars (and the rd2 block norms) into the kernel's vectors."""
-        k, s = self.kernels, self.scalars
-        s[k.S_W_ETA], s[k.S_W_AZ] = fc.w_eta, fc.w_az
-        last = fc._last_tracking_error
-        s[k.S_HAS_LAST_ERR] = 0.0 if last is None else 1.0
-        s[k.S_LAST_ERR_ETA], s[k.S_LAST_ERR_AZ] = last if last is not None else (0.0, 0.0)
-        s[k.S_SATURATED] = 1.0 if fc._saturated else 0.0
-        s[k.S_TRIM_REF_ETA] = math.nan if fc.trim_reference_eta is None else fc.trim_reference_eta
-        s[k.S_LAST_U0], s[k.S_LAST_U1] = fc._last_u[0], fc._last_u[1]
-        s[k.S_STEPS] = fc.steps
-        norms2 = fc.rd2_state.block_norms2
-        s[k.S_HAS_NORMS2] = 0.0 if norms2 is None else 1.0
-        if norms2 is not None:
-            self.norms2[:] = norms2
-
-    def unpack(self, fc: FlightController) -> None:
-        """The kernel's vectors back into the controller's attributes."""
-        k, s = self.kernels, self.scalars
-        fc.w_eta, fc.w_az = float(s[k.S_W_ETA]), float(s[k.S_W_AZ])
-        fc._last_tracking_error = ((float(s[k.S_LAST_ERR_ETA]), float(s[k.S_LAST_ERR_AZ]))
-                                   if s[k.S_HAS_LAST_ERR] else None)
-        fc._saturated = bool(s[k.S_SATURATED])
-        fc.trim_reference_eta = None if math.isnan(s[k.S_TRIM_REF_ETA]) else float(s[k.S_TRIM_REF_ETA])
-        fc._last_u = np.array((s[k.S_LAST_U0], s[k.S_LAST_U1]))
-        fc.steps = int(s[k.S_STEPS])
-        fc.rd2_state.block_norms2 = [float(v) for v in self.norms2] if s[k.S_HAS_NORMS2] else None
-        fc.schedule._last_eta = None           # the Python schedule's buffer was not refreshed
-        fc.trim_schedule._last_eta = None
-
-    def arguments(self, fc: FlightController, state: Rd2State | None = None) -> tuple:
-        """The kernel's leading arguments (tables, configuration, state, scratch) for ``fc`` (its rd2
-        state, or ``state``)."""
+    def rd2_arrays(self, state: Rd2State | None = None) -> Rd2Arrays:
+        """The rd2 law's arrays for the kernels: the controller's rd2 state (or ``state``), in place."""
+        fc = self.controller
         st = state or fc.rd2_state
-        return (self.gain_table, self.gain_slopes, self.gain_etas, self.gain_buffer, self.offsets, self.trim_table,
-                self.trim_slopes, self.trim_etas, self.trim_buffer, self.config, self.gamma_rows, self.leak_gains,
-                self.weights, st.xi, st.psi_lambda, st.psi_m, self.norms2, self.scalars, fc._rd2_points)
+        return Rd2Arrays(fc._gamma_rows, self._leak_gains, fc._rd2_weights, st.xi, st.psi_lambda, st.psi_m,
+                         self.norms2, fc._rd2_points)
 
-    def rd1_arguments(self, fc: FlightController, state: Rd1State | None = None) -> tuple:
-        """The rd1 kernel's leading arguments (``kernels.rd1_step``) for ``fc`` (its rd1 state, or ``state``)."""
+    def rd1_arrays(self, state: Rd1State | None = None) -> Rd1Arrays:
+        """The rd1 law's arrays for the kernels: the controller's rd1 state (or ``state``), in place."""
+        fc = self.controller
         st = state or fc.rd1_state
-        return (self.gain_table, self.gain_slopes, self.gain_etas, self.gain_buffer, self.offsets, self.trim_table,
-                self.trim_slopes, self.trim_etas, self.trim_buffer, self.config, self.rd1_gamma, self.rd1_leak_gains,
-                self.rd1_weights, st.crm_state, st.lambda_psi, self.scalars, fc._rd1_points)
+        return Rd1Arrays(fc._rd1_gamma, self._rd1_leak_gains, fc._rd1_weights, st.crm_state, st.lambda_psi,
+                         fc._rd1_points)
 
-    def step(self, fc: FlightController, meas: Measurement, cmd: Commands, with_internals: bool) -> ControlOutput:
-        """FlightController.step through the kernel of the mode (rd2 / baseline, or rd1; not failsafe)."""
-        k = self.kernels
-        self.configure(fc)
-        self.pack(fc)
-        sample = (float(meas.q), float(meas.eta), float(meas.az), float(cmd.az_cmd), float(cmd.eta_cmd),
-                  bool(cmd.adaptation_enabled))
-        if fc.law == LAW_RD1:
-            k.rd1_step(*self.rd1_arguments(fc), *sample, with_internals, self.surfaces, self.u, self.telemetry)
+    def step(self, meas: Measurement, cmd: Commands, with_internals: bool) -> ControlOutput:
+        """FlightController.step through the kernel of the mode's law (not failsafe)."""
+        fc, k = self.controller, self.kernels
+        if fc.config is not self._config_of:
+            self.configure()
+        entry = fc.mode_entry
+        if entry.law == LAW_RD1:
+            k.rd1_step(self.tables, self.rd1_arrays(), fc.scalars, float(meas.q), float(meas.eta), float(meas.az),
+                       float(cmd.az_cmd), float(cmd.eta_cmd), bool(cmd.adaptation_enabled), with_internals,
+                       self.outputs)
         else:
-            k.rd2_step(*self.arguments(fc), *sample, fc.mode_entry.adapts, with_internals, self.surfaces, self.u,
-                       self.telemetry)
-        self.unpack(fc)
-        return ControlOutput(self.surfaces.copy(), self.u.copy(), self.telemetry_of(fc, with_internals))
+            k.rd2_step(self.tables, self.rd2_arrays(), fc.scalars, float(meas.q), float(meas.eta), float(meas.az),
+                       float(cmd.az_cmd), float(cmd.eta_cmd), bool(cmd.adaptation_enabled), entry.adapts,
+                       with_internals, self.outputs)
+        out = self.outputs
+        return ControlOutput(out.surfaces.copy(), out.u.copy(), self.telemetry(with_internals))
 
-    def telemetry_of(self, fc: FlightController, with_internals: bool) -> ControllerTelemetry:
-        k, t = self.kernels, self.telemetry
+    def telemetry(self, with_internals: bool) -> ControllerTelemetry:
+        """The step's telemetry from the kernel's telemetry vector (``kernels.T_*``)."""
+        fc, k, t = self.controller, self.kernels, self.outputs.telemetry
         internals = None
         if with_internals:
             p, m = fc.p, fc.m
@@ -699,7 +788,7 @@ class _KernelArrays:
             internals = ControllerInternals(
                 t[k.T_E_Y:k.T_E_Y + p].copy(), t[k.T_U_BL:k.T_U_BL + m].copy(), t[k.T_Y:k.T_Y + p].copy(),
                 t[k.T_X_CRM:k.T_X_CRM + crm_size].copy(), adaptation)
+        scalars = fc.scalars
         return ControllerTelemetry(
-            failsafe=False, mode=fc.mode, eta_sched=float(t[k.T_ETA_SCHED]), in_envelope=bool(t[k.T_IN_ENVELOPE]),
-            w_eta=fc.w_eta, w_az=fc.w_az, adapting=bool(t[k.T_ADAPTING]), saturated=bool(t[k.T_SATURATED]),
-            internals=internals)
+            False, fc.mode, float(t[k.T_ETA_SCHED]), bool(t[k.T_IN_ENVELOPE]), float(scalars[S_W_ETA]),
+            float(scalars[S_W_AZ]), bool(t[k.T_ADAPTING]), bool(t[k.T_SATURATED]), internals)

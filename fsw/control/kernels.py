@@ -43,15 +43,26 @@ import math
 import numpy as np
 from numba import njit
 
+from fsw.control.controller_state import (  # noqa: F401  (S_SIZE: the layout's size, for the callers)
+    S_HAS_LAST_ERR,
+    S_HAS_NORMS2,
+    S_LAST_ERR_AZ,
+    S_LAST_ERR_ETA,
+    S_LAST_U0,
+    S_LAST_U1,
+    S_SATURATED,
+    S_SIZE,
+    S_STEPS,
+    S_TRIM_REF_ETA,
+    S_W_AZ,
+    S_W_ETA,
+)
 from proto.aircraft_state import INPUT_D_AO, INPUT_D_EC, INPUT_SIZE, STATE_ETA, STATE_Q, STATE_SIZE
 from proto.cache_dirs import configure_jit_cache
 
 configure_jit_cache()   # before the @njit(cache=True) below: proto.cache_dirs
 
-# -- the controller's scalar state (FlightController attributes) ---------------------------------
-S_W_ETA, S_W_AZ, S_LAST_ERR_ETA, S_LAST_ERR_AZ, S_HAS_LAST_ERR, S_SATURATED, S_TRIM_REF_ETA, S_LAST_U0, \
-    S_LAST_U1, S_STEPS, S_HAS_NORMS2 = range(11)
-S_SIZE = 11
+# -- the controller's scalar state: fsw.control.controller_state (FlightController's attributes are views)
 # -- the configuration (ControllerConfig, AdaptationConfig, the filter) --------------------------
 C_STEP_S, C_TRIM_RATE, C_SHAPE_ETA, C_FREEZE_SATURATED, C_SURFACE_LIMIT, C_SURFACE_RATE_LIMIT, C_GAMMA_M, \
     C_LAMBDA_MAX, C_PSI_MAX, C_MODIFICATION, C_SIGMA, C_DEAD_ZONE, C_A11, C_A10, C_LAMBDA_EDGE2, C_PSI_EDGE2, \
@@ -502,13 +513,20 @@ def _output(config, scalars, u, trim_input, eta_sched, in_env, adapt, surfaces, 
 
 
 @njit(cache=True)
-def rd2_step(gain_table, gain_slopes, gain_etas, gain_buffer, offsets, trim_table, trim_slopes, trim_etas,
-             trim_buffer, config, gamma_rows, leak_gains, weights, xi, psi_lambda, psi_m, norms2, scalars, points,
-             q, eta, az, az_cmd, eta_cmd, adaptation_enabled, law_adapts, with_internals, surfaces, u_out, telemetry):
+def rd2_step(tables, law, scalars, q, eta, az, az_cmd, eta_cmd, adaptation_enabled, law_adapts, with_internals,
+             outputs):
     """One control period of FlightController.step (rd2 / baseline, not failsafe), in its order: trim
-    reference, integration, the law at the sample, the law over the period, limits. The controller's
-    state in place; the five surfaces, u and the telemetry out. ``law_adapts``: the mode adapts
-    (rd2), not the baseline."""
+    reference, integration, the law at the sample, the law over the period, limits. ``tables``: a
+    ``ControllerTables``; ``law``: the ``Rd2Arrays`` (its state in place); ``scalars``: the controller's
+    scalar state (``fsw.control.controller_state.S_*``, in place); ``outputs``: the ``KernelOutputs``
+    written. ``law_adapts``: the mode adapts (rd2), not the baseline (proto.controller_modes)."""
+    gain_table, gain_slopes, gain_etas, gain_buffer, offsets = (tables.gain_table, tables.gain_slopes, tables.gain_etas,
+                                                                tables.gain_buffer, tables.offsets)
+    trim_table, trim_slopes, trim_etas, trim_buffer, config = (tables.trim_table, tables.trim_slopes, tables.trim_etas,
+                                                               tables.trim_buffer, tables.config)
+    gamma_rows, leak_gains, weights, xi, psi_lambda, psi_m, norms2, points = (
+        law.gamma_rows, law.leak_gains, law.weights, law.xi, law.psi_lambda, law.psi_m, law.norms2, law.points)
+    surfaces, u_out, telemetry = outputs.surfaces, outputs.u, outputs.telemetry
     m = psi_m.shape[1]
     p = psi_m.shape[0]
     n = (psi_lambda.shape[0] - m) // 2
@@ -583,16 +601,22 @@ def rd1_period_update(points, y, c_t, k_t, s_m_t, weights, gamma, leak_gains, la
 
 
 @njit(cache=True)
-def rd1_step(gain_table, gain_slopes, gain_etas, gain_buffer, offsets, trim_table, trim_slopes, trim_etas,
-             trim_buffer, config, gamma, leak_gains, weights, crm_state, lambda_psi, scalars, points,
-             q, eta, az, az_cmd, eta_cmd, adaptation_enabled, with_internals, surfaces, u_out, telemetry):
+def rd1_step(tables, law, scalars, q, eta, az, az_cmd, eta_cmd, adaptation_enabled, with_internals, outputs):
     """One control period of FlightController.step in the rd1 mode (not failsafe), in its order (as
     :func:`rd2_step`): trim reference, integration, the rd1 law at the sample (fsw.control.laws.rd1_rates:
     u = Lambda^T u_bl - Psi^T x_m, u_bl = -K x_m, e_y = y - C x_m), the law over the period
     (FlightController._rd1_period: the CRM at the sub-steps of the exact ZOH and
     :func:`rd1_period_update`, or one full-step ZOH of the CRM while nothing adapts), limits. The
-    controller's rd1 state (``crm_state``, ``lambda_psi``) and scalars in place. ``gamma``: the rows of
-    Gamma (FlightController._rd1_gamma); ``leak_gains`` their leakage gains."""
+    controller's rd1 state (``law``, an ``Rd1Arrays``: ``crm_state``, ``lambda_psi``) and ``scalars`` in
+    place; ``law.gamma``: the rows of Gamma, ``law.leak_gains`` their leakage gains; ``tables`` and
+    ``outputs`` as in :func:`rd2_step`."""
+    gain_table, gain_slopes, gain_etas, gain_buffer, offsets = (tables.gain_table, tables.gain_slopes, tables.gain_etas,
+                                                                tables.gain_buffer, tables.offsets)
+    trim_table, trim_slopes, trim_etas, trim_buffer, config = (tables.trim_table, tables.trim_slopes, tables.trim_etas,
+                                                               tables.trim_buffer, tables.config)
+    gamma, leak_gains, weights, crm_state, lambda_psi, points = (law.gamma, law.leak_gains, law.weights,
+                                                                 law.crm_state, law.lambda_psi, law.points)
+    surfaces, u_out, telemetry = outputs.surfaces, outputs.u, outputs.telemetry
     m = lambda_psi.shape[1]
     n1 = crm_state.shape[0]
     p = offsets[O_OUT_MAP] - offsets[O_Y_SCALE]

@@ -78,6 +78,20 @@ class GainSchedule(Generic[EntryT]):
     def names(self) -> list[str]:
         return list(self._slices)
 
+    @property
+    def table(self) -> np.ndarray:
+        """The stacked table (points x values), read-only by contract: the compiled controller reads it."""
+        return self._table
+
+    @property
+    def slopes(self) -> np.ndarray:
+        """Differences of consecutive rows of :attr:`table` (what :meth:`at` interpolates with)."""
+        return self._slopes
+
+    def field_values(self, name: str) -> np.ndarray:
+        """One field at every point, shape (points, *field shape)."""
+        return self._table[:, self._slices[name]].reshape((-1, *self._shapes[name]))
+
     def at(self, eta_rad: float) -> ScheduledValues[EntryT]:
         """Interpolated values at ``eta_rad``; the returned arrays are reused by the next call (and
         not recomputed when eta has not changed)."""
