@@ -16,7 +16,7 @@ FROM ${BASE_IMAGE}
 
 # the project lives in a virtual environment, the same on python:3.11-slim and on a Debian base;
 # VFA_CACHE_DIR holds the compiled kernels of the plant and the controller, compiled once at build time
-# (proto.cache_dirs, sitl.warm_kernels)
+# (proto.cache_dirs, sitl.run.warm_kernels)
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
@@ -54,7 +54,7 @@ RUN set -eu; \
     rm -rf /tmp/build-ca.pem /tmp/extra-ca-certs; \
     mkdir -p /opt/vfa/gains /logs "$VFA_CACHE_DIR"; \
     vfa-fsw design --out /opt/vfa/gains/gain-table.json; \
-    python3 -m sitl.warm_kernels /opt/vfa/gains/gain-table.json /opt/vfa/scenarios/seed-fig1.toml; \
+    python3 -m sitl.run.warm_kernels /opt/vfa/gains/gain-table.json /opt/vfa/scenarios/seed-fig1.toml; \
     useradd --system --uid 10001 --no-create-home --home-dir /tmp --shell /usr/sbin/nologin vfa; \
     chown -R vfa /logs "$VFA_CACHE_DIR"; \
     rm -rf /tmp/* /root/.cache

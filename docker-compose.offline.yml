@@ -1,6 +1,6 @@
 # The Zenoh router without the eclipse/zenoh image (project issue 14), for machines that cannot pull it
 # from Docker Hub: Zenoh's router mode through eclipse-zenoh, in the project's own image
-# (`python3 -m sitl.router`, the router `vfa-sitl up` runs), with the same configuration secret, so the
+# (`python3 -m sitl.run.router`, the router `vfa-sitl up` runs), with the same configuration secret, so the
 # same user/password authentication, ACL, no scouting and no REST API. Use it on top of the main file:
 #
 #   docker/build-base-image.sh                      # only where python:3.11-slim cannot be pulled either
@@ -22,7 +22,7 @@ services:
       context: .
       args:
         BASE_IMAGE: ${VFA_BASE_IMAGE:-python:3.11-slim}
-    command: ["python3", "-m", "sitl.router", "/run/secrets/zenoh-router.json5"]
+    command: ["python3", "-m", "sitl.run.router", "/run/secrets/zenoh-router.json5"]
     healthcheck:
       test: ["CMD", "python3", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 2).close()"]
       interval: 5s

@@ -58,7 +58,7 @@ from proto.generated import vfa_pb2
 
 #: Default bound on the commands accepted and not yet handed to the control loop, future ones
 #: included. A scenario's whole command list must fit: ``vfa-ground play`` and
-#: ``sitl.bench_processes`` (``start_with_scenario_commands``) queue all of it before the run starts.
+#: ``sitl.bench.processes`` (``start_with_scenario_commands``) queue all of it before the run starts.
 #: 256 is far more than any shipped scenario's command list (scenarios/*.toml), leaving room for much
 #: longer scenarios plus interactive commands, and caps what a flood can hold (memory, and the
 #: commands one control step may have to apply at once; docs/sitl-contracts.md section 3).

@@ -5,14 +5,14 @@ It owns the set-points and their command application (``proto.channels``: one ha
 the sensor watchdog and failsafe (``fsw.control.watchdog``), the controller step
 (``fsw.control.flight_controller``) and their counters, and returns a typed :class:`CycleResult`
 (surfaces, controller telemetry, events). The flight-software process (``fsw.flight_software``:
-link, rate groups, publishing) and the in-process loop (``sitl.inprocess``) both drive this one
+link, rate groups, publishing) and the in-process loop (``sitl.run.inprocess``) both drive this one
 class, so the in-process run and the SITL fly the same thing by construction.
 
 One cycle, in order: the commands due at the step apply (in their order); the sample, if any, goes
 to the watchdog and the controller; with no sample the watchdog holds the last command or, from
 the ``failsafe_periods``-th missed period, runs the failsafe step.
 
-The in-process loop's compiled engine (``sitl.compiled_loop``) flies the stretches between discrete
+The in-process loop's compiled engine (``sitl.run.compiled_loop``) flies the stretches between discrete
 events in machine code: it asks :meth:`FlightSoftwareCore.can_compile_next_period` first and hands
 the periods flown back to :meth:`FlightSoftwareCore.record_compiled_periods`; every command, fault
 and failsafe still goes through :meth:`FlightSoftwareCore.cycle`, and tests hold both engines equal.
@@ -199,7 +199,7 @@ class FlightSoftwareCore:
     def _event(self, severity: str, code: str, text: str, step_us: int) -> None:
         self._events.append(CoreEvent(severity, code, text, step_us))
 
-    # -- compiled stretches (the in-process engine "compiled", sitl.compiled_loop) ------------
+    # -- compiled stretches (the in-process engine "compiled", sitl.run.compiled_loop) ------------
     def can_compile_next_period(self) -> bool:
         """Whether the next periods may be flown by a compiled stretch: past the first sample (eta
         command known), no sample missed, not failed safe (every law is compiled: rd2, the baseline and,

@@ -60,7 +60,7 @@ process on the machine can then command) is an unsigned PARAM_SET from a loopbac
 one from elsewhere being ``non_loopback_dropped`` (not answered). With a key that option changes
 nothing. A ground station's key is usually made from a passphrase: ``signing_key_from_passphrase``
 is the SHA-256 of it, as MAVProxy (``signing key PASSPHRASE``) and QGroundControl 4.4 / 5.x (its
-"MAVLink 2 Signing" key) make it; ``vfa-sitl up`` generates one per session (``sitl.session``).
+"MAVLink 2 Signing" key) make it; ``vfa-sitl up`` generates one per session (``sitl.run.session``).
 
 The control loop is never held: the socket is non-blocking, ``poll`` reads it at most every
 ``RECEIVE_INTERVAL_S`` and then at most ``MAX_DATAGRAMS_PER_POLL`` datagrams, sends use MSG_DONTWAIT (a

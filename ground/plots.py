@@ -8,7 +8,7 @@ feed it:
 * ``vfa-ground plot`` (:mod:`ground.plot`) decodes an MCAP log into a :class:`RunSeries` and calls
   :func:`plot_run`: one PNG of panels against simulation time (eta, A_z, u_p, then one panel per
   adaptive parameter norm), failsafe intervals shaded and controller mode changes marked;
-* the SITL runners (``sitl.cli``, ``sitl.launcher``, ``sitl.study``) pass their traces, dicts of arrays, to
+* the SITL runners (``sitl.cli``, ``sitl.run.launcher``, ``sitl.analysis.study``) pass their traces, dicts of arrays, to
   :func:`plot_tracking` (Fig. 1: eta and A_z with their commands, one column per run label) and
   :func:`plot_adaptation` (Fig. 2: the adaptive parameter norms, one panel per parameter group, one line
   per run label).

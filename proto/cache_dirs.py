@@ -29,7 +29,7 @@ JIT_CACHE_DIR_ENV = "VFA_JIT_CACHE_DIR"
 # Every source numba compiles or inlines: the kernels, and since issue 26 the one model definition the plant
 # kernels compile (simulator/model.py, atmosphere.py, gust.py) and the controller-state layout.
 KERNEL_MODULES = ("simulator/kernels.py", "simulator/model.py", "simulator/atmosphere.py", "simulator/gust.py",
-                  "fsw/control/kernels.py", "fsw/control/controller_state.py", "sitl/compiled_loop.py",
+                  "fsw/control/kernels.py", "fsw/control/controller_state.py", "sitl/run/compiled_loop.py",
                   "proto/aircraft_state.py")
 _ROOT = Path(__file__).resolve().parents[1]
 

@@ -2,7 +2,7 @@
 
 - ``"python"``: the reference, plain Python and numpy (``simulator.plant``, ``fsw.control.laws``);
 - ``"compiled"``: the numba kernels (``simulator.kernels``, ``fsw.control.kernels``,
-  ``sitl.compiled_loop``), held equal to the reference by the tests (tests/test_sitl_kernels.py,
+  ``sitl.run.compiled_loop``), held equal to the reference by the tests (tests/test_sitl_kernels.py,
   tests/test_control_rd1_kernel.py).
 
 The same two names choose the plant's integration (``vfa-sim serve --engine``), the controller step

@@ -4,7 +4,7 @@ kind is defined (project issue 26, item 4; spec sitl.md, "Scenarios and the laun
 Per kind: its name (``[[faults]] kind``, ``FaultEvent.kind``, the ``fault.<kind>.start|end`` events and
 ``active_faults`` of the truth), what it acts on (its target: the link, the sensors or the actuators), the
 scenario fields it takes beyond the common ones (``COMMON_FAULT_FIELDS``), with their meaning and units,
-and whether a compiled stretch of the in-process loop (``sitl.inprocess``, engine "compiled") may run
+and whether a compiled stretch of the in-process loop (``sitl.run.inprocess``, engine "compiled") may run
 while it is active: if not, the periods it is active run through the Python step, which applies it.
 
 Every user reads a kind from here: the scenario loader and writer (``proto.scenario``), the fault
@@ -52,7 +52,7 @@ class FaultKind:
     name: str                          # [[faults]] kind, FaultEvent.kind
     target: str                        # TARGETS: what it acts on
     fields: tuple[FaultField, ...]     # the scenario fields beyond COMMON_FAULT_FIELDS
-    compiled_stretch: bool             # a compiled stretch (sitl.inprocess) may run while it is active
+    compiled_stretch: bool             # a compiled stretch (sitl.run.inprocess) may run while it is active
     description: str
 
     @property
@@ -83,7 +83,7 @@ FAULT_KIND_REGISTRY: tuple[FaultKind, ...] = (
 
 FAULT_KINDS: tuple[str, ...] = tuple(kind.name for kind in FAULT_KIND_REGISTRY)
 FAULT_KIND_BY_NAME: dict[str, FaultKind] = {kind.name: kind for kind in FAULT_KIND_REGISTRY}
-#: The kinds a compiled stretch may run under (``sitl.inprocess``); the others run their periods in Python.
+#: The kinds a compiled stretch may run under (``sitl.run.inprocess``); the others run their periods in Python.
 COMPILED_STRETCH_KINDS: frozenset[str] = frozenset(kind.name for kind in FAULT_KIND_REGISTRY if kind.compiled_stretch)
 #: Every field a kind takes beyond the common ones, each once, in registry order.
 EXTRA_FAULT_FIELDS: tuple[FaultField, ...] = tuple(

@@ -118,9 +118,9 @@ IDENTITY = ((1.0, 0.0), (0.0, 1.0))
 #: fly 0.3-1.0, the studies scan 0-1 and the Fig. 1 criterion's stability scan stops at 10). 100 is the
 #: largest factor the seed's literature puts on these values (a later paper prints columns 100x larger,
 #: docs/spec/vfa-model.md "Actuators and uncertainty") and the bound the campaign grid already applies to
-#: its uncertainty_scale axis (sitl/campaign_spec.py), so a scenario file, a grid value and a command-line
+#: its uncertainty_scale axis (sitl/campaign/spec.py), so a scenario file, a grid value and a command-line
 #: override are held to one range. Scale 100 puts ||Theta_p*||_2 near 510, far outside Assumption 5
-#: (Psi_max 30, left at scale ~5.9: sitl/assumptions.py warns there and does not refuse). A negative scale
+#: (Psi_max 30, left at scale ~5.9: sitl/analysis/assumptions.py warns there and does not refuse). A negative scale
 #: would flip the seed's direction: give that Theta_p* explicitly as uncertainty.theta_p.
 UNCERTAINTY_SCALE_MAX = 100.0
 

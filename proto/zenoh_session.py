@@ -16,7 +16,7 @@ role         listens on              connects to
 ``ground``   (nothing)               7447, 7448, 7449 (short-lived CLI commands)
 ===========  ======================  ==========================================
 
-Launcher sessions (``vfa-sitl run`` / ``up``, ``sitl.session``) and compose: **client mode** to a
+Launcher sessions (``vfa-sitl run`` / ``up``, ``sitl.run.session``) and compose: **client mode** to a
 router of the session (``VFA_ZENOH_MODE=client``, ``VFA_ZENOH_CONNECT=tcp/...``) with a per-role
 user and password and the router's access-control list (``proto.zenoh_access``), in the session's
 key namespace (``VFA_ZENOH_NAMESPACE``, e.g. ``sitl/s1a2b3c4d``: Zenoh prefixes every key on the

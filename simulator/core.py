@@ -7,7 +7,7 @@ MAVLink) and its telemetry (``simulator.telemetry``, Zenoh), as the flight softw
 It owns the scenario's plant (``simulator.scenario_plant.build_plant``, float64 throughout), the
 fault injector (``simulator.faults``), the simulation-time grid (``control_period_us``), the
 sample sequence numbers, the end-of-run counters, the trajectory hash and the plant's step times.
-Per period, in the order of the in-process loop (``sitl/inprocess.py``): :meth:`SimulatorCore.sample`
+Per period, in the order of the in-process loop (``sitl/run/inprocess.py``): :meth:`SimulatorCore.sample`
 applies the faults due at t and samples the sensors (what to send for it, or a lockstep clock tick
 when a ``link_drop`` withholds the sample); :meth:`SimulatorCore.advance` integrates over [t, t + h]
 with the command held and says why the run must end (a non-finite command or state, the flight

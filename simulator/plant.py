@@ -194,13 +194,13 @@ class Plant:
     @property
     def kernel_parameters(self) -> np.ndarray:
         """The compiled plant's parameter vector (``simulator.kernels.plant_parameters``; engine "compiled"
-        only): what ``sitl.compiled_loop`` integrates with."""
+        only): what ``sitl.run.compiled_loop`` integrates with."""
         if self._kernels is None:
             raise PlantConfigError("the plant has no compiled engine (engine 'python')")
         return self._kernel_parameters
 
     def adopt(self, state, time_s: float, command) -> None:
-        """Take the state, time and held command a compiled stretch (``sitl.compiled_loop``) ended with."""
+        """Take the state, time and held command a compiled stretch (``sitl.run.compiled_loop``) ended with."""
         self.state = [float(v) for v in state]
         self.time_s = float(time_s)
         self.set_command(command)
@@ -346,7 +346,7 @@ class Plant:
     def draw_sensor_noise(self, count: int) -> np.ndarray:
         """The noise :meth:`sensors` would add over its next ``count`` calls, drawn now from the same
         seeded RNG in the same order ((count, 3), [q, eta, A_z]; 0 where a channel has no noise). For a
-        caller that samples the sensors itself (the compiled loop, ``sitl.compiled_loop``)."""
+        caller that samples the sensors itself (the compiled loop, ``sitl.run.compiled_loop``)."""
         noise = np.zeros((count, 3))
         stds = self.config.sensors.noise_std
         if any(s > 0.0 for s in stds):

@@ -1,6 +1,6 @@
 """The truth-model plant of a scenario (spec sitl.md, "Scenarios and the launcher"; vfa-model.md).
 
-One place builds the plant from a scenario, so that the in-process loop (``sitl/inprocess.py``)
+One place builds the plant from a scenario, so that the in-process loop (``sitl/run/inprocess.py``)
 and the simulator process (``vfa-sim serve``) fly exactly the same plant: the trim of
 ``[trim]``, the true actuators of ``[actuator]``, the matched uncertainty of ``[uncertainty]``,
 the sensor errors of ``[sensors]``, the internal step of ``[simulation]`` and the gust of

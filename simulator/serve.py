@@ -2,7 +2,7 @@
 "MAVLink link"; process contract docs/sitl-processes.md; wire contract docs/sitl-contracts.md).
 
 It flies the scenario's plant (``simulator.scenario_plant.build_plant``, float64 throughout), one
-control period h at a time, in the order of the in-process loop (``sitl/inprocess.py``):
+control period h at a time, in the order of the in-process loop (``sitl/run/inprocess.py``):
 
   1. the faults due at t are applied (``simulator.faults``) and the sensors sampled;
   2. the sample goes to the flight software (VFA_SENSORS, float32 on the wire) - or, while a

@@ -21,8 +21,8 @@ from ground.live import DEFAULT_PORT as DEFAULT_LIVE_PORT
 from proto.channels import CHANNEL_AZ, CONTROLLER_MODES
 from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE, path_error
 from proto.scenario import ScenarioError, check_uncertainty_scale, load_scenario
-from sitl.gain_files import resolve_gain_table
-from sitl.metrics import json_safe, wall_times
+from sitl.analysis.metrics import json_safe, wall_times
+from sitl.run.gain_files import resolve_gain_table
 
 
 def cmd_run(args) -> int:
@@ -42,13 +42,13 @@ def cmd_run(args) -> int:
             shutil.rmtree(out_dir, ignore_errors=True)
         raise
     if not args.inprocess:
-        from sitl.launcher import run_processes
+        from sitl.run.launcher import run_processes
 
         summary = run_processes(scenario, args.scenario, gains_path, args.controller, args.actuator_tau,
                                 out_dir, progress=not args.json and sys.stderr.isatty(), plot=args.plot,
                                 insecure=args.insecure)
     else:
-        from sitl.inprocess import run_inprocess
+        from sitl.run.inprocess import run_inprocess
 
         result = run_inprocess(scenario, list(table.points), controller=args.controller,
                                actuator_tau_s=args.actuator_tau, progress=not args.json and sys.stderr.isatty(),
@@ -119,7 +119,7 @@ STUDY_RD1_BEST_OVERRIDE = (("gamma_scale", 0.3),)
 
 
 def cmd_study(args) -> int:
-    from sitl.study import run_study
+    from sitl.analysis.study import run_study
 
     scenario = load_scenario(args.scenario)
     if args.uncertainty_scale is not None:   # the scenario files' range (issue 25, item 17)
@@ -150,8 +150,8 @@ def _float_list(text: str, flag: str, positive: bool = True) -> list[float]:
 
 
 def cmd_map(args) -> int:
-    """Robustness map: scale x tau x controller (sitl/robustness.py)."""
-    from sitl.robustness import CONTROLLERS, map_runs, run_grid, write_map
+    """Robustness map: scale x tau x controller (sitl/analysis/robustness.py)."""
+    from sitl.analysis.robustness import CONTROLLERS, map_runs, run_grid, write_map
 
     scenario = load_scenario(args.scenario)
     scales = [check_uncertainty_scale(scale, "--scales") for scale in _float_list(args.scales, "--scales",
@@ -181,9 +181,9 @@ def cmd_map(args) -> int:
 
 
 def cmd_sensitivity(args) -> int:
-    """rd2 over the scale for several sub-step counts and modifications (sitl/robustness.py)."""
+    """rd2 over the scale for several sub-step counts and modifications (sitl/analysis/robustness.py)."""
     from proto.adaptation import MODIFICATIONS
-    from sitl.robustness import run_grid, sensitivity_markdown, sensitivity_runs
+    from sitl.analysis.robustness import run_grid, sensitivity_markdown, sensitivity_runs
 
     scenario = load_scenario(args.scenario)
     scales = [check_uncertainty_scale(scale, "--scales") for scale in _float_list(args.scales, "--scales",
@@ -224,25 +224,25 @@ def cmd_bench(args) -> int:
         raise ScenarioError(f"--uncertainty-scale applies to the in-process benchmark only, not with {other}, "
                             f"got {args.uncertainty_scale}")
     if args.realtime:
-        from sitl.bench_realtime import main as bench_realtime_main
+        from sitl.bench.realtime import main as bench_realtime_main
 
         argv = ["--duration", f"{args.duration:g}"] + (["--json"] if args.json else [])
         if args.gains:
             argv += ["--gains", args.gains]
         return bench_realtime_main(argv)
     if args.campaign:
-        from sitl.bench_campaign import main as bench_campaign_main
+        from sitl.bench.campaign import main as bench_campaign_main
 
         argv = (["--json"] if args.json else []) + (["--gains", args.gains] if args.gains else [])
         return bench_campaign_main(argv)
     if args.processes:
-        from sitl.bench_processes import main as bench_processes_main
+        from sitl.bench.processes import main as bench_processes_main
 
         argv = ["--scenario", args.scenario or seed, "--realtime-seconds", "0"] + (["--json"] if args.json else [])
         if args.gains:
             argv += ["--gains", args.gains]
         return bench_processes_main(argv)
-    from sitl.bench import format_table, run_benchmark
+    from sitl.bench.inprocess import format_table, run_benchmark
 
     scenario = load_scenario(args.scenario or seed)
     if args.uncertainty_scale is not None:   # the scenario files' range (issue 25, item 17)
@@ -259,7 +259,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_up(args) -> int:
-    from sitl.launcher import run_up
+    from sitl.run.launcher import run_up
 
     scenario = load_scenario(args.scenario)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
@@ -282,7 +282,7 @@ def cmd_up(args) -> int:
 
 def cmd_secrets(args) -> int:
     """Fresh deployment credentials (docker compose: Docker secrets; docs/security.md)."""
-    from sitl.session import write_deployment_secrets
+    from sitl.run.session import write_deployment_secrets
 
     written = write_deployment_secrets(Path(args.out))
     print(json.dumps({"secrets": [str(path) for path in written]}))
@@ -296,8 +296,8 @@ def cmd_reference(args) -> int:
     import numpy as np
 
     from fsw.control.flight_controller import ControllerConfig
-    from sitl.continuous import run_continuous
-    from sitl.inprocess import run_inprocess
+    from sitl.analysis.continuous import run_continuous
+    from sitl.run.inprocess import run_inprocess
 
     scenario = load_scenario(args.scenario)
     if args.rate is not None:
@@ -454,7 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=None, help="scenario (default: the seed study)")
     p.add_argument("--processes", action="store_true", help="the lockstep SITL processes: speed factor, step times")
     p.add_argument("--campaign", action="store_true", help="campaign throughput on Dask with 1 and 2 workers, "
-                   "scheduler cost per task, result size, and a 10,000-run projection (python -m sitl.bench_campaign "
+                   "scheduler cost per task, result size, and a 10,000-run projection (python -m sitl.bench.campaign "
                    "for its options)")
     p.add_argument("--realtime", action="store_true",
                    help="the real-time processes at 100 Hz against a CPU-bound competitor: wake-up jitter")
@@ -469,7 +469,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="in-process: also the cost by control rate (50-500 Hz) and by gain-table size")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.set_defaults(func=cmd_bench)
-    from sitl.campaign_cli import add_parsers
+    from sitl.campaign.cli import add_parsers
 
     add_parsers(sub)
     return parser
@@ -482,7 +482,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--plot needs --out DIR")
     if getattr(args, "insecure", False) and args.command != "campaign":   # campaign warns about its own links
         print(f"vfa-sitl {args.command}: {INSECURE_WARNING}", file=sys.stderr)
-    from sitl.launcher import LaunchError
+    from sitl.run.launcher import LaunchError
 
     try:
         return int(args.func(args))

@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     result: dict = {"gain_table_content_sha256": json.loads(gains.read_text())["provenance"]["content_sha256"]}
     if "inprocess" in parts:
         from proto.scenario import load_scenario
-        from sitl.inprocess import run_inprocess
+        from sitl.run.inprocess import run_inprocess
 
         points = _points(gains)
         for path, controller, tau, duration in RUNS:

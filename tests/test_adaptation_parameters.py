@@ -192,8 +192,8 @@ def test_fsw_cli_refuses_a_bad_adaptation_override(small_gain_table_path, tmp_pa
 
 
 def test_the_sweep_report_finds_the_band_and_the_best_rate(tmp_path):
-    from sitl.campaign import write_results
-    from sitl.sweep_report import write_sweep_report
+    from sitl.analysis.sweep_report import write_sweep_report
+    from sitl.campaign.runner import write_results
 
     rows = []
     for g, az in ((0.1, 0.5), (1.0, 0.2), (3.0, 0.25)):

@@ -122,7 +122,7 @@ def test_only_features_both_compose_clis_read(name: str) -> None:
 @pytest.mark.sitl   # runs docker-compose where it is installed (a process)
 def test_docker_compose_1_29_reads_the_files_with_the_overrides(tmp_path: Path) -> None:
     """The v1 CLI's own parser, where it is installed (tests/test_compose_up.py runs the files for real)."""
-    from sitl.session import write_deployment_secrets
+    from sitl.run.session import write_deployment_secrets
 
     if shutil.which("docker-compose") is None:
         pytest.skip("docker-compose is not installed here (the compose stage of .ci/run installs it)")
@@ -184,7 +184,7 @@ def test_the_offline_override_runs_the_projects_router_with_the_same_configurati
     main, offline = _raw(), _raw(OFFLINE)
     router = offline["services"]["zenoh-router"]
     assert router["image"] == main["services"]["simulator"]["image"]
-    assert router["command"] == ["python3", "-m", "sitl.router", f"/run/secrets/{ROUTER_CONFIG_TARGET}"]
+    assert router["command"] == ["python3", "-m", "sitl.run.router", f"/run/secrets/{ROUTER_CONFIG_TARGET}"]
     assert router["healthcheck"]["test"][0] == "CMD"
     # the secrets, user, capabilities come from the main file: only the image, command and check change
     assert set(router) == {"image", "build", "command", "healthcheck"}
@@ -263,7 +263,7 @@ def test_processes_reach_each_other_through_the_router_in_client_mode() -> None:
 def test_credentials_are_docker_secrets_one_role_per_service(tmp_path: Path) -> None:
     """Issue 10: the MAVLink key and the Zenoh passwords are Docker secrets (files under
     /run/secrets), never plain environment values; each service authenticates as its own role."""
-    from sitl.session import write_deployment_secrets
+    from sitl.run.session import write_deployment_secrets
 
     compose = _compose()
     services, declared = compose["services"], compose["secrets"]

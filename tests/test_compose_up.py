@@ -49,8 +49,8 @@ import pytest
 
 from ground.plot import read_log
 from proto.topics import CONTROL_KEY, FSW_LINK_KEY, SIM_LINK_KEY, TRUTH_KEY
-from sitl.router import count_auth_refusals
-from sitl.session import write_deployment_secrets
+from sitl.run.router import count_auth_refusals
+from sitl.run.session import write_deployment_secrets
 
 pytestmark = pytest.mark.compose
 
@@ -300,12 +300,12 @@ def test_compose_up_flies_the_smoke_scenario_and_down_leaves_nothing(
         flying_since = time.monotonic()   # `up -d` returns once the simulator has started
         _check_hygiene(project)
         # the kernels compiled at build time load from the image's cache: nothing compiles at start-up
-        cached = project.compose("exec", "-T", "ground", "python3", "-m", "sitl.warm_kernels", IMAGE_GAIN_TABLE,
+        cached = project.compose("exec", "-T", "ground", "python3", "-m", "sitl.run.warm_kernels", IMAGE_GAIN_TABLE,
                                  SMOKE_SCENARIO, "--require-cached", timeout=300)
         assert cached.returncode == 0, cached.stdout + cached.stderr
-        # the floating-point platform the flight software computes on, against the host's (sitl/numerics.py)
+        # the floating-point platform the flight software computes on, against the host's (sitl/analysis/numerics.py)
         in_container = json.loads(_ok(project.compose("exec", "-T", "flight-software", "python3", "-m",
-                                                      "sitl.numerics", "--json")).stdout)
+                                                      "sitl.analysis.numerics", "--json")).stdout)
 
         # the ground CLI, in the ground container: an A_z step, accepted by the flight software
         step = _ok(project.compose("exec", "-T", "ground", "vfa-ground", "step", "az", str(AZ_STEP_FT_S2),
@@ -441,10 +441,10 @@ def _check_same_flight_as_the_host(tmp_path: Path, logs_dir: Path, gains: Path, 
     """The containers fly paced lockstep, so their flight is the host's lockstep flight of the same
     scenario, gain table and command (``vfa-sitl run``, the A_z step at the simulation time the flight
     software applied it): every control and truth sample equal bit for bit where the host computes the
-    same last bits as the container (equal numerics fingerprints, sitl/numerics.py: the compose file
+    same last bits as the container (equal numerics fingerprints, sitl/analysis/numerics.py: the compose file
     passes the host's OpenBLAS settings through), else within CROSS_PLATFORM_RELATIVE; the test says
     which comparison it made."""
-    from sitl.numerics import CROSS_PLATFORM_RELATIVE, fingerprint, flight_differences
+    from sitl.analysis.numerics import CROSS_PLATFORM_RELATIVE, fingerprint, flight_differences
 
     host_numerics = fingerprint()
     bit_for_bit = host_numerics["digest"] == container_numerics["digest"]

@@ -15,7 +15,7 @@ import pytest
 
 from fsw.control.flight_controller import Commands, ControllerConfig, FlightController, Measurement
 from proto.scenario import CommandEvent
-from sitl.inprocess import run_inprocess
+from sitl.run.inprocess import run_inprocess
 
 RELATIVE = 1e-9
 STATE_TRACES = ("az", "eta", "q", "alpha", "V")

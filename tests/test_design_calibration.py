@@ -50,7 +50,7 @@ def test_seed_actuator_form_differs_from_unity_dc_in_the_input_block(point) -> N
     np.testing.assert_allclose(unity.b[6:8], np.diag([1 / 1.5, 1 / 4.0]))
     np.testing.assert_array_equal(seed.b[:6], 0.0)
     np.testing.assert_array_equal(seed.b[8:], 0.0)
-    # default is the seed's form, and the positional 6-argument call (sitl/study.py) still works
+    # default is the seed's form, and the positional 6-argument call (sitl/analysis/study.py) still works
     np.testing.assert_array_equal(uncertain_plant(point.rd2, theta, lam, tau).b, seed.b)
     psi_lambda, psi_m = nominal_adaptive_parameters(10, 2, 3)
     positional = snapshot_margins(point.rd2, theta, lam, tau, psi_lambda, psi_m)

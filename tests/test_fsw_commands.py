@@ -259,7 +259,7 @@ def test_every_shipped_scenario_fits_whole_when_queued_at_t0() -> None:
                        if not p.name.startswith("campaign-"))       # campaign files (docs/campaigns.md)
     assert scenarios
     clock = _FakeClock()
-    clock.next_step_us = 0   # before the run starts, as sitl.bench_processes.start_with_scenario_commands
+    clock.next_step_us = 0   # before the run starts, as sitl.bench.processes.start_with_scenario_commands
     server = _offline_server(clock)
     for path in scenarios:
         for command in scenario_commands(load_scenario(path), origin="test"):
@@ -335,7 +335,7 @@ def test_bad_bounds_are_refused_naming_the_argument(options: dict[str, object], 
 
 
 def test_the_flood_benchmark_runs_small_and_counts_the_flood() -> None:
-    from sitl.bench_commands import main, run_benchmark
+    from sitl.bench.commands import main, run_benchmark
 
     result = run_benchmark(commands=1_000, steps=200, max_pending=64)
     assert result["accepted"] == 64 and result["rejected"] == 936

@@ -102,7 +102,7 @@ def test_the_process_stays_a_shell_around_the_core() -> None:
 
 
 def test_compiled_periods_are_counted_as_cycles_would_count_them(small_points) -> None:
-    """The compiled in-process engine hands its periods back to the core (sitl.compiled_loop)."""
+    """The compiled in-process engine hands its periods back to the core (sitl.run.compiled_loop)."""
     core, reference = _core(small_points), _core(small_points)
     assert not core.can_compile_next_period()                 # before the first sample
     core.cycle(0, _sample(small_points))

@@ -17,7 +17,7 @@ from fsw.control.laws import AdaptationConfig, Rd2Stacked, Rd2State, rd2_gamma_r
 from proto.scenario import ScenarioError, parse_scenario
 from simulator.plant import ActuatorConfig, LinearPlant, Plant, PlantConfig, PlantConfigError, UncertaintyConfig
 from simulator.trim import trim
-from sitl.assumptions import check_assumptions
+from sitl.analysis.assumptions import check_assumptions
 
 H = 0.01
 
@@ -86,7 +86,7 @@ def test_period_update_is_the_continuous_integral_and_one_explicit_step_is_not(s
 def test_substep_count_is_repeatable(seed_scenario, small_points):
     """Doubling the sub-steps barely moves a run at the calibrated scale (the quadrature has converged).
     Two 120 s runs on the compiled engine (slow: it needs the compiled kernels)."""
-    from sitl.inprocess import run_inprocess
+    from sitl.run.inprocess import run_inprocess
 
     sc = dataclasses.replace(seed_scenario, duration_s=120.0, evaluation_start_s=60.0)
     auto = run_inprocess(sc, small_points, controller="rd2", actuator_tau_s=1.5, engine="compiled")
@@ -107,8 +107,8 @@ def test_linear_plant_at_the_literal_seed_uncertainty_matches_the_continuous_loo
     the small table, 2026-12-21; 4.9x at 400 Hz; asserted > 1.6x, where a converged law's error would
     not shrink at all). No surface limit (the reference has none). The linear plant has no compiled
     engine, so both runs are the Python reference (at 400 Hz one run took 20 s here, at 100 Hz 5.4 s)."""
-    from sitl.continuous import run_continuous
-    from sitl.inprocess import run_inprocess
+    from sitl.analysis.continuous import run_continuous
+    from sitl.run.inprocess import run_inprocess
 
     cfg = ControllerConfig(surface_limit_rad=None)
     differences = []

@@ -209,7 +209,7 @@ def test_cache_location(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None
 
 def test_gains_overrides_the_cache_and_the_cached_table_is_copied_to_out(
         cache_dir: Path, builds: list[DesignParams], small_gain_table_path: Path, tmp_path: Path) -> None:
-    from sitl.gain_files import resolve_gain_table
+    from sitl.run.gain_files import resolve_gain_table
 
     path, table = resolve_gain_table(str(small_gain_table_path), tmp_path / "run", True)
     assert builds == [] and path == str(small_gain_table_path)

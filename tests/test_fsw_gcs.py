@@ -9,7 +9,7 @@ never accepts system 255, and ``vfa-fsw run`` refuses a bad ``--gcs`` or ``VFA_G
 Issue 25, item 1: without a key the link is telemetry-only (every PARAM_SET refused with the reason);
 unsigned commands from loopback only with ``--gcs-unsigned-loopback-commands`` (the ``loopback_commands``
 fixture), which warns; a key made of a passphrase the way MAVProxy makes it; and the session's
-ground-station key of ``vfa-sitl up`` (``sitl.session.SitlSession``, no router started).
+ground-station key of ``vfa-sitl up`` (``sitl.run.session.SitlSession``, no router started).
 """
 
 from __future__ import annotations
@@ -706,7 +706,7 @@ def _roles_with_gcs_key(session: Any) -> dict[str, str]:
 
 
 def test_a_session_makes_the_ground_station_key_of_a_fresh_passphrase_and_writes_it_0600(tmp_path, monkeypatch):
-    from sitl.session import SitlSession
+    from sitl.run.session import SitlSession
 
     monkeypatch.delenv(ENV_GCS_SIGNING_KEY, raising=False)
     session = SitlSession(tmp_path, gcs_signing=True)
@@ -730,7 +730,7 @@ def test_a_session_makes_the_ground_station_key_of_a_fresh_passphrase_and_writes
 
 
 def test_a_session_uses_a_given_ground_station_key_and_removes_stale_passphrase_files(tmp_path, monkeypatch):
-    from sitl.session import SitlSession
+    from sitl.run.session import SitlSession
 
     given = secrets.token_hex(32)
     monkeypatch.setenv(ENV_GCS_SIGNING_KEY, given)
@@ -747,7 +747,7 @@ def test_a_session_uses_a_given_ground_station_key_and_removes_stale_passphrase_
 
 
 def test_a_session_without_ground_station_signing_removes_an_inherited_key(tmp_path, monkeypatch):
-    from sitl.session import SitlSession
+    from sitl.run.session import SitlSession
 
     inherited = secrets.token_hex(32)
     monkeypatch.setenv(ENV_GCS_SIGNING_KEY, inherited)

@@ -213,9 +213,9 @@ def test_a_flooded_queue_of_the_real_flight_software_is_listed_and_cleared_and_t
     from ground.command_client import NoAnswerError, cancel_pending, query_pending, query_status, send_command
     from proto.topics import COMMAND_CANCEL_KEY
     from proto.zenoh_access import AccessRole
-    from sitl.bench_processes import ProcessPair
-    from sitl.launcher import LoggerProcess
-    from sitl.session import SitlSession
+    from sitl.bench.processes import ProcessPair
+    from sitl.run.launcher import LoggerProcess
+    from sitl.run.session import SitlSession
 
     scenario = tmp_path / "short.toml"
     scenario.write_text("[scenario]\nname = \"queue-flood\"\nduration_s = 5.0\n[trim]\neta_deg = 10.0\n")

@@ -1,4 +1,4 @@
-"""`vfa-ground` against a real authenticated session router (sitl.session): connection failures say
+"""`vfa-ground` against a real authenticated session router (sitl.run.session): connection failures say
 what is wrong (issue 25, item 8), ``--env`` works before and after the subcommand (item 5), negative
 values reach the flight software (item 12) and ``status`` prints units (item 11)."""
 
@@ -28,7 +28,7 @@ from proto.zenoh_session import (
     loopback_endpoint,
     open_session,
 )
-from sitl.session import SitlSession
+from sitl.run.session import SitlSession
 
 # Every test here starts a process (the session's router, the CLI): sitl (issue 24).
 pytestmark = pytest.mark.sitl

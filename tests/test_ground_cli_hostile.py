@@ -36,7 +36,7 @@ from proto.zenoh_session import (
     loopback_endpoint,
     require_authentication,
 )
-from sitl.session import SitlSession
+from sitl.run.session import SitlSession
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = str(REPO / "scenarios" / "seed-fig1-calibrated.toml")

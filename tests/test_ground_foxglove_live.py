@@ -434,7 +434,7 @@ WINDOW_S = 5.0
 def _live_session(tmp_path: Path, gains: Path) -> Iterator[tuple[object, LiveProcess, int]]:
     """A real-time ProcessPair in its own session and ``vfa-ground live`` as the session's logger role."""
     from proto.zenoh_access import AccessRole
-    from sitl.bench_processes import ProcessPair
+    from sitl.bench.processes import ProcessPair
 
     scenario = tmp_path / "live.toml"
     scenario.write_text(LIVE_SCENARIO)

@@ -77,7 +77,7 @@ def test_plot_adaptation_gives_each_parameter_group_its_own_readable_axis(tmp_pa
     time_s = np.linspace(0.0, 300.0, 3001)
     rd2 = {"time_s": time_s, **_synthetic_norms(time_s, 1e-3, adapting_from_s=5.0)}
     rd1 = {"time_s": time_s, **_synthetic_norms(time_s, 3e-3)}
-    rd1["psi2_norm"][:] = np.nan   # rd1 has one Psi and no Psi_m: NaN, as sitl/inprocess.py records it
+    rd1["psi2_norm"][:] = np.nan   # rd1 has one Psi and no Psi_m: NaN, as sitl/run/inprocess.py records it
     rd1["psi_m_norm"][:] = np.nan
 
     png = plot_adaptation({"rd2": rd2, "rd1": rd1}, tmp_path / "adaptation.png", "synthetic")

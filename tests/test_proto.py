@@ -27,7 +27,7 @@ from proto.mavlink_link import (
 )
 from proto.schemas import file_descriptor_set
 from proto.topics import ALL_KEYS, COMMAND_KEY, STATUS_KEY, TOPICS
-from sitl.attack_frames import FrameCapture
+from sitl.bench.attack_frames import FrameCapture
 
 REPO = Path(__file__).resolve().parents[1]
 CUSTOM_MESSAGE_IDS = range(41000, 41010)

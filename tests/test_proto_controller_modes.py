@@ -45,7 +45,9 @@ def test_the_mode_channel_takes_exactly_the_registry_s_modes():
 
 @pytest.mark.parametrize("lookup, value", [(controller_mode, "rd3"), (controller_mode, None),
                                            (mode_by_protobuf_value, 0), (mode_by_protobuf_value, 99),
-                                           (mode_by_custom_mode, -1), (mode_by_custom_mode, 3)])
+                                           (mode_by_custom_mode, -1),
+                                           (mode_by_custom_mode,   # one past the registry's (a new mode moves it)
+                                            1 + max(m.mavlink_custom_mode for m in CONTROLLER_MODE_REGISTRY))])
 def test_unknown_names_and_values_fail_loudly(lookup, value):
     with pytest.raises(UnknownControllerMode, match=repr(value).replace("(", r"\(")):
         lookup(value)

@@ -25,7 +25,7 @@ from proto.mavlink_link import (
     SIMULATOR_SIGNING_LINK_ID,
     new_link,
 )
-from sitl.attack_frames import FrameCapture
+from sitl.bench.attack_frames import FrameCapture
 
 WAIT_S = 5.0
 KEY = secrets.token_bytes(32)
@@ -47,7 +47,8 @@ def _server_and_sender(key: bytes | None) -> Iterator[tuple[MavlinkEndpoint, soc
 
 def _fsw_frames(key: bytes | None) -> dict[str, bytes]:
     """Datagrams as the flight software (or a forger) would send them: hot messages, good and bad.
-    Not ``sitl.attack_frames``' kinds on purpose: fast_mavlink's encoder and the hot messages are what is compared."""
+    Not ``sitl.bench.attack_frames``' kinds on purpose: fast_mavlink's encoder and the hot messages are what is
+    compared."""
     genuine = new_link(FrameCapture(), FSW_COMPONENT_ID, key, FSW_SIGNING_LINK_ID)
     fast_mavlink.send_hil_actuator_controls(genuine, 10_000, (0.1, -0.2, 0.3, 0.0, 40.0),
                                             mavlink.MAV_MODE_FLAG_HIL_ENABLED, 1)

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from proto import fast_mavlink, mavlink_link
 from proto.generated import vfa_mavlink as mavlink
-from sitl.attack_frames import FrameCapture
+from sitl.bench.attack_frames import FrameCapture
 
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 UINT64 = st.integers(0, 2**64 - 1)

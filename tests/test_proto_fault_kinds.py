@@ -155,10 +155,10 @@ class _AlwaysReadyCore:
 
 @pytest.mark.parametrize("kind", FAULT_KIND_REGISTRY, ids=REGISTRY_IDS)
 def test_a_compiled_stretch_starts_while_a_kind_is_active_as_its_flag_says(seed_scenario, kind: FaultKind):
-    """``sitl.inprocess._Stretches.can_start`` (the compiled loop's gate) with a core that allows a stretch:
+    """``sitl.run.inprocess._Stretches.can_start`` (the compiled loop's gate) with a core that allows a stretch:
     it starts under the kind exactly when ``compiled_stretch`` is set, once the Python step applied the
     fault to the plant; with no fault active it starts."""
-    from sitl.inprocess import _Stretches
+    from sitl.run.inprocess import _Stretches
 
     plant = build_plant(seed_scenario)
     injector = FaultInjector((_fault_event(kind, 0.0, 10.0),))
@@ -175,7 +175,7 @@ def test_the_compiled_loop_runs_stretches_under_exactly_the_kinds_that_allow_the
                                                                                    kind: FaultKind):
     """A short compiled in-process run with the kind active from 0.5 s to the end: compiled periods after
     its start only if the kind allows a stretch (the Python step runs its periods otherwise)."""
-    from sitl.inprocess import run_inprocess
+    from sitl.run.inprocess import run_inprocess
 
     start_s, duration_s = 0.5, 1.0
     scenario = replace(seed_scenario, duration_s=duration_s, commands=(),

@@ -42,7 +42,7 @@ from proto.mavlink_link import (
     SIMULATOR_SIGNING_LINK_ID,
     VEHICLE_SYSTEM_ID,
 )
-from sitl.attack_frames import FOREIGN_SYSTEM_ID, FrameCapture
+from sitl.bench.attack_frames import FOREIGN_SYSTEM_ID, FrameCapture
 
 FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 KEY = bytes(range(1, 33))
@@ -72,7 +72,7 @@ def _frames(count: int, component_id: int, key: bytes | None, link_id: int, firs
     """``count`` frames (HEARTBEATs and HIL_ACTUATOR_CONTROLS, some non-finite) with signature timestamps
     ``first_timestamp + step * i`` (pymavlink's own link: the timestamps are exactly these).
 
-    Not ``sitl.attack_frames.frame_sender`` on purpose: its timestamps follow the wall clock, and an
+    Not ``sitl.bench.attack_frames.frame_sender`` on purpose: its timestamps follow the wall clock, and an
     example must replay exactly."""
     frames = []
     for index in range(count):

@@ -51,7 +51,7 @@ from proto.mavlink_link import (
 from proto.scenario import load_scenario
 from simulator.core import ServeOptions
 from simulator.serve import SimulatorProcess
-from sitl.attack_frames import FOREIGN_SYSTEM_ID, FrameCapture, frame_sender, heartbeat_frame
+from sitl.bench.attack_frames import FOREIGN_SYSTEM_ID, FrameCapture, frame_sender, heartbeat_frame
 
 WAIT_S = 5.0
 PERIOD_US = 10_000
@@ -59,7 +59,7 @@ PERIOD_US = 10_000
 
 def _heartbeats(component_id: int, key: bytes | None, link_id: int, count: int = 1,
                 system_id: int = mavlink_link.VEHICLE_SYSTEM_ID) -> list[bytes]:
-    """``count`` HEARTBEATs of one sender (``sitl.attack_frames``), one stream: the timestamps count up."""
+    """``count`` HEARTBEATs of one sender (``sitl.bench.attack_frames``), one stream: the timestamps count up."""
     link, capture = frame_sender(component_id, key, link_id, system_id)
     return [heartbeat_frame(link, capture) for _ in range(count)]
 
@@ -228,7 +228,7 @@ def test_every_datagram_is_counted_once_whatever_it_holds() -> None:
     valid = [_heartbeats(FSW_COMPONENT_ID, key, 20 + i)[0] for i in range(5)]
     corrupted = bytearray(valid[0])
     corrupted[12] ^= 0xFF
-    version_1 = FrameCapture()   # a MAVLink 1 frame: sitl.attack_frames builds MAVLink 2 only
+    version_1 = FrameCapture()   # a MAVLink 1 frame: sitl.bench.attack_frames builds MAVLink 2 only
     mavlink.MAVLink(version_1, srcSystem=1, srcComponent=FSW_COMPONENT_ID).heartbeat_send(
         mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, force_mavlink1=True)
     garbage = [b"", b"\x00" * 20 + b"not mavlink", valid[1][: len(valid[1]) // 2], bytes(corrupted),
@@ -295,7 +295,8 @@ def test_an_unsigned_server_keeps_answering_its_first_peer() -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
             attacker.bind(("127.0.0.1", 0))
             attacker.settimeout(0.3)
-            # finite, out-of-range controls (not sitl.attack_frames' NaN ones): the lock stops steering, not only NaN
+            # finite, out-of-range controls (not sitl.bench.attack_frames' NaN ones): the lock stops steering,
+            # not only NaN
             controls = mavlink_link.actuator_controls(9.0, 9.0, 9.0, 9.0, 9e9)
             link, capture = frame_sender(FSW_COMPONENT_ID, None, 0)
             link.hil_actuator_controls_send(0, controls, 0, 0)
@@ -333,7 +334,7 @@ def test_an_unsigned_tcp_server_refuses_a_second_connection() -> None:
 
 # -- the flight software's link: POWEROFF and VFA_SIM_CONFIG ------------------------------------
 
-# decoded messages, not sitl.attack_frames' wire frames: FswLink.receive takes what the endpoint accepted
+# decoded messages, not sitl.bench.attack_frames' wire frames: FswLink.receive takes what the endpoint accepted
 def _config(period_us: int = PERIOD_US, lockstep: bool = True, scenario: str = "demo"):
     return mavlink.MAVLink_vfa_sim_config_message(period_us, 0.0, int(lockstep), scenario.encode())
 

@@ -2,7 +2,7 @@
 deferred telemetry, and, through the real processes, what the setup reports (issue 11, item 3).
 
 No test asserts a timing figure (the machine is shared and noisy): the targets are the benchmark's
-(``sitl.bench_realtime``). The unit tests never let the setup change the test process itself:
+(``sitl.bench.realtime``). The unit tests never let the setup change the test process itself:
 ``os.sched_setscheduler``, ``mlockall`` and ``os.sched_setaffinity`` are replaced by fakes, and the
 garbage collector is restored after each test.
 """
@@ -289,7 +289,7 @@ def test_the_processes_report_the_scheduler_obtained_and_every_fallback(tmp_path
                                                                         fsw_flags: list[str]) -> None:
     from ground.command_client import query_status
     from proto.topics import FSW_EVENT_KEY, TIMING_KEY
-    from sitl.bench_processes import ProcessPair
+    from sitl.bench.processes import ProcessPair
 
     scenario = tmp_path / "realtime.toml"
     scenario.write_text(REALTIME_SCENARIO)

@@ -23,7 +23,7 @@ from proto.toml_fields import (
     string_value,
 )
 from simulator.params import ParameterError, params_from_mapping
-from sitl.campaign_spec import CampaignError, parse_campaign
+from sitl.campaign.spec import CampaignError, parse_campaign
 
 
 class FieldError(ValueError):

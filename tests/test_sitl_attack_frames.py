@@ -1,4 +1,4 @@
-"""The attack-frame factory ``sitl.attack_frames`` (project issue 26, item 8; docs/security.md, "Attack
+"""The attack-frame factory ``sitl.bench.attack_frames`` (project issue 26, item 8; docs/security.md, "Attack
 figures"): every kind of ``ATTACK_KINDS`` is what its description says, decoded by pymavlink's own
 parser (message, fields, sender, signed or not, and with which key), and a signed server on a real
 127.0.0.1 socket drops each datagram once, as ``SIGNED_SERVER_REASON`` says. No processes; bounded waits.
@@ -18,7 +18,7 @@ import pytest
 from proto import mavlink_link
 from proto.generated import vfa_mavlink as mavlink
 from proto.mavlink_endpoint import DropReason, LinkAddress, MavlinkEndpoint
-from sitl.attack_frames import (
+from sitl.bench.attack_frames import (
     ATTACK_KINDS,
     FOREIGN_SYSTEM_ID,
     FSW_RECEIVER,

@@ -1,5 +1,5 @@
-"""Campaign files, their runs and keys, the journal and the result file (sitl/campaign_spec.py,
-sitl/campaign.py; project issue 12). No Dask here: tests/test_sitl_campaign_dask.py runs real clusters."""
+"""Campaign files, their runs and keys, the journal and the result file (sitl/campaign/spec.py,
+sitl/campaign/runner.py; project issue 12). No Dask here: tests/test_sitl_campaign_dask.py runs real clusters."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from sitl.campaign import Journal, execute_run, read_results, write_results
-from sitl.campaign_spec import CampaignError, draw, expand, load_campaign, parse_campaign
+from sitl.campaign.runner import Journal, execute_run, read_results, write_results
+from sitl.campaign.spec import CampaignError, draw, expand, load_campaign, parse_campaign
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = REPO / "tests" / "data" / "campaign-tiny.toml"
@@ -189,7 +189,7 @@ def test_a_run_that_raises_is_an_error_row_naming_the_cause(small_gain_table_pat
 
 
 def test_the_projection_is_compute_or_scheduler_bound() -> None:
-    from sitl.bench_campaign import project
+    from sitl.bench.campaign import project
 
     p = project(run_s=1.0, per_task_s=0.001, startup_s=2.0, runs=10_000, cores=64)
     assert p["compute_s"] == 157.0 and p["scheduler_s"] == 10.0 and p["wall_s"] == 159.0 and p["limit"] == "compute"

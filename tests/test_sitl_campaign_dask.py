@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from sitl.campaign import read_results, run_campaign
-from sitl.campaign_spec import load_campaign
+from sitl.campaign.runner import read_results, run_campaign
+from sitl.campaign.spec import load_campaign
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
@@ -32,8 +32,8 @@ def _free_port() -> int:
 
 
 def test_a_tiny_campaign_on_two_local_workers_then_resumed(tmp_path: Path, small_gain_table_path: Path) -> None:
-    from sitl.campaign_spec import expand
-    from sitl.inprocess import run_inprocess
+    from sitl.campaign.spec import expand
+    from sitl.run.inprocess import run_inprocess
 
     campaign = load_campaign(TINY)
     gains = small_gain_table_path.read_text()

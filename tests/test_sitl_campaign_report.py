@@ -1,4 +1,4 @@
-"""The campaign report (sitl/campaign_report.py) on synthetic result rows: axis choice, cell aggregation, the
+"""The campaign report (sitl/campaign/report.py) on synthetic result rows: axis choice, cell aggregation, the
 Markdown table and the figures (with and without Monte Carlo, partial campaigns, error rows)."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl.campaign_report import (
+from sitl.campaign.report import (
     METRICS,
     aggregate_cells,
     aggregated_over,

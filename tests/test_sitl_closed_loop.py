@@ -13,9 +13,9 @@ import pytest
 
 from proto.scenario import CommandEvent, ScenarioError, load_scenario, parse_scenario
 from simulator.envelope import divergence_reason
-from sitl.continuous import run_continuous
-from sitl.inprocess import run_inprocess
-from sitl.metrics import tracking_summary
+from sitl.analysis.continuous import run_continuous
+from sitl.analysis.metrics import tracking_summary
+from sitl.run.inprocess import run_inprocess
 
 
 def _short(scenario, duration_s=20.0, step_at_s=2.0, scale=0.25):

@@ -30,7 +30,7 @@ import pytest
 from ground.command_client import query_status
 from proto.generated import vfa_pb2
 from proto.topics import CONTROL_KEY, FSW_EVENT_KEY
-from sitl.attack_frames import (
+from sitl.bench.attack_frames import (
     FOREIGN_SYSTEM_ID,
     FSW_RECEIVER,
     SIM_RECEIVER,
@@ -39,7 +39,7 @@ from sitl.attack_frames import (
     heartbeat_frame,
     recorded_frames,
 )
-from sitl.bench_processes import ProcessPair
+from sitl.bench.processes import ProcessPair
 
 pytestmark = pytest.mark.sitl
 
@@ -166,7 +166,7 @@ def test_sensor_loss_enters_failsafe_within_the_watchdog_periods_and_recovers(
 
 def _frames(key: bytes, role: LinkRole) -> dict[str, list[bytes]]:
     """Datagrams ``role``'s receiver, expecting its peer's packets, must drop, by the reason expected
-    (``sitl.attack_frames``)."""
+    (``sitl.bench.attack_frames``)."""
     peer, link_id = role.peer_component_id, role.peer_link_id
     genuine = heartbeat_frame(*frame_sender(peer, key, link_id + 10))
     bad_crc = bytearray(genuine)

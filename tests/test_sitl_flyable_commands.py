@@ -17,7 +17,7 @@ import pytest
 
 from proto.channels import CHANNEL_AZ, CHANNEL_ETA, DEFAULT_COMMAND_LIMITS
 from proto.scenario import CommandEvent
-from sitl.inprocess import run_inprocess
+from sitl.run.inprocess import run_inprocess
 
 AZ_MIN, AZ_MAX = DEFAULT_COMMAND_LIMITS.of(CHANNEL_AZ)
 ETA_MIN_DEG, ETA_MAX_DEG = DEFAULT_COMMAND_LIMITS.of(CHANNEL_ETA)

@@ -39,9 +39,9 @@ import pytest
 from proto import mavlink_link
 from proto.generated import vfa_mavlink as mavlink
 from proto.mavlink_endpoint import DropReason
-from sitl.attack_frames import FOREIGN_SYSTEM_ID, FSW_RECEIVER, SIM_RECEIVER, FrameCapture, LinkRole, frame_sender
-from sitl.bench_processes import ProcessPair
-from sitl.bench_security import link_counters, send_paced, wait_link_up
+from sitl.bench.attack_frames import FOREIGN_SYSTEM_ID, FSW_RECEIVER, SIM_RECEIVER, FrameCapture, LinkRole, frame_sender
+from sitl.bench.processes import ProcessPair
+from sitl.bench.security import link_counters, send_paced, wait_link_up
 
 pytestmark = pytest.mark.sitl
 
@@ -85,8 +85,8 @@ def _scenario(tmp_path: Path) -> Path:
 
 class _FrameSource:
     """A MAVLink 2 sender writing to a capture; ``timestamp`` fixes the signature timestamps (pymavlink's
-    own link: they then count up by one from it); None: the wall clock (``sitl.attack_frames.frame_sender``).
-    Its frames are not ``sitl.attack_frames``' fixed ones on purpose: the fuzz draws every field from ``rng``."""
+    own link: they then count up by one from it); None: the wall clock (``sitl.bench.attack_frames.frame_sender``).
+    Its frames are not ``sitl.bench.attack_frames``' fixed ones on purpose: the fuzz draws every field from ``rng``."""
 
     def __init__(self, component_id: int, key: bytes | None, link_id: int,
                  system_id: int = mavlink_link.VEHICLE_SYSTEM_ID, timestamp: int | None = None) -> None:

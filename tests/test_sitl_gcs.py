@@ -1,5 +1,5 @@
 """The ground-station endpoint of real processes (project issue 13; docs/ground-station.md): ``vfa-sim
-serve`` and ``vfa-fsw run --gcs udp:127.0.0.1:PORT`` (``sitl.bench_processes.ProcessPair``, a session of
+serve`` and ``vfa-fsw run --gcs udp:127.0.0.1:PORT`` (``sitl.bench.processes.ProcessPair``, a session of
 their own), pymavlink's ``mavutil`` as the ground station (system 255) listening on PORT, the way
 QGroundControl or MAVProxy listen on 14550.
 
@@ -40,7 +40,7 @@ import pytest
 from fsw.gcs import UNSIGNED_LOOPBACK_WARNING
 from proto.generated import vfa_mavlink, vfa_pb2
 from proto.topics import COMMAND_ACK_KEY
-from sitl.bench_processes import ProcessPair
+from sitl.bench.processes import ProcessPair
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 

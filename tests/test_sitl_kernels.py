@@ -18,7 +18,7 @@ from proto import cache_dirs
 from proto.scenario import FaultEvent, GustSpec, load_scenario
 from simulator.plant import Plant, PlantConfigError
 from simulator.scenario_plant import build_plant
-from sitl.inprocess import run_inprocess
+from sitl.run.inprocess import run_inprocess
 
 REPO = Path(__file__).resolve().parents[1]
 STATE_TRACES = ("az", "eta", "q", "alpha", "V")
@@ -228,7 +228,7 @@ def test_jit_cache_is_keyed_by_the_kernel_sources(tmp_path, monkeypatch):
 @pytest.mark.slow   # the compiled kernels: about a minute to compile on a cold numba cache
 def test_bench_reports_the_figures_a_user_compares(seed_scenario, small_points):
     """``vfa-sitl bench --json`` keys (issue 11, item 4) on a short run; the table prints them."""
-    from sitl.bench import format_table, run_benchmark
+    from sitl.bench.inprocess import format_table, run_benchmark
 
     scenario = replace(seed_scenario, duration_s=2.0, commands=seed_scenario.commands[:2])
     result = run_benchmark(scenario, small_points, step_samples=50, reference_seconds=1.0)

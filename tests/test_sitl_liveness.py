@@ -1,7 +1,7 @@
 """Liveness of the SITL processes, both ways, lockstep and real time (project issue 10, "Liveness";
 docs/sitl-processes.md, "Signing and liveness").
 
-Real processes (``sitl.bench_processes.ProcessPair``), real loopback sockets; every wait is bounded.
+Real processes (``sitl.bench.processes.ProcessPair``), real loopback sockets; every wait is bounded.
 Readiness is the flight software's ``vfa/fsw/status`` (``link_up``, simulation time moving), asked
 through the pair's Zenoh session (``ProcessPair.observer``).
 
@@ -28,7 +28,7 @@ import pytest
 
 from ground.command_client import query_status
 from proto.exit_codes import EXIT_OK, EXIT_PEER_LOST
-from sitl.bench_processes import ProcessPair
+from sitl.bench.processes import ProcessPair
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 

@@ -2,7 +2,7 @@
 
 Real processes (``vfa-sim serve``, ``vfa-fsw run``), real loopback sockets and Zenoh sessions. The
 sensors and the surface commands cross the link as float32 (MAVLink ``float``): the replica below
-is the in-process loop of ``sitl/inprocess.py`` with that one rounding added, and it must give the
+is the in-process loop of ``sitl/run/inprocess.py`` with that one rounding added, and it must give the
 simulator's plant trajectory bit for bit (same sha256 over every state and command). Against the
 float64 in-process loop itself the difference is the float32 rounding only (checked to be small).
 """
@@ -28,8 +28,8 @@ from proto.generated import vfa_pb2
 from proto.scenario import load_scenario
 from simulator.faults import FaultInjector
 from simulator.scenario_plant import build_plant
-from sitl.bench_processes import ProcessPair
-from sitl.inprocess import run_inprocess
+from sitl.bench.processes import ProcessPair
+from sitl.run.inprocess import run_inprocess
 
 pytestmark = pytest.mark.sitl
 

@@ -1,11 +1,11 @@
-"""sitl/numerics.py: the floating-point platform's fingerprint, which decides whether two flights are
+"""sitl/analysis/numerics.py: the floating-point platform's fingerprint, which decides whether two flights are
 compared bit for bit (the compose stage, tests/test_compose_up.py) or within a tolerance."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from sitl import numerics
+from sitl.analysis import numerics
 
 
 def test_the_fingerprint_is_repeatable_and_names_the_blas_environment(monkeypatch):

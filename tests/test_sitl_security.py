@@ -21,9 +21,9 @@ from proto.generated import vfa_pb2
 from proto.topics import CONTROL_KEY, TRUTH_KEY
 from proto.zenoh_access import AccessRole
 from proto.zenoh_session import ZenohSessionError, open_session
-from sitl.bench_processes import ProcessPair
-from sitl.launcher import LoggerProcess, log_completeness
-from sitl.session import SitlSession
+from sitl.bench.processes import ProcessPair
+from sitl.run.launcher import LoggerProcess, log_completeness
+from sitl.run.session import SitlSession
 
 pytestmark = pytest.mark.sitl
 
@@ -234,7 +234,7 @@ def test_a_killed_flight_software_fails_the_run_naming_it(tmp_path: Path, small_
 
 
 def test_run_failures_and_log_gaps_are_named() -> None:
-    from sitl.launcher import describe_exit, process_failure
+    from sitl.run.launcher import describe_exit, process_failure
 
     assert process_failure((4, -9)) == ("the flight software died: killed by SIGKILL; "
                                         "the simulator lost its peer (exit 4)")

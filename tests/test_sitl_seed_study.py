@@ -28,8 +28,8 @@ import pytest
 
 from proto.adaptation import parse_overrides
 from proto.scenario import load_scenario
-from sitl.inprocess import run_inprocess
-from sitl.metrics import tracks
+from sitl.analysis.metrics import tracks
+from sitl.run.inprocess import run_inprocess
 from tests.conftest import REPO
 
 pytestmark = pytest.mark.slow
@@ -119,9 +119,9 @@ def test_rd2_tracks_over_the_uncertainty_scale_up_to_the_literal_seed_values(run
 
 @pytest.mark.parametrize("tau", [1.5, 4.0])
 def test_frozen_ideal_parameters_track_at_the_literal_seed_uncertainty(default_gain_table, default_points, tau):
-    """Frozen at the matching parameters (sitl/ideal.py, seed actuator form) rd2 tracks at scale 1.0."""
+    """Frozen at the matching parameters (sitl/analysis/ideal.py, seed actuator form) rd2 tracks at scale 1.0."""
     from proto.scenario import CommandEvent
-    from sitl.ideal import ideal_static_estimates
+    from sitl.analysis.ideal import ideal_static_estimates
 
     sc = load_scenario(REPO / "scenarios" / "seed-fig1-literal.toml")
     point = default_gain_table.point_at(10.0)

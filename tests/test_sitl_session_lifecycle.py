@@ -37,7 +37,7 @@ def _wait_for(path: Path, timeout_s: float) -> None:
 
 @pytest.mark.sitl
 def test_a_killed_router_fails_the_run_naming_the_router(tmp_path: Path, small_gain_table_path: Path):
-    code, err, out = _run_and_kill(tmp_path, small_gain_table_path, "sitl.router {out}/session/router.json5",
+    code, err, out = _run_and_kill(tmp_path, small_gain_table_path, "sitl.run.router {out}/session/router.json5",
                                    signal.SIGKILL)
     assert code == 1, err
     assert "the session's Zenoh router" in err and "died: killed by SIGKILL" in err, err
@@ -56,7 +56,7 @@ def test_a_killed_router_ends_up_with_one_error_line_and_no_success(tmp_path: Pa
     try:
         _wait_for(out / "processes" / "sim.stderr", 90)
         time.sleep(3.0)
-        routers = _pids_of(f"sitl.router {out}/session/router.json5")
+        routers = _pids_of(f"sitl.run.router {out}/session/router.json5")
         assert routers, "no router"
         for pid in routers:
             os.kill(pid, signal.SIGKILL)
@@ -76,8 +76,8 @@ def test_a_killed_router_ends_up_with_one_error_line_and_no_success(tmp_path: Pa
 @pytest.mark.sitl
 def test_a_busy_live_port_says_what_to_pass_or_falls_back_on_the_default(tmp_path: Path,
                                                                          small_gain_table_path: Path):
-    from sitl.launcher import LaunchError, LiveProcess, start_live_view
-    from sitl.session import SitlSession
+    from sitl.run.launcher import LaunchError, LiveProcess, start_live_view
+    from sitl.run.session import SitlSession
 
     busy = socket.socket()
     busy.bind(("127.0.0.1", 0))
@@ -172,7 +172,7 @@ def test_run_shows_each_long_phase_on_a_terminal_and_nothing_extra_with_json(tmp
 # --- items 7, 14, 18, 19: messages, files, documentation (no process) ----------------------------
 
 def test_a_failed_run_names_the_process_and_omits_empty_sections():
-    from sitl.launcher import run_failure_message
+    from sitl.run.launcher import run_failure_message
 
     text = run_failure_message((4, -9), {"sim": "", "fsw": "  \n"})
     assert text == "the run failed: the flight software died: killed by SIGKILL; the simulator lost its peer (exit 4)"
@@ -192,7 +192,7 @@ def test_a_run_refused_before_it_flies_leaves_no_out_directory(tmp_path: Path, c
 
 
 def test_run_mcap_is_the_latest_log_and_older_logs_stay(tmp_path: Path):
-    from sitl.launcher import LATEST_LOG_NAME, link_latest_log
+    from sitl.run.launcher import LATEST_LOG_NAME, link_latest_log
 
     first, second = tmp_path / "vfa-1.mcap", tmp_path / "vfa-2.mcap"
     first.write_bytes(b"one")
@@ -228,7 +228,7 @@ def test_up_checks_its_log_and_says_when_it_cannot(tmp_path: Path):
     """Issue 25, item 2: ``up`` holds its log to ``log_completeness`` as ``run`` does; a session stopped
     while a process was still starting has no summary to check against: said, not a failure."""
     from proto.topics import CONTROL_KEY, TRUTH_KEY
-    from sitl.launcher import LoggerProcess, up_log_check
+    from sitl.run.launcher import LoggerProcess, up_log_check
 
     logger = LoggerProcess(tmp_path, None)
     assert up_log_check(logger, 0, {}, {}) == (["the logger never started writing"], None)

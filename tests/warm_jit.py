@@ -4,8 +4,8 @@
 ``python -m tests.lanes`` starts this beside the fast lane (which compiles nothing), so that on a cold
 numba cache the kernels are compiled once, while the fast lane runs, instead of once in each xdist
 worker of the rest lane at the same time (about a minute of both cores). It compiles what the tests
-fly: the in-process compiled loop (``sitl.jit.prepare_kernels``, rd2 and baseline) and the processes'
-plant and controller kernels in every mode (``sitl.warm_kernels``), on a one-point gain table (10 deg;
+fly: the in-process compiled loop (``sitl.run.jit.prepare_kernels``, rd2 and baseline) and the processes'
+plant and controller kernels in every mode (``sitl.run.warm_kernels``), on a one-point gain table (10 deg;
 the kernels' types do not depend on the table's size). The cache is content-addressed by the kernels'
 source (``proto.cache_dirs``), so a warm cache makes this a load (2.0 s here; 59.7 s to compile on an
 empty cache, 2026-12-21).
@@ -29,8 +29,8 @@ def main() -> int:
     from fsw.design.parameters import DesignParams
     from fsw.gain_table import load_gain_table, write_gain_table
     from proto.scenario import load_scenario
-    from sitl.inprocess import run_inprocess
-    from sitl.warm_kernels import warm
+    from sitl.run.inprocess import run_inprocess
+    from sitl.run.warm_kernels import warm
 
     started = time.monotonic()
     params = dataclasses.replace(DesignParams(), eta_min_deg=10.0, eta_max_deg=10.0)

@@ -10,7 +10,7 @@ storage: nothing is packed or unpacked around a compiled step. The laws' estimat
 
 What a kernel call takes is grouped in NamedTuples (numba passes them as they are), built by
 ``fsw.control.flight_controller.CompiledController`` and read by ``fsw.control.kernels`` and
-``sitl.compiled_loop`` by field name, not by position:
+``sitl.run.compiled_loop`` by field name, not by position:
 
 - :class:`ControllerTables`: the stacked gain and trim schedules (control-design.md, "Gain
   scheduling"), their interpolation buffers, and the configuration vector (``C_*`` of the kernels);

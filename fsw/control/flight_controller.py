@@ -665,7 +665,7 @@ class CompiledController:
     NamedTuples of ``fsw.control.controller_state``. The state is the controller's own: its scalar vector
     (``FlightController.scalars``) and its laws' arrays (``rd2_state``, ``rd1_state``) are passed in place,
     nothing is packed or unpacked, so a mode switch (:meth:`FlightController.set_mode`) carries the states
-    as in the Python engine. ``sitl.compiled_loop`` takes the same objects (:meth:`rd2_arrays`,
+    as in the Python engine. ``sitl.run.compiled_loop`` takes the same objects (:meth:`rd2_arrays`,
     :meth:`rd1_arrays`, :attr:`tables`, :attr:`outputs`)."""
 
     def __init__(self, fc: FlightController) -> None:

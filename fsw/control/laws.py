@@ -185,10 +185,10 @@ class AdaptationConfig:
     or campaign overrides them (:meth:`with_overrides`, proto.adaptation).
 
     Bounds: ``psi_max`` is the seed's Psi_max (Assumption 5) for Psi_1, Psi_2 and Psi_m; ``lambda_max``
-    bounds ||Lambda estimate||_F. The Lambda estimate targets Lambda_eff*^-1, not Lambda* (sitl/ideal.py),
+    bounds ||Lambda estimate||_F. The Lambda estimate targets Lambda_eff*^-1, not Lambda* (sitl/analysis/ideal.py),
     so Assumption 6's Lambda_max = 2 (a bound on ||Lambda*||) does not bound it: the ball is sized for an
     effectiveness down to 0.1 per channel (||10 I||_F = 14.1 < 15). The launcher checks per scenario that
-    the ideal estimate lies inside it and that Assumption 6 holds (sitl/assumptions.py).
+    the ideal estimate lies inside it and that Assumption 6 holds (sitl/analysis/assumptions.py).
     """
 
     gamma_lambda: float = 2000.0       # Gamma on the Lambda rows of Psi_Lambda (REFERENCE_GAMMAS)

@@ -2,7 +2,7 @@
 for a few periods -> failsafe, said on telemetry, recovery when data returns).
 
 One rule, used by the flight-software process (`fsw/flight_software.py`) and by the in-process loop
-(`sitl/inprocess.py`) so both fly the same thing: a control period without a new sample holds the
+(`sitl/run/inprocess.py`) so both fly the same thing: a control period without a new sample holds the
 last surface command; from the ``failsafe_periods``-th missed period on, the controller runs its
 failsafe step (trim surfaces, adaptation frozen, integrators held) until a sample returns. Before
 the first output exists, a missed period runs the failsafe step at once (there is nothing to hold).

@@ -40,8 +40,8 @@ from proto.scenario import Scenario, ScenarioError
 from simulator.envelope import divergence_reason
 from simulator.faults import FaultInjector
 from simulator.scenario_plant import build_plant  # one plant for SITL and in-process
-from sitl.assumptions import check_assumptions
-from sitl.metrics import tracking_summary
+from sitl.analysis.assumptions import check_assumptions
+from sitl.analysis.metrics import tracking_summary
 
 RECORDED = ("time_s", "az", "az_cmd", "eta", "eta_cmd", "q", "alpha", "V", "u_ao", "u_ec",
             "lambda_norm", "psi1_norm", "psi2_norm", "psi_m_norm", "failsafe")
@@ -65,7 +65,7 @@ def run_inprocess(scenario: Scenario, points, controller: str | None = None, act
     """Run the scenario end to end; returns the JSON summary, the trace and the final controller.
     ``initial_estimates`` = (Psi_Lambda, Psi_m) replaces the nominal start of the rd2 law (analysis);
     ``linear_plant`` flies the linearized aircraft (analysis, :class:`simulator.plant.LinearPlant`).
-    ``engine``: "python" (the reference) or "compiled" (``sitl.compiled_loop``: the same numbers, the
+    ``engine``: "python" (the reference) or "compiled" (``sitl.run.compiled_loop``: the same numbers, the
     stretches between discrete events in machine code); what the compiled engine cannot fly runs in
     Python, and the summary says why (``engine``, ``engine_fallback``)."""
     if engine not in ENGINES:
@@ -219,12 +219,12 @@ def _fault_change_steps(scenario: Scenario, h: float, n_steps: int) -> list[int]
 
 
 class _Stretches:
-    """Runs the stretches of the compiled engine (``sitl.compiled_loop``) and keeps the Python
+    """Runs the stretches of the compiled engine (``sitl.run.compiled_loop``) and keeps the Python
     objects (plant, core, watchdog, controller) current around them."""
 
     def __init__(self, plant, core: FlightSoftwareCore, scenario: Scenario, h: float, n_steps: int,
                  rows: np.ndarray) -> None:
-        from sitl import compiled_loop
+        from sitl.run import compiled_loop
 
         self.loop = compiled_loop
         self.plant, self.core, self.h, self.n_steps, self.rows = plant, core, h, n_steps, rows

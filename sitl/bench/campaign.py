@@ -28,11 +28,11 @@ from pathlib import Path
 from typing import Any
 
 from proto.scenario import load_scenario
-from sitl.campaign import open_client, read_results, run_campaign
-from sitl.campaign_spec import Campaign, MonteCarlo
-from sitl.metrics import json_safe
+from sitl.analysis.metrics import json_safe
+from sitl.campaign.runner import open_client, read_results, run_campaign
+from sitl.campaign.spec import Campaign, MonteCarlo
 
-SEED = Path(__file__).resolve().parents[1] / "scenarios" / "seed-fig1.toml"
+SEED = Path(__file__).resolve().parents[2] / "scenarios" / "seed-fig1.toml"
 
 
 def bench_campaign(runs_per_cell: int, seed_path: Path) -> Campaign:
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--gains", default=None)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    from sitl.gain_files import resolve_gain_table
+    from sitl.run.gain_files import resolve_gain_table
 
     counts = [int(w) for w in args.workers.split(",") if w.strip()]
     if not counts or min(counts) < 1 or args.runs < 1 or args.tasks < 1:

@@ -14,7 +14,7 @@ Effective input matrix in the design model's sense (control-design.md "Design mo
 
 Assumption 6: Lambda_eff symmetric positive definite (here: its symmetric part; the seed's own
 Lambda* is not exactly symmetric) and ||Lambda_eff||_2 < Lambda_max (the design parameter, 2).
-The Lambda estimate of the law targets Lambda_eff^-1 (sitl/ideal.py), so its projection ball
+The Lambda estimate of the law targets Lambda_eff^-1 (sitl/analysis/ideal.py), so its projection ball
 (AdaptationConfig.lambda_max, Frobenius) must contain ||Lambda_eff^-1||_F.
 Assumption 5: ||Psi_1*|| = ||Theta_p*|| and ||Psi_2*|| = ||Theta_a*|| below Psi_max.
 """

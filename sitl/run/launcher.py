@@ -36,10 +36,10 @@ from proto.scenario import Scenario
 from proto.topics import ADAPTATION_KEY, CONTROL_KEY, TRUTH_KEY
 from proto.zenoh_access import AccessRole
 from simulator.envelope import divergence_reason
-from sitl.assumptions import check_assumptions
-from sitl.bench_processes import ProcessPair
-from sitl.metrics import json_safe, tracking_summary, wall_times
-from sitl.session import SessionError, SitlSession
+from sitl.analysis.assumptions import check_assumptions
+from sitl.analysis.metrics import json_safe, tracking_summary, wall_times
+from sitl.bench.processes import ProcessPair
+from sitl.run.session import SessionError, SitlSession
 
 LOGGER_READY_TIMEOUT_S = 30.0
 LOGGER_STOP_TIMEOUT_S = 30.0
@@ -225,7 +225,7 @@ def prepare_with_progress(pair: ProcessPair, progress: bool) -> None:
     """``pair.prepare()`` (the kernels, loaded or compiled once before the processes start), saying so
     on the terminal when ``progress`` (issue 25, item 6: a cold compile takes about a minute)."""
     from proto.cache_dirs import jit_cache_dir
-    from sitl.jit import kernels_cached, kernels_prepared
+    from sitl.run.jit import kernels_cached, kernels_prepared
 
     if not progress or kernels_prepared():
         pair.prepare()
@@ -381,7 +381,7 @@ def run_processes(scenario: Scenario, scenario_path: str, gains_path: str, contr
                   actuator_tau_s: float | None, out_dir: Path | None, progress: bool = False,
                   plot: bool = False, insecure: bool = False) -> dict:
     """Run ``scenario`` through logger + flight software + simulator in a session of their own
-    (``sitl.session``); returns the summary. ``LaunchError`` names the process that failed, or what
+    (``sitl.run.session``); returns the summary. ``LaunchError`` names the process that failed, or what
     the log is missing."""
     wall0 = time.perf_counter()
     mode = controller or scenario.controller
@@ -508,7 +508,7 @@ def run_up(scenario: Scenario, scenario_path: str, gains_path: str, controller: 
            live_port: int | None = DEFAULT_LIVE_PORT, gcs: str | None = DEFAULT_GCS,
            live_port_fallback: bool = False, gcs_unsigned_loopback: bool = False, progress: bool = False) -> dict:
     """`vfa-sitl up`: the same processes in real time, in a session of their own (free ports, its
-    namespace, per-role credentials: ``sitl.session``), for interactive use with the ground CLI:
+    namespace, per-role credentials: ``sitl.run.session``), for interactive use with the ground CLI:
     ``DIR/ground.env`` holds what ``vfa-ground --env DIR/ground.env ...`` needs (mode 0600). With
     ``live_port`` (None: none) the Foxglove bridge serves the session on ws://127.0.0.1:PORT; with
     ``gcs`` (None: none) the flight software streams to a MAVLink ground station there (``--gcs``),

@@ -1,11 +1,13 @@
-"""Report of a campaign (sitl/campaign.py): its result rows as an envelope heatmap, metric distributions and a table.
+"""Report of a campaign (sitl/campaign/runner.py): its result rows as an envelope heatmap, metric distributions and
+a table.
 
 A campaign runs every cell of a full-factorial grid, optionally with Monte Carlo draws per cell; each run is one
 row (a dict: the grid axis values, "controller", "status" ok / diverged / error, the four metrics, ...).
 
 - ``envelope.png``: per controller, over two grid axes, the divergence probability (diverged runs over the runs that
   did not fail with an error) and the median az_rms_error of the runs that did not diverge (log colour scale, like
-  the robustness map of sitl/robustness.py). Other grid axes and the Monte Carlo draws are aggregated in a cell.
+  the robustness map of sitl/analysis/robustness.py). Other grid axes and the Monte Carlo draws are aggregated in a
+  cell.
 - ``distributions.png`` (Monte Carlo only): per grid cell, box plots of the four metrics over its draws that did
   not diverge, with the count of diverged draws above each box.
 - ``cells.md``: one line per grid cell: counts, divergence probability, median and 90th percentile of the metrics.
@@ -22,7 +24,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sitl.metrics import METRICS
+from sitl.analysis.metrics import METRICS
 
 METRIC_LABELS = {"az_rms_error": "az_rms_error (ft/s^2)", "eta_max_error_deg": "eta_max_error (deg)",
                  "az_peak_error": "az_peak_error (ft/s^2)", "eta_peak_error_deg": "eta_peak_error (deg)"}

@@ -2,13 +2,13 @@
 
 Runs a short lockstep scenario (6 s of the seed airframe, three A_z steps queued through the ground
 command path, paced at 1x real time so that the attack lands mid-run) through ``vfa-sim serve``
-and ``vfa-fsw run`` (``sitl.bench_processes.ProcessPair``, each pair its own session), once clean
+and ``vfa-fsw run`` (``sitl.bench.processes.ProcessPair``, each pair its own session), once clean
 and once under attack, signed; then the same with an ``--insecure`` (unsigned) pair::
 
-    python -m sitl.bench_security [--frames N] [--json]
+    python -m sitl.bench.security [--frames N] [--json]
 
 The attacker is one UDP socket on 127.0.0.1 (its own port). It sends ``N`` datagrams of every
-kind of ``ATTACK_KINDS`` (built by ``sitl.attack_frames``) to the simulator's port and ``N`` to the
+kind of ``ATTACK_KINDS`` (built by ``sitl.bench.attack_frames``) to the simulator's port and ``N`` to the
 flight software's, shuffled and paced, from simulation time ``ATTACK_START_SIM_S`` on, while the run
 goes on. Each datagram is one frame or garbage, so every one ends in exactly one counter. What is expected:
 
@@ -44,8 +44,8 @@ from typing import Any
 
 from proto import mavlink_link
 from proto.mavlink_endpoint import DropReason
-from sitl.attack_frames import ATTACK_KINDS, RECEIVERS, SIGNED_SERVER_REASON, attack_frames, recorded_frames
-from sitl.bench_processes import ProcessPair
+from sitl.bench.attack_frames import ATTACK_KINDS, RECEIVERS, SIGNED_SERVER_REASON, attack_frames, recorded_frames
+from sitl.bench.processes import ProcessPair
 
 DEFAULT_FRAMES_PER_KIND = 100
 MAX_FRAMES_PER_KIND = 250            # per kind and per process: at most 16 x 2 x 250 = 8000 datagrams a run
@@ -88,7 +88,7 @@ def write_scenario(directory: Path, duration_s: float = SCENARIO_DURATION_S) -> 
     path.write_text(textwrap.dedent(f"""\
         [scenario]
         name = "security-bench"
-        description = "attack figures of the MAVLink link (sitl.bench_security)"
+        description = "attack figures of the MAVLink link (sitl.bench.security)"
         duration_s = {duration_s}
         evaluation_start_s = 0.0
         [trim]
@@ -380,8 +380,8 @@ def _span(span: list[float | None]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m sitl.bench_security``: print the figures (text, or ``--json``)."""
-    parser = argparse.ArgumentParser(prog="python -m sitl.bench_security", description=__doc__.split("\n\n")[0])
+    """``python -m sitl.bench.security``: print the figures (text, or ``--json``)."""
+    parser = argparse.ArgumentParser(prog="python -m sitl.bench.security", description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=DEFAULT_FRAMES_PER_KIND, metavar="N",
                         help=f"datagrams of each kind to each process (1..{MAX_FRAMES_PER_KIND}, "
                              f"default {DEFAULT_FRAMES_PER_KIND})")

@@ -150,7 +150,7 @@ class RunSpec:
     key: str
 
     def parameter_row(self) -> dict:
-        """The run's parameters as result columns (sitl/campaign.py RESULT_SCHEMA)."""
+        """The run's parameters as result columns (sitl/campaign/runner.py RESULT_SCHEMA)."""
         sc = self.scenario
         return {
             "run_key": self.key, "index": self.index, "cell": self.cell,
@@ -324,7 +324,7 @@ def scenario_content(scenario: Scenario) -> dict:
 def code_version() -> str:
     """sha256 over the source of the code a run executes: the proto, simulator, fsw and sitl packages,
     without the campaign driver, the benchmarks and the CLI (which do not change what a run computes)."""
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     digest = hashlib.sha256()
     for package in ("proto", "simulator", "fsw", "sitl"):
         for source in sorted((root / package).rglob("*.py")):

@@ -1,7 +1,7 @@
 """The in-process closed loop compiled to machine code (project issue 11, item 1): stretches of
 control periods with nothing discrete happening run in one numba call.
 
-``sitl.inprocess.run_inprocess(engine="compiled")`` splits the run at its discrete events: a
+``sitl.run.inprocess.run_inprocess(engine="compiled")`` splits the run at its discrete events: a
 scenario command due, a fault active, the first period (the core adopts the first measured eta), a
 period the flight software holds or fails safe in. Those periods run through the Python core
 (``fsw.core.FlightSoftwareCore``, with the compiled controller step); everything between them runs
@@ -47,7 +47,7 @@ configure_jit_cache()   # before the @njit(cache=True) below: proto.cache_dirs
 
 # Why a stretch ended early (the Python side turns the state into the summary's reason).
 END_COMPLETED, END_DIVERGED, END_NON_FINITE_COMMAND = 0, 1, 2
-# Trace columns (sitl.inprocess.RECORDED).
+# Trace columns (sitl.run.inprocess.RECORDED).
 (R_TIME, R_AZ, R_AZ_CMD, R_ETA, R_ETA_CMD, R_Q, R_ALPHA, R_V, R_U_AO, R_U_EC, R_LAMBDA_NORM, R_PSI1_NORM,
  R_PSI2_NORM, R_PSI_M_NORM, R_FAILSAFE) = range(15)
 SPEED_MIN_FT_S, SPEED_MAX_FT_S = SPEED_RANGE_FT_S

@@ -20,7 +20,7 @@ from typing import Any
 
 from proto.cache_dirs import jit_cache_dir
 
-DIALECT = Path(__file__).resolve().parents[1] / "proto" / "generated" / "vfa_mavlink.py"
+DIALECT = Path(__file__).resolve().parents[2] / "proto" / "generated" / "vfa_mavlink.py"
 _prepared: dict[str, Any] = {}
 
 
@@ -58,7 +58,7 @@ def prepare_kernels(scenario, points, controller: str = "rd2") -> dict[str, Any]
     ``scenario``): {"jit_s", "jit_cache": "hit" | "miss", "jit_cache_dir", "engine", "engine_fallback"}."""
     if "kernels" in _prepared:
         return _prepared["kernels"]
-    from sitl.inprocess import run_inprocess
+    from sitl.run.inprocess import run_inprocess
 
     directory = jit_cache_dir()
     cached = kernels_cached()

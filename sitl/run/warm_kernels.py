@@ -1,5 +1,5 @@
 """Compile the numba kernels of the plant and the controller once:
-``python -m sitl.warm_kernels GAINS SCENARIO [--require-cached]``.
+``python -m sitl.run.warm_kernels GAINS SCENARIO [--require-cached]``.
 
 The container image runs this at build time (Dockerfile, project issue 14), so that the simulator
 and the flight software load their machine code from ``$VFA_CACHE_DIR`` (``proto.cache_dirs``)
@@ -22,7 +22,7 @@ from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 EXIT_CACHE_MISS = EXIT_FAILED  # --require-cached: a kernel was compiled, not loaded (the check failed)
 #: The kernels of the two processes (vfa-sim's plant, vfa-fsw's controller), which this builds and
 #: counts. Not ``proto.cache_dirs.KERNEL_MODULES``: that one (file paths) keys the cache and also holds
-#: ``sitl/compiled_loop.py``, the in-process closed loop, which no process loads and this does not build.
+#: ``sitl/run/compiled_loop.py``, the in-process closed loop, which no process loads and this does not build.
 PROCESS_KERNEL_MODULES = ("simulator.kernels", "fsw.control.kernels")
 
 
@@ -59,7 +59,7 @@ def warm(gains: Path, scenario: Path) -> dict[str, float]:
         FlightController(points, ControllerConfig(rate_hz=100.0, mode=mode, engine="compiled"))
         seconds[f"controller {mode}"] = time.perf_counter() - start
     hits, misses = cache_counts()
-    print(f"sitl.warm_kernels: kernels in {jit_cache_dir()}: "
+    print(f"sitl.run.warm_kernels: kernels in {jit_cache_dir()}: "
           + ", ".join(f"{name} {value:.1f} s" for name, value in seconds.items())
           + f"; cache hits {hits}, misses {misses}", file=sys.stderr)
     return {**seconds, "cache_hits": hits, "cache_misses": misses}
@@ -70,11 +70,12 @@ def main(argv: list[str] | None = None) -> int:
     require_cached = "--require-cached" in args
     paths = [arg for arg in args if arg != "--require-cached"]
     if len(paths) != 2:
-        print("usage: python -m sitl.warm_kernels GAIN_TABLE.json SCENARIO.toml [--require-cached]", file=sys.stderr)
+        print("usage: python -m sitl.run.warm_kernels GAIN_TABLE.json SCENARIO.toml [--require-cached]",
+              file=sys.stderr)
         return EXIT_USAGE
     result = warm(Path(paths[0]), Path(paths[1]))
     if require_cached and result["cache_misses"]:
-        print(f"sitl.warm_kernels: {result['cache_misses']:g} kernels compiled, not loaded from the cache",
+        print(f"sitl.run.warm_kernels: {result['cache_misses']:g} kernels compiled, not loaded from the cache",
               file=sys.stderr)
         return EXIT_CACHE_MISS
     return EXIT_OK

@@ -10,7 +10,7 @@ products, ``solve``, eigenvalues, the matrix exponential) on fixed inputs and ha
 results, with the versions and the environment variables that choose the kernels. Equal
 fingerprints: compare flights bit for bit; different ones: only within a stated tolerance.
 
-    python -m sitl.numerics [--json]
+    python -m sitl.analysis.numerics [--json]
 """
 
 from __future__ import annotations
@@ -87,7 +87,7 @@ def flight_differences(reference: Mapping[int, Sequence[float]], other: Mapping[
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sitl.numerics", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m sitl.analysis.numerics", description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", action="store_true", help="print the fingerprint as JSON")
     args = parser.parse_args(argv)
     result = fingerprint()

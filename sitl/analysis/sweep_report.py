@@ -5,7 +5,7 @@ Reads a campaign's ``results.parquet`` whose grid spans ``gamma_scale`` and ``mo
 
 - ``sweep.md``: one row per (controller, tau, Theta_p* scale), one column per (modification,
   gamma_scale); a cell is the A_z RMS error over the evaluation window (ft/s^2), bold where the run
-  tracks (sitl.metrics.tracks: A_z RMS <= 0.3 ft/s^2 and eta error <= 1 deg), or "DIV t" where it left
+  tracks (sitl.analysis.metrics.tracks: A_z RMS <= 0.3 ft/s^2 and eta error <= 1 deg), or "DIV t" where it left
   the envelope at t s; then, per controller and modification, the band of gamma_scale values at which
   every (tau, scale) cell tracks, and the best gamma_scale (the most cells tracking, then the lowest
   median A_z RMS error over the cells);
@@ -21,7 +21,7 @@ import math
 from pathlib import Path
 from statistics import median
 
-from sitl.metrics import tracks
+from sitl.analysis.metrics import tracks
 
 ROW_AXES = ("controller", "actuator_tau_s", "uncertainty_scale")
 
@@ -146,7 +146,7 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
 
 
 def write_sweep_report(directory: Path) -> dict:
-    from sitl.campaign import read_results
+    from sitl.campaign.runner import read_results
 
     rows = [r for r in read_results(directory / "results.parquet") if r.get("status") != "error"]
     if not rows or any(r.get("gamma_scale") is None or r.get("modification") is None for r in rows):

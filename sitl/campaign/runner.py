@@ -1,10 +1,10 @@
 """Campaigns on Dask (project issue 12): many runs of a scenario across cores and machines.
 
-``vfa-sitl campaign FILE.toml --out DIR`` expands the campaign file (``sitl.campaign_spec``) into
+``vfa-sitl campaign FILE.toml --out DIR`` expands the campaign file (``sitl.campaign.spec``) into
 runs and runs them as Dask tasks: on an embedded ``LocalCluster`` of N single-threaded worker
 processes by default, or on a running Dask cluster (``--scheduler ADDRESS``). Each task is one
-in-process run (``sitl.inprocess.run_inprocess``, compiled engine), or, in ``mode = "sitl"``, the
-real SITL processes on the worker's host, in a session of their own (``sitl.launcher``).
+in-process run (``sitl.run.inprocess.run_inprocess``, compiled engine), or, in ``mode = "sitl"``, the
+real SITL processes on the worker's host, in a session of their own (``sitl.run.launcher``).
 
 Files in DIR:
 
@@ -13,7 +13,7 @@ Files in DIR:
   status ``ok`` or ``diverged``; ``error`` runs are run again.
 - ``results.parquet`` (pyarrow, ``RESULT_SCHEMA``): one row per run of the campaign, from the
   journal, rewritten atomically every few seconds and at the end.
-- ``campaign.json``: the summary (also printed with ``--json``); the plots of ``sitl.campaign_report``.
+- ``campaign.json``: the summary (also printed with ``--json``); the plots of ``sitl.campaign.report``.
 
 A worker that dies mid-run has its run retried once (the scheduler's ``allowed-failures`` = 1 on
 the embedded cluster; an external scheduler reports its own value in campaign.json), then the run
@@ -40,10 +40,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from fsw.gain_table import GainTable, validate_document
-from sitl.campaign_report import STATUSES, write_report
-from sitl.campaign_report import finite as finite_or_none
-from sitl.campaign_spec import Campaign, RunSpec, expand
-from sitl.metrics import METRICS, json_safe
+from sitl.analysis.metrics import METRICS, json_safe
+from sitl.campaign.report import STATUSES, write_report
+from sitl.campaign.report import finite as finite_or_none
+from sitl.campaign.spec import Campaign, RunSpec, expand
 
 #: The embedded cluster retries a run once after its worker died (dask ``allowed-failures``).
 ALLOWED_FAILURES = 1
@@ -96,11 +96,11 @@ def _worker_address() -> str:
 
 def _fly(run: RunSpec, gain_table_text: str) -> dict:
     if run.mode == "inprocess":
-        from sitl.inprocess import run_inprocess
+        from sitl.run.inprocess import run_inprocess
 
         return run_inprocess(run.scenario, list(_table(gain_table_text).points), engine=run.engine).summary
     from proto.scenario import scenario_to_toml
-    from sitl.launcher import run_processes
+    from sitl.run.launcher import run_processes
 
     with tempfile.TemporaryDirectory(prefix=f"vfa-campaign-{run.key[:12]}-") as tmp:
         scenario_path = Path(tmp) / "scenario.toml"
@@ -322,7 +322,7 @@ def run_campaign(campaign: Campaign, out_dir: Path, gain_table_text: str, worker
 
     if pending:
         if campaign.mode == "inprocess" and campaign.engine == "compiled" and scheduler is None:
-            from sitl.jit import prepare_kernels
+            from sitl.run.jit import prepare_kernels
 
             prepare_kernels(campaign.scenario, list(table.points))   # the local workers load the on-disk cache
         bar = None

@@ -9,12 +9,12 @@ in us, where each process's wall time per period goes (``per_period_us``), the p
 flight software, the simulator and the Zenoh router, and, from a short real-time run, the
 scheduler's wake-up jitter::
 
-    python -m sitl.bench_processes [--scenario FILE] [--gains FILE] [--realtime-seconds 10] [--json]
+    python -m sitl.bench.processes [--scenario FILE] [--gains FILE] [--realtime-seconds 10] [--json]
 
 Without ``--json`` it prints a table.
 
 ``ProcessPair`` starts the two processes with free loopback ports and their own session (Zenoh
-router, credentials, namespace, signing key: ``sitl.session``); the tests of the processes
+router, credentials, namespace, signing key: ``sitl.run.session``); the tests of the processes
 (``tests/test_sitl_*.py``) use it too.
 """
 
@@ -36,9 +36,9 @@ from typing import Any
 from proto.exit_codes import EXIT_FAILED, EXIT_OK
 from proto.zenoh_access import AccessRole
 from proto.zenoh_session import free_loopback_port
-from sitl.session import SitlSession
+from sitl.run.session import SitlSession
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 # The benchmark flies the full 450 s of the paper's Fig. 1 scenario (rd2 stays in the envelope and tracks).
 SEED_SCENARIO = REPO / "scenarios" / "seed-fig1.toml"
 TARGET_SPEED_FACTOR = 100.0   # issue 11, item 2 (issue 5 asked for 20)
@@ -55,7 +55,7 @@ def free_udp_port() -> int:
 class ProcessPair:
     """``vfa-sim serve`` and ``vfa-fsw run`` on loopback with free ports, each writing its summary.
 
-    Zenoh: both are clients of a session router (``sitl.session.SitlSession``: its own port,
+    Zenoh: both are clients of a session router (``sitl.run.session.SitlSession``: its own port,
     namespace, per-role passwords and ACL), the pair's own unless ``session`` is given; an observer
     (a test, the launcher) opens ``pair.session.settings(role)``. MAVLink: signed with the session's
     key (or ``signing_key_hex``); ``insecure`` runs unsigned and unauthenticated (``--insecure``).
@@ -177,7 +177,7 @@ class ProcessPair:
         scenario = load_scenario(self.scenario)
         self.start_fsw()
         with open_session(self.session.settings(AccessRole.GROUND)) as session:
-            commands = play_scenario_commands(session, scenario, timeout_s, origin="sitl.bench_processes")
+            commands = play_scenario_commands(session, scenario, timeout_s, origin="sitl.bench.processes")
         self.start_sim()
         return len(commands)
 
@@ -227,13 +227,13 @@ class ProcessPair:
 
     def prepare(self) -> None:
         """Before the first process: the dialect's bytecode and the compiled kernels, loaded or compiled
-        here once (``sitl.jit``), so that the processes only load them."""
+        here once (``sitl.run.jit``), so that the processes only load them."""
         if self._prepared:
             return
         self._prepared = True
         from fsw.gain_table import load_gain_table
         from proto.scenario import load_scenario
-        from sitl.jit import kernels_prepared, precompile_dialect, prepare_kernels
+        from sitl.run.jit import kernels_prepared, precompile_dialect, prepare_kernels
 
         precompile_dialect()
         if kernels_prepared():
@@ -384,8 +384,8 @@ def benchmark(scenario: Path, gains: Path, workdir: Path, realtime_seconds: floa
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m sitl.bench_processes``: print the benchmark (text, or ``--json``)."""
-    parser = argparse.ArgumentParser(prog="python -m sitl.bench_processes", description=__doc__.split("\n\n")[0])
+    """``python -m sitl.bench.processes``: print the benchmark (text, or ``--json``)."""
+    parser = argparse.ArgumentParser(prog="python -m sitl.bench.processes", description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default=str(SEED_SCENARIO), help="scenario TOML (default the seed study)")
     parser.add_argument("--gains", default=None, help="gain table (default: build the default table)")
     parser.add_argument("--realtime-seconds", type=float, default=10.0,

@@ -1,4 +1,4 @@
-"""The Zenoh router of a SITL session: ``python -m sitl.router CONFIG.json`` (project issue 10).
+"""The Zenoh router of a SITL session: ``python -m sitl.run.router CONFIG.json`` (project issue 10).
 
 Zenoh's own router mode through ``eclipse-zenoh`` (``zenoh.open`` with ``mode: "router"``), with the
 configuration ``proto.zenoh_access.router_config`` writes: loopback listener, no scouting, no REST
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
-        print("usage: python -m sitl.router CONFIG.json", file=sys.stderr)
+        print("usage: python -m sitl.run.router CONFIG.json", file=sys.stderr)
         return EXIT_USAGE
     config_path = args[0]
     os.environ.setdefault("RUST_LOG", LOG_FILTER)

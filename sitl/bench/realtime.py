@@ -10,7 +10,7 @@ the same rate are measured for ``min(duration, 10 s)`` each, as references: ``sl
 deadline, then spin). On a shared machine the absolute numbers move from run to run; the ratios
 to the bare loops of the same run are what is comparable::
 
-    python -m sitl.bench_realtime [--duration 60] [--rate 100] [--json] [--no-compete] [--gains FILE]
+    python -m sitl.bench.realtime [--duration 60] [--rate 100] [--json] [--no-compete] [--gains FILE]
 
 Targets (issue 11; a benchmark, not a test): p99 wake-up jitter <= 250 us, 0 missed deadlines,
 max <= 2 ms, each process's peak RSS <= 200 MB.
@@ -31,7 +31,7 @@ from typing import Any
 
 from proto.exit_codes import EXIT_FAILED, EXIT_OK
 from proto.realtime import DEFAULT_RT_PRIORITY, DEFAULT_SPIN_US, sleep_until
-from sitl.bench_processes import SEED_SCENARIO, ProcessPair, gain_table_file, run_pair, short_scenario
+from sitl.bench.processes import SEED_SCENARIO, ProcessPair, gain_table_file, run_pair, short_scenario
 
 TARGET_P99_US = 250.0
 TARGET_MAX_US = 2000.0
@@ -87,10 +87,10 @@ def baseline_loop(kind: str, seconds: float, rate_hz: float, spin_us: float = DE
 
 def _run_baseline(kind: str, seconds: float, rate_hz: float) -> dict[str, Any]:
     """``baseline_loop`` in a fresh Python process (its SCHED_FIFO must not leak into the benchmark)."""
-    code = ("import json, sys; from sitl.bench_realtime import baseline_loop; "
+    code = ("import json, sys; from sitl.bench.realtime import baseline_loop; "
             f"print(json.dumps(baseline_loop({kind!r}, {seconds!r}, {rate_hz!r})))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=seconds + 60.0,
-                          cwd=Path(__file__).resolve().parents[1])
+                          cwd=Path(__file__).resolve().parents[2])
     if done.returncode != 0:
         raise RuntimeError(f"baseline {kind}: exit {done.returncode}\n{done.stderr}")
     return json.loads(done.stdout)
@@ -215,8 +215,8 @@ def format_table(result: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m sitl.bench_realtime`` (``vfa-sitl bench --realtime``): print the benchmark (table, or ``--json``)."""
-    parser = argparse.ArgumentParser(prog="python -m sitl.bench_realtime", description=__doc__.split("\n\n")[0])
+    """``python -m sitl.bench.realtime`` (``vfa-sitl bench --realtime``): print the benchmark (table, or ``--json``)."""
+    parser = argparse.ArgumentParser(prog="python -m sitl.bench.realtime", description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=60.0, metavar="S",
                         help="length of the SITL real-time run (s, default 60)")
     parser.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="control rate (Hz, default 100)")

@@ -28,7 +28,7 @@ from proto.adaptation import merge_overrides
 from proto.channels import CONTROLLER_MODES
 from proto.controller_modes import LAW_RD1, controller_mode
 from proto.scenario import Scenario
-from sitl.metrics import METRICS, tracks
+from sitl.analysis.metrics import METRICS, tracks
 
 MAP_SCALES = (0.1, 0.2, 0.3, 0.5, 0.75, 0.95, 1.0)   # 0.3: seed-fig1-calibrated, 0.95: seed-fig1 (Fig. 1)
 MAP_TAUS = (1.5, 4.0)
@@ -63,7 +63,7 @@ def _controller_config(run: GridRun) -> ControllerConfig:
 
 
 def _run_one(args: tuple[Scenario, list, GridRun]) -> dict:
-    from sitl.inprocess import run_inprocess
+    from sitl.run.inprocess import run_inprocess
 
     scenario, points, run = args
     sc = replace(scenario, uncertainty_scale=run.scale,
@@ -208,7 +208,7 @@ def sensitivity_markdown(rows: list[dict], title: str) -> str:
 
 
 def is_monotone(rows_by_scale: list[dict]) -> bool:
-    """The outcome is monotone in scale: the scales at which the run tracks (sitl.metrics.tracks: in the
+    """The outcome is monotone in scale: the scales at which the run tracks (sitl.analysis.metrics.tracks: in the
     envelope, az_rms_error <= 0.3, eta_max_error <= 1 deg) come first; once it stops tracking at a
     scale, it tracks at no larger one. Staying in the envelope alone is not the outcome: near the edge
     a run can survive with a 50 ft/s^2 A_z excursion, and whether it does is chaotic (changes with

@@ -30,8 +30,8 @@ import numpy as np
 from fsw.control.flight_controller import Commands, ControllerConfig, FlightController, Measurement
 from proto.scenario import Scenario
 from simulator.scenario_plant import build_plant
-from sitl.inprocess import run_inprocess
-from sitl.jit import prepare_kernels
+from sitl.run.inprocess import run_inprocess
+from sitl.run.jit import prepare_kernels
 
 TARGET_SPEED_FACTOR = 1000.0
 SCALING_RATES_HZ = (50.0, 100.0, 200.0, 500.0)

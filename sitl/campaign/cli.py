@@ -1,4 +1,4 @@
-"""`vfa-sitl campaign`, `campaign-report` and `campaign-certs` (project issue 12; sitl/campaign.py)."""
+"""`vfa-sitl campaign`, `campaign-report` and `campaign-certs` (project issue 12; sitl/campaign/runner.py)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from proto.exit_codes import EXIT_FAILED, EXIT_OK
-from sitl.metrics import json_safe
+from sitl.analysis.metrics import json_safe
 
 INSECURE_WARNING = ("warning: --insecure: the Dask cluster's links are plain TCP without authentication; anyone who "
                     "reaches the scheduler can run code on its workers (docs/campaigns.md)")
@@ -36,9 +36,9 @@ def _tls(args) -> tuple[str, str, str] | None:
 
 
 def cmd_campaign(args) -> int:
-    from sitl.campaign import run_campaign
-    from sitl.campaign_spec import load_campaign
-    from sitl.gain_files import resolve_gain_table
+    from sitl.campaign.runner import run_campaign
+    from sitl.campaign.spec import load_campaign
+    from sitl.run.gain_files import resolve_gain_table
 
     campaign = load_campaign(args.file)
     if args.workers is not None and args.workers < 1:
@@ -72,8 +72,8 @@ def cmd_campaign(args) -> int:
 
 
 def cmd_campaign_report(args) -> int:
-    from sitl.campaign import read_results
-    from sitl.campaign_report import write_report
+    from sitl.campaign.report import write_report
+    from sitl.campaign.runner import read_results
 
     out_dir = Path(args.dir)
     summary_path = out_dir / "campaign.json"
@@ -87,7 +87,7 @@ def cmd_campaign_report(args) -> int:
 
 
 def cmd_sweep_report(args) -> int:
-    from sitl.sweep_report import write_sweep_report
+    from sitl.analysis.sweep_report import write_sweep_report
 
     out_dir = Path(args.dir)
     if not (out_dir / "results.parquet").is_file():

@@ -24,8 +24,8 @@ from proto.adaptation import merge_overrides
 from proto.channels import CONTROLLER_MODES
 from proto.engines import DEFAULT_ENGINE
 from proto.scenario import Scenario
-from sitl.inprocess import run_inprocess
-from sitl.metrics import json_safe, tracks
+from sitl.analysis.metrics import json_safe, tracks
+from sitl.run.inprocess import run_inprocess
 
 CONTROLLERS = CONTROLLER_MODES   # the study flies every controller mode, in their order
 TAUS_S = (1.5, 4.0)
@@ -103,7 +103,7 @@ def fly_with_margins(scenario: Scenario, table: GainTable, points, out_dir: Path
 def run_study(scenario: Scenario, table: GainTable, points, out_dir: Path, progress: bool = True,
               extra_scenarios: tuple[Scenario, ...] = (), engine: str = DEFAULT_ENGINE,
               margin_scenarios: tuple[Scenario, ...] = (), rd1_override: tuple = ()) -> dict:
-    """The study; ``engine``: ``sitl.inprocess.run_inprocess``'s ("compiled", or "python", the reference).
+    """The study; ``engine``: ``sitl.run.inprocess.run_inprocess``'s ("compiled", or "python", the reference).
     ``margin_scenarios`` fly like the main one (Figs. 1-3 with the scenario name as a prefix; the
     margin-calibrated scale); ``rd1_override`` (proto.adaptation) flies rd1 again on the main scenario at
     those rates (the fair comparison: rd1 at its best rates of the sweep, docs/study/adaptation-sweep/)."""

@@ -10,7 +10,7 @@ machine. Figures: ``take_due`` per control step (median, p99, max, us) for the e
 the flooded one, during the flood and with the queue full; ``handle_command_payload`` per command; the
 accepted and rejected counts (by cause); and the worst step, all pending commands due at once.
 
-    python -m sitl.bench_commands [--commands 20000] [--steps 20000] [--json]
+    python -m sitl.bench.commands [--commands 20000] [--steps 20000] [--json]
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def flood_payloads(count: int, horizon_us: int) -> list[bytes]:
         at_us = BEYOND_HORIZON_US + horizon_us + index if index % BEYOND_HORIZON_EVERY == BEYOND_HORIZON_EVERY - 1 \
             else FAR_FUTURE_US + index * 1_000
         command = vfa_pb2.Command(channel=CHANNEL_AZ, value=0.5 if index % 2 else -0.5, apply_at_sim_time_us=at_us,
-                                  origin="sitl.bench_commands")
+                                  origin="sitl.bench.commands")
         payloads.append(command.SerializeToString())
     return payloads
 
@@ -144,8 +144,8 @@ def _line(name: str, figures: dict[str, float]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m sitl.bench_commands``: print the figures (text, or ``--json``)."""
-    parser = argparse.ArgumentParser(prog="python -m sitl.bench_commands", description=__doc__.split("\n\n")[0])
+    """``python -m sitl.bench.commands``: print the figures (text, or ``--json``)."""
+    parser = argparse.ArgumentParser(prog="python -m sitl.bench.commands", description=__doc__.split("\n\n")[0])
     parser.add_argument("--commands", type=int, default=20_000, help="commands in the flood (default 20000)")
     parser.add_argument("--steps", type=int, default=20_000,
                         help="control steps timed per case (default 20000 = 200 s at 100 Hz)")

@@ -10,7 +10,7 @@ frame would carry if it got past the link (NaN / +-inf HIL_ACTUATOR_CONTROLS, an
 VFA_SENSORS sample, a POWEROFF HEARTBEAT, a changed VFA_SIM_CONFIG). ``SIGNED_SERVER_REASON`` is the
 drop reason each kind gets at a signed server, which checks every frame.
 
-For whom: the security benchmark (``sitl.bench_security``, which sends these to the two processes
+For whom: the security benchmark (``sitl.bench.security``, which sends these to the two processes
 mid-run) and the tests, which build their frames with the same senders (``frame_sender``,
 ``FrameCapture``, the ``*_frame`` builders) instead of re-implementing them. Frames only: nothing
 here opens a socket or starts a process, and it imports proto only.

@@ -5,7 +5,7 @@ A session is what one ``vfa-sitl run`` / ``up`` (or one test) owns and nobody el
 
 - an id (``s`` + 8 hexadecimal digits) and the Zenoh key namespace ``sitl/<id>`` (Zenoh prefixes
   every key on the wire; the processes and the MCAP keep ``vfa/...``);
-- its own Zenoh router (``sitl.router``) on a free loopback port, no scouting, with a fresh
+- its own Zenoh router (``sitl.run.router``) on a free loopback port, no scouting, with a fresh
   password per role and the ACL of ``proto.zenoh_access``;
 - a fresh MAVLink 2 signing key (unless ``VFA_MAVLINK_KEY`` is given);
 - a private directory (mode 0700) holding the router's configuration and dictionary and one
@@ -55,7 +55,7 @@ from proto.zenoh_session import (
     free_loopback_port,
     loopback_endpoint,
 )
-from sitl.router import count_auth_refusals
+from sitl.run.router import count_auth_refusals
 
 ROUTER_READY_TIMEOUT_S = 20.0
 NAMESPACE_PREFIX = "sitl"
@@ -148,7 +148,7 @@ class SitlSession:
         environment = {k: v for k, v in os.environ.items() if not k.startswith(ENV_PREFIXES_REPLACED)}
         environment.pop("RUST_LOG", None)
         log = self.router_log_path.open("wb")   # Zenoh's log goes to stdout: both streams to one file
-        self.router = subprocess.Popen([sys.executable, "-m", "sitl.router", str(config_path)], env=environment,
+        self.router = subprocess.Popen([sys.executable, "-m", "sitl.run.router", str(config_path)], env=environment,
                                        stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                                        start_new_session=True)
         log.close()
