@@ -57,6 +57,7 @@ from fsw.gcs import (
 )
 from fsw.process import add_run_arguments, run_command
 from proto import mavlink_link
+from proto.controller_modes import CONTROLLER_MODE_REGISTRY, CONTROLLER_MODES
 from proto.generated import vfa_mavlink as mavlink
 from proto.mavlink_endpoint import LinkAddress, LinkAddressError, LinkCounters, MavlinkEndpoint, PacketFilter
 
@@ -64,6 +65,7 @@ LOOPBACK = ("127.0.0.1", 14550)
 ELSEWHERE = ("192.0.2.7", 14550)     # TEST-NET-1: a non-loopback source (never contacted)
 KEY = secrets.token_bytes(32)
 WAIT_S = 0.1   # the link has sent before a test reads: its datagrams are queued on loopback already
+_UNKNOWN_CUSTOM_MODE = 1 + max(m.mavlink_custom_mode for m in CONTROLLER_MODE_REGISTRY)   # one past the registry's
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 
 
@@ -183,8 +185,14 @@ def test_the_parameter_table_names_three_real32_parameters_on_the_command_channe
     assert (az.channel, az.value, az.origin, az.apply_at_sim_time_us) == ("az", -1.0, COMMAND_ORIGIN, 0)
     eta = parameter_command(PARAMETER_BY_NAME["ETA_CMD_DEG"], 10.5)
     assert eta.channel == "eta" and eta.value == pytest.approx(math.radians(10.5), abs=0.0)
-    assert [parameter_command(PARAMETER_BY_NAME["CTRL_MODE"], v).mode for v in (0.0, 1.0, 2.0, 1.5, 3.0, -1.0)] == [
-        "baseline", "rd1", "rd2", "1.5", "3", "-1"]
+    # the registry's custom modes map to their names; anything else is passed on as text, for the validator to refuse
+    assert [parameter_command(PARAMETER_BY_NAME["CTRL_MODE"], v).mode for v in (0.0, 1.0, 2.0)] == [
+        "baseline", "rd1", "rd2"]
+    for mode in CONTROLLER_MODE_REGISTRY:
+        assert parameter_command(PARAMETER_BY_NAME["CTRL_MODE"], float(mode.mavlink_custom_mode)).mode == mode.name
+    assert [parameter_command(PARAMETER_BY_NAME["CTRL_MODE"], v).mode for v in (1.5, float(_UNKNOWN_CUSTOM_MODE),
+                                                                               -1.0)] == [
+        "1.5", str(_UNKNOWN_CUSTOM_MODE), "-1"]
     assert not parameter_command(PARAMETER_BY_NAME["CTRL_MODE"], 1.0).HasField("value")
 
 
@@ -237,8 +245,9 @@ def test_an_accepted_param_set_is_a_queued_command_answered_with_the_new_value(l
     ("AZ_CMD", 7.0, "value: A_z command 7 ft/s^2 outside [-2.5, 2.5] ft/s^2"),
     ("AZ_CMD", math.nan, "value: A_z command nan is not a finite number"),
     ("ETA_CMD_DEG", 20.0, "value: eta command 0.349066 rad (20 deg) outside [9, 11] deg"),
-    ("CTRL_MODE", 1.5, "mode: unknown controller mode '1.5' (expected one of baseline, rd1, rd2)"),
-    ("CTRL_MODE", 3.0, "mode: unknown controller mode '3' (expected one of baseline, rd1, rd2)"),
+    ("CTRL_MODE", 1.5, f"mode: unknown controller mode '1.5' (expected one of {', '.join(CONTROLLER_MODES)})"),
+    ("CTRL_MODE", float(_UNKNOWN_CUSTOM_MODE), f"mode: unknown controller mode '{_UNKNOWN_CUSTOM_MODE}' "
+                                                f"(expected one of {', '.join(CONTROLLER_MODES)})"),
 ])
 def test_a_rejected_param_set_answers_the_unchanged_value_and_the_reason(loopback_commands, server, name, value,
                                                                          reason) -> None:

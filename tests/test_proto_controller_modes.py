@@ -101,3 +101,20 @@ def test_every_mode_flies_on_both_engines_and_adapts_as_the_registry_says(small_
         runs[engine] = np.array(outputs)
     scale = float(np.max(np.abs(runs["python"])))
     assert float(np.max(np.abs(runs["compiled"] - runs["python"]))) <= 1e-9 * scale, mode
+
+
+@pytest.mark.slow   # the compiled kernels
+@pytest.mark.parametrize("law", sorted({m.law for m in CONTROLLER_MODE_REGISTRY}))
+def test_each_law_holds_its_estimates_on_both_engines_when_its_mode_does_not_adapt(small_points, law):
+    """A mode that does not adapt holds its law's estimates on both engines, whatever the law (the
+    walk-through of docs/design.md found the rd1 kernel adapting a non-adapting rd1 mode: its step did not
+    take the mode's ``adapts``). The registry has no such rd1 mode, so the entry is one built for the test."""
+    entry = replace(next(m for m in CONTROLLER_MODE_REGISTRY if m.law == law), adapts=False)
+    for engine in ("python", "compiled"):
+        controller = FlightController(small_points, ControllerConfig(mode=entry.name, engine=engine))
+        controller._mode_entry = entry   # the registry's mode of this law, not adapting (built for the test)
+        start = controller.adaptation_norms()
+        for k in range(60):
+            measurement = Measurement(0.02 * math.sin(0.3 * k), float(small_points[2].trim_state[5]), 0.5)
+            controller.step(measurement, Commands(-1.0, float(small_points[2].trim_state[5]), True))
+        assert controller.adaptation_norms() == start, (law, engine)

@@ -708,7 +708,7 @@ class CompiledController:
         rd2 = self.rd2_arrays(Rd2State.nominal(fc.n, fc.m, fc.p))._replace(points=fc._rd2_points.copy())
         k.rd2_step(self.tables, rd2, nominal_scalars(), 0.0, eta, 0.0, 0.0, eta, True, True, True, self.outputs)
         rd1 = self.rd1_arrays(Rd1State.nominal(fc.n1, fc.m))._replace(points=fc._rd1_points.copy())
-        k.rd1_step(self.tables, rd1, nominal_scalars(), 0.0, eta, 0.0, 0.0, eta, True, True, self.outputs)
+        k.rd1_step(self.tables, rd1, nominal_scalars(), 0.0, eta, 0.0, 0.0, eta, True, True, True, self.outputs)
 
     def configure(self) -> None:
         """The configuration vector of the controller's config (rebuilt when the config object changes)."""
@@ -763,8 +763,8 @@ class CompiledController:
         entry = fc.mode_entry
         if entry.law == LAW_RD1:
             k.rd1_step(self.tables, self.rd1_arrays(), fc.scalars, float(meas.q), float(meas.eta), float(meas.az),
-                       float(cmd.az_cmd), float(cmd.eta_cmd), bool(cmd.adaptation_enabled), with_internals,
-                       self.outputs)
+                       float(cmd.az_cmd), float(cmd.eta_cmd), bool(cmd.adaptation_enabled), entry.adapts,
+                       with_internals, self.outputs)
         else:
             k.rd2_step(self.tables, self.rd2_arrays(), fc.scalars, float(meas.q), float(meas.eta), float(meas.az),
                        float(cmd.az_cmd), float(cmd.eta_cmd), bool(cmd.adaptation_enabled), entry.adapts,

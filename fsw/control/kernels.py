@@ -601,7 +601,8 @@ def rd1_period_update(points, y, c_t, k_t, s_m_t, weights, gamma, leak_gains, la
 
 
 @njit(cache=True)
-def rd1_step(tables, law, scalars, q, eta, az, az_cmd, eta_cmd, adaptation_enabled, with_internals, outputs):
+def rd1_step(tables, law, scalars, q, eta, az, az_cmd, eta_cmd, adaptation_enabled, law_adapts, with_internals,
+             outputs):
     """One control period of FlightController.step in the rd1 mode (not failsafe), in its order (as
     :func:`rd2_step`): trim reference, integration, the rd1 law at the sample (fsw.control.laws.rd1_rates:
     u = Lambda^T u_bl - Psi^T x_m, u_bl = -K x_m, e_y = y - C x_m), the law over the period
@@ -609,7 +610,7 @@ def rd1_step(tables, law, scalars, q, eta, az, az_cmd, eta_cmd, adaptation_enabl
     :func:`rd1_period_update`, or one full-step ZOH of the CRM while nothing adapts), limits. The
     controller's rd1 state (``law``, an ``Rd1Arrays``: ``crm_state``, ``lambda_psi``) and ``scalars`` in
     place; ``law.gamma``: the rows of Gamma, ``law.leak_gains`` their leakage gains; ``tables`` and
-    ``outputs`` as in :func:`rd2_step`."""
+    ``outputs`` as in :func:`rd2_step`; ``law_adapts``: the mode adapts (proto.controller_modes), as there."""
     gain_table, gain_slopes, gain_etas, gain_buffer, offsets = (tables.gain_table, tables.gain_slopes, tables.gain_etas,
                                                                 tables.gain_buffer, tables.offsets)
     trim_table, trim_slopes, trim_etas, trim_buffer, config = (tables.trim_table, tables.trim_slopes, tables.trim_etas,
@@ -626,7 +627,8 @@ def rd1_step(tables, law, scalars, q, eta, az, az_cmd, eta_cmd, adaptation_enabl
                                     offsets[O_OUT_MAP], gain_buffer)
     interpolate(gain_table, gain_slopes, gain_etas, eta, offsets[O_RD1_C], offsets[O_RD1_PHI], gain_buffer)
     trim_input, y, z_cmd, adapt = _sample(config, scalars, gain_buffer, offsets, trim_table, trim_slopes, trim_etas,
-                                          trim_buffer, p, q, eta, az, az_cmd, eta_cmd, adaptation_enabled)
+                                          trim_buffer, p, q, eta, az, az_cmd, eta_cmd,
+                                          adaptation_enabled and law_adapts)
     c_t = gain_buffer[offsets[O_RD1_C]:offsets[O_RD1_K]].reshape((n1, p))
     k_t = gain_buffer[offsets[O_RD1_K]:offsets[O_RD1_S_M]].reshape((n1, m))
     s_m_t = gain_buffer[offsets[O_RD1_S_M]:offsets[O_RD1_PHI]].reshape((p, m))

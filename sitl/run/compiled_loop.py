@@ -99,7 +99,7 @@ def closed_loop_stretch(plant_parameters, plant_state, plant_command, plant_time
         with_internals = k % internals_every == 0
         if rd1_law:
             control_kernels.rd1_step(tables, rd1_arrays, scalars, q, eta, az, az_cmd, eta_cmd, adaptation_enabled,
-                                     with_internals, outputs)
+                                     law_adapts, with_internals, outputs)
         else:
             control_kernels.rd2_step(tables, rd2_arrays, scalars, q, eta, az, az_cmd, eta_cmd, adaptation_enabled,
                                      law_adapts, with_internals, outputs)
