@@ -347,9 +347,13 @@ def run_pair(pair: ProcessPair, timeout_s: float, with_commands: bool = True) ->
 
 def benchmark(scenario: Path, gains: Path, workdir: Path, realtime_seconds: float, timeout_s: float) -> dict[str, Any]:
     """Lockstep run of ``scenario`` and a short real-time run; the measured numbers."""
+    from sitl.bench.inprocess import machine_reference
+
     lockstep_dir = workdir / "lockstep"
     pair = ProcessPair(scenario, gains, lockstep_dir, lockstep=True)
+    machine_before = machine_reference()
     sim, fsw = run_pair(pair, timeout_s)
+    machine_after = machine_reference()
     result: dict[str, Any] = {
         "scenario": str(scenario),
         "speed_factor": sim["speed_factor"],
@@ -359,6 +363,11 @@ def benchmark(scenario: Path, gains: Path, workdir: Path, realtime_seconds: floa
         "peak_rss_mb": {"fsw": fsw.get("peak_rss_mb"), "sim": sim.get("peak_rss_mb"),
                         "router": pair.router_peak_rss_mb},
         "per_period_us": _per_period_us(sim, fsw),
+        # this machine's speed around the lockstep run (ns per iteration, sitl.bench.inprocess.machine_reference):
+        # the speed factor moves with it from day to day and host to host
+        "machine": {key: 0.5 * (machine_before[key] + machine_after[key]) for key in machine_before},
+        # no logger subscribes here: telemetry is published, but Zenoh delivers it to no one (vfa-sitl run logs it)
+        "logger_subscribed": False,
         "lockstep": {
             "sim_time_s": sim["sim_time_s"], "wall_time_s": sim["wall_time_s"], "speed_factor": sim["speed_factor"],
             "target_speed_factor": TARGET_SPEED_FACTOR,
@@ -429,6 +438,10 @@ def print_table(result: dict[str, Any]) -> None:
               + ", ".join(f"{name} {value:.0f}" for name, value in per_period["sim"].items())
               + "; flight software (medians): " + ", ".join(f"{name} {value:.0f}"
                                                             for name, value in per_period["fsw"].items()))
+    machine = result.get("machine")
+    if machine:
+        print(f"  machine speed around the run: Python loop {machine['python_loop_ns']:.0f} ns/iteration, compiled "
+              f"{machine['compiled_loop_ns']:.2f} ns/iteration; no logger subscribed (vfa-sitl run logs)")
     rss = result.get("peak_rss_mb") or {}
     print("  peak RSS, MB: " + ", ".join(f"{name} {'-' if value is None else f'{value:.0f}'}"
                                           for name, value in rss.items()))
