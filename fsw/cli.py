@@ -9,6 +9,8 @@ is one more entry; `main` needs no change.
 - `uncertainty`: least-squares Theta, Lambda at an off-equilibrium point (seed Sec. V).
 - `fig1-scale`: the uncertainty scale of scenarios/seed-fig1.toml (fsw/design/fig1_scale.py: a stated factor
   beyond the scale at which the t = 0 snapshot loop loses stability at every tau);
+- `replay`: feed a run's MCAP log (sensor samples, ground commands) through the flight-software core and
+  compare its surface commands with the logged ones, bit for bit (fsw/replay.py; 0 identical, 1 diverged, 2 bad input).
 - `calibrate-uncertainty`: scale of the seed's Theta_p* at which the t = 0 snapshot loop has the seed's
   margins ([-4.0, 4.6] dB, +-23.8 deg), fsw/design/calibration.py; `--json`.
 
@@ -24,7 +26,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-from fsw import process
+from fsw import process, replay
 from fsw.design.parameters import EPSILON_POLICIES
 from fsw.gain_table import BS1_VARIANTS
 from proto.exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
@@ -373,6 +375,7 @@ SUBCOMMANDS: list[Subcommand] = [
     Subcommand("fig1-scale", "uncertainty scale of the paper's Fig. 1 scenario: beyond the t = 0 loop's stability "
                "boundary at every tau", _add_fig1_scale_arguments, _run_fig1_scale),
     Subcommand("run", process.RUN_HELP, process.add_run_arguments, process.run_command),  # fsw/process.py
+    Subcommand("replay", replay.REPLAY_HELP, replay.add_replay_arguments, replay.replay_command),  # fsw/replay.py
 ]
 
 

@@ -97,6 +97,7 @@ class CommandServer(CommandQueue):
         max_pending: int = DEFAULT_MAX_PENDING,
         publish_acks: bool = True,
         schedule_horizon_us: int = DEFAULT_SCHEDULE_HORIZON_US,
+        lossless_acks: bool = False,
     ) -> None:
         super().__init__(next_step_sim_time_us, limits=limits, extra_check=extra_check, max_pending=max_pending,
                          schedule_horizon_us=schedule_horizon_us)
@@ -107,8 +108,11 @@ class CommandServer(CommandQueue):
         self._queryables: list[Any] = []
         if session is not None:
             if publish_acks:
-                self._ack_publisher = TopicPublisher(session, TOPIC_BY_KEY[COMMAND_ACK_KEY])
-                self._cancel_publisher = TopicPublisher(session, TOPIC_BY_KEY[COMMAND_CANCEL_KEY])
+                # lossless_acks (lockstep): congestion control BLOCK, as the telemetry's, so that the log holds
+                # every ack and cancel reply (vfa-fsw replay rebuilds the applied commands from them, issue 27);
+                # the queries' callback thread waits for a slow logger, not the control loop
+                self._ack_publisher = TopicPublisher(session, TOPIC_BY_KEY[COMMAND_ACK_KEY], lossless_acks)
+                self._cancel_publisher = TopicPublisher(session, TOPIC_BY_KEY[COMMAND_CANCEL_KEY], lossless_acks)
             self._queryables = [session.declare_queryable(key, callback) for key, callback in (
                 (COMMAND_KEY, self._on_command_query), (STATUS_KEY, self._on_status_query),
                 (PENDING_KEY, self._on_pending_query), (CANCEL_KEY, self._on_cancel_query))]

@@ -35,6 +35,7 @@ from fsw.control.flight_controller import (
     ControlOutput,
     FlightController,
     Measurement,
+    resolve_adaptation,
 )
 from fsw.control.watchdog import SensorWatchdog
 from proto.channels import (
@@ -52,6 +53,7 @@ from proto.channels import (
 
 if TYPE_CHECKING:
     from fsw.gain_table import GainPoint
+    from fsw.run_config import RunOptions
 
 
 class CoreConfigError(ValueError):
@@ -242,6 +244,17 @@ class FlightSoftwareCore:
     @property
     def last_output(self) -> ControlOutput | None:
         return self.watchdog.last_output
+
+
+def core_from_run_options(points: Sequence[GainPoint], options: RunOptions) -> FlightSoftwareCore:
+    """The core a ``vfa-fsw run`` with ``options`` flies: the one construction shared by the process
+    (``fsw.flight_software``) and the log replay (``fsw.replay``), so that a replay cannot drift from the
+    process. The adaptation parameters are the table's with ``options.adaptation`` applied (issue 23).
+    ValueError (``CoreConfigError``, the controller's or the override's) names the field and the value."""
+    adaptation = resolve_adaptation(points, None, options.adaptation, "--adaptation")
+    config = ControllerConfig(rate_hz=options.rate_hz, mode=options.controller, engine=options.engine,
+                              adaptation=adaptation)
+    return FlightSoftwareCore(points, config, options.failsafe_periods, options.az_cmd_ft_s2, options.eta_cmd_rad)
 
 
 def _table_limits(points: Sequence[GainPoint], base: CommandLimits) -> CommandLimits:

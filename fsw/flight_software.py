@@ -33,15 +33,15 @@ from typing import Any
 import zenoh
 
 from fsw.command_server import CommandServer
-from fsw.control.flight_controller import ControllerConfig, Measurement, resolve_adaptation
-from fsw.core import CoreEvent, CycleResult, FlightSoftwareCore
+from fsw.control.flight_controller import Measurement
+from fsw.core import CoreEvent, CycleResult, core_from_run_options
 from fsw.gain_table import GainPoint
 from fsw.gcs import GcsLink
 from fsw.link import END_SIM, FswLink
 from fsw.realtime_loop import RealtimeLoop
 from fsw.run_config import RunConfigError, RunOptions, control_period_us
 from fsw.scheduler import RateGroupSchedule, RunSamples
-from fsw.telemetry import VERSION, FswTelemetry, clock_mode, run_summary, status, timing_window
+from fsw.telemetry import VERSION, FswTelemetry, clock_mode, fsw_config, run_summary, status, timing_window
 from proto.generated import vfa_mavlink as mavlink
 from proto.generated import vfa_pb2
 from proto.lockstep import END_LINGER_S, MAX_POLL_S
@@ -60,16 +60,14 @@ class FlightSoftwareProcess:
         self.options, self.endpoint, self.gain_table_id, self.gcs = options, endpoint, gain_table_id, gcs
         self.period_us = control_period_us(options.rate_hz)
         self.period_s = self.period_us / 1e6
-        try:
-            adaptation = resolve_adaptation(points, None, options.adaptation, "--adaptation")   # issue 23
-            self.core = FlightSoftwareCore(points, ControllerConfig(rate_hz=options.rate_hz, mode=options.controller,
-                                                                    engine=options.engine, adaptation=adaptation),
-                                           options.failsafe_periods, options.az_cmd_ft_s2, options.eta_cmd_rad)
+        try:   # the one construction replay uses too (fsw.replay): the adaptation override, issue 23
+            self.core = core_from_run_options(points, options)
         except ValueError as error:
             raise RunConfigError(str(error)) from None
         self.schedule = RateGroupSchedule(options.rate_hz, TELEMETRY_RATE_HZ, HEALTH_RATE_HZ)
         self.link = FswLink(endpoint, options, self.period_us, self._control_cycle, self._event)
         self.next_step_time_us = 0
+        self.config_published = False   # vfa/fsw/config goes out once, before the first control step
         self.end_reason, self.end_requested, self.stop_requested = "", False, False
         self.peer_lost = False
         self._compute_time_us, self._step_time_us = RunSamples(), RunSamples()
@@ -83,7 +81,7 @@ class FlightSoftwareProcess:
                                           self.schedule, self._event)
         self.command_server = None if session is None and gcs is None else CommandServer(
             session, next_step_sim_time_us=lambda: self.next_step_time_us, status=self.status_snapshot,
-            limits=self.core.limits)
+            limits=self.core.limits, lossless_acks=options.clock == "lockstep")   # replay reads every ack
         if gcs is not None:   # the ground station's PARAM_SET goes through the same server (fsw.gcs)
             gcs.attach(self.core, self.command_server, options.rate_hz)
 
@@ -145,6 +143,11 @@ class FlightSoftwareProcess:
     def _control_cycle(self, step_us: int, sample: Any, lockstep_flag: bool, lateness_s: float | None = None,
                        wall_period_s: float | None = None) -> None:
         """Rate groups of one base tick: control (core, answer, telemetry), telemetry, health."""
+        if not self.config_published:   # what vfa-fsw replay rebuilds the core from (fsw.replay)
+            self.config_published = True
+            clock = clock_mode(self.link.lockstep)
+            self.telemetry.config(fsw_config(self.core, self.options, self.gain_table_id, clock, step_us,
+                                             TELEMETRY_RATE_HZ, HEALTH_RATE_HZ))
         started = time.monotonic()
         self.first_step_s = self.first_step_s or started
         tick, groups = self.core.counters.steps, self.schedule

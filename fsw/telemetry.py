@@ -15,6 +15,7 @@ delays it by up to ``sys.getswitchinterval()`` (5 ms). Lockstep publishes at onc
 
 from __future__ import annotations
 
+import json
 import time
 from collections import deque
 from dataclasses import asdict
@@ -27,6 +28,7 @@ from fsw.command_server import CommandServer
 from fsw.control.flight_controller import ControllerTelemetry
 from fsw.core import CoreEvent, CycleResult, FlightSoftwareCore
 from fsw.link import FswLinkCounters
+from fsw.run_config import RunOptions
 from fsw.scheduler import RateGroupSchedule, percentile
 from proto.controller_modes import controller_mode
 from proto.generated import vfa_pb2
@@ -35,6 +37,7 @@ from proto.realtime import RealtimeSetup
 from proto.topics import (
     ADAPTATION_KEY,
     CONTROL_KEY,
+    FSW_CONFIG_KEY,
     FSW_EVENT_KEY,
     FSW_LINK_KEY,
     STATUS_KEY,
@@ -45,7 +48,7 @@ from proto.zenoh_session import TopicPublisher
 
 PROCESS_NAME = "vfa-fsw"
 _PUBLISHED = (("control", CONTROL_KEY), ("adaptation", ADAPTATION_KEY), ("timing", TIMING_KEY),
-              ("event", FSW_EVENT_KEY), ("link", FSW_LINK_KEY), ("status", STATUS_KEY))
+              ("event", FSW_EVENT_KEY), ("link", FSW_LINK_KEY), ("status", STATUS_KEY), ("config", FSW_CONFIG_KEY))
 DEFERRED_MAX = 2000   # real time: messages waiting for the slack (20 s of control telemetry at 100 Hz)
 
 
@@ -99,8 +102,15 @@ class FswTelemetry:
         queue.append((publisher, message))
         self.deferred_max_queued = max(self.deferred_max_queued, len(queue))
 
+    def config(self, message: vfa_pb2.FswConfig) -> None:
+        """``vfa/fsw/config``: the run configuration (:func:`fsw_config`), once before the first step."""
+        publisher = self.publishers.get("config")
+        if publisher is not None:
+            self._put(publisher, message)
+
     def control(self, cycle: CycleResult, core: FlightSoftwareCore, sensor_seq: int) -> None:
-        """``vfa/fsw/control``: every step."""
+        """``vfa/fsw/control``: every step. ``missed_samples`` is 0 exactly when the step used a sample
+        received for it (the watchdog's rule): what ``vfa-fsw replay`` feeds the core (``fsw.replay``)."""
         publisher = self.publishers.get("control")
         if publisher is None:
             return
@@ -169,6 +179,30 @@ def status(core: FlightSoftwareCore, **fields: Any) -> vfa_pb2.Status:
     return vfa_pb2.Status(process=PROCESS_NAME, mode=controller_mode(core.controller.mode).protobuf_value,
                           failsafe=core.failsafe, adaptation_frozen=core.adaptation_frozen, az_cmd=setpoints.az_cmd,
                           eta_cmd=setpoints.eta_cmd or 0.0, **fields)
+
+
+def fsw_config(core: FlightSoftwareCore, options: RunOptions, gain_table_sha256: str, clock: int,
+               step_us: int, telemetry_rate_hz: float, health_rate_hz: float) -> vfa_pb2.FswConfig:
+    """``vfa.FswConfig``: what the flight software flies with, for ``vfa-fsw replay`` (``fsw.replay``
+    rebuilds the core from it with ``fsw.core.core_from_run_options``). The controller mode, set-points
+    and command limits are the core's before its first step; the adaptation is the one flown."""
+    from proto.adaptation import override_to_args
+    from proto.channels import CHANNEL_BY_NAME
+
+    arguments = override_to_args(options.adaptation)   # ["--adaptation", "KEY=VALUE", ...]
+    message = vfa_pb2.FswConfig(
+        sim_time_us=step_us, version=VERSION, gain_table_sha256=gain_table_sha256, rate_hz=options.rate_hz,
+        control_period_us=round(core.period_s * 1e6), mode=controller_mode(core.controller.mode).protobuf_value,
+        engine=core.controller.config.engine, failsafe_periods=core.watchdog.failsafe_periods,
+        az_cmd=core.setpoints.az_cmd, adaptation_override=arguments[1::2],
+        adaptation_json=json.dumps(core.controller.config.adaptation.to_dict(), sort_keys=True),
+        clock=clock, telemetry_rate_hz=telemetry_rate_hz, health_rate_hz=health_rate_hz,
+        link=str(options.link), session=options.zenoh_namespace or "")
+    if options.eta_cmd_rad is not None:
+        message.eta_cmd = options.eta_cmd_rad
+    for name, (minimum, maximum) in core.limits.bounds.items():
+        message.command_limits.add(channel=name, minimum=minimum, maximum=maximum, unit=CHANNEL_BY_NAME[name].unit)
+    return message
 
 
 def clock_mode(lockstep: bool | None) -> int:

@@ -22,6 +22,7 @@ key expression                message              publisher   rate
 ``vfa/fsw/status``            Status               vfa-fsw     ~1 Hz (also a queryable)
 ``vfa/fsw/command_ack``       CommandAck           vfa-fsw     one per command query
 ``vfa/fsw/command_cancel``    CancelReply          vfa-fsw     one per cancel query
+``vfa/fsw/config``            FswConfig            vfa-fsw     once, before the first control step
 ============================  ===================  ==========  ==========================
 
 Queries (answered by the flight software, ``fsw/command_server.py``):
@@ -58,6 +59,7 @@ COMMAND_KEY = "vfa/fsw/cmd"
 PENDING_KEY = "vfa/fsw/pending"
 CANCEL_KEY = "vfa/fsw/cancel"
 COMMAND_CANCEL_KEY = "vfa/fsw/command_cancel"
+FSW_CONFIG_KEY = "vfa/fsw/config"
 
 PROTOBUF_ENCODING = "application/protobuf"
 """Zenoh encoding of every payload; the schema part is the message's full name (``vfa.Truth``)."""
@@ -90,6 +92,8 @@ TOPICS: tuple[Topic, ...] = (
     Topic(STATUS_KEY, vfa_pb2.Status, "vfa-fsw", "flight-software status (also answered as a query)"),
     Topic(COMMAND_ACK_KEY, vfa_pb2.CommandAck, "vfa-fsw", "every ground command and its acknowledgement"),
     Topic(COMMAND_CANCEL_KEY, vfa_pb2.CancelReply, "vfa-fsw", "every cancel request and the commands it removed"),
+    Topic(FSW_CONFIG_KEY, vfa_pb2.FswConfig, "vfa-fsw",
+          "the flight software's run configuration, once before its first step (vfa-fsw replay)"),
 )
 
 TOPIC_BY_KEY: dict[str, Topic] = {topic.key: topic for topic in TOPICS}

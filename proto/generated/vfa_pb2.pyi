@@ -437,3 +437,57 @@ class CancelReply(_message.Message):
     pending_commands: int
     request: CancelRequest
     def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., accepted: _Optional[bool] = ..., reason: _Optional[str] = ..., cancelled: _Optional[_Iterable[_Union[PendingCommand, _Mapping]]] = ..., pending_commands: _Optional[int] = ..., request: _Optional[_Union[CancelRequest, _Mapping]] = ...) -> None: ...
+
+class CommandLimit(_message.Message):
+    __slots__ = ("channel", "minimum", "maximum", "unit")
+    CHANNEL_FIELD_NUMBER: _ClassVar[int]
+    MINIMUM_FIELD_NUMBER: _ClassVar[int]
+    MAXIMUM_FIELD_NUMBER: _ClassVar[int]
+    UNIT_FIELD_NUMBER: _ClassVar[int]
+    channel: str
+    minimum: float
+    maximum: float
+    unit: str
+    def __init__(self, channel: _Optional[str] = ..., minimum: _Optional[float] = ..., maximum: _Optional[float] = ..., unit: _Optional[str] = ...) -> None: ...
+
+class FswConfig(_message.Message):
+    __slots__ = ("sim_time_us", "seq", "version", "gain_table_sha256", "rate_hz", "control_period_us", "mode", "engine", "failsafe_periods", "az_cmd", "eta_cmd", "adaptation_override", "adaptation_json", "command_limits", "clock", "telemetry_rate_hz", "health_rate_hz", "link", "session")
+    SIM_TIME_US_FIELD_NUMBER: _ClassVar[int]
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    GAIN_TABLE_SHA256_FIELD_NUMBER: _ClassVar[int]
+    RATE_HZ_FIELD_NUMBER: _ClassVar[int]
+    CONTROL_PERIOD_US_FIELD_NUMBER: _ClassVar[int]
+    MODE_FIELD_NUMBER: _ClassVar[int]
+    ENGINE_FIELD_NUMBER: _ClassVar[int]
+    FAILSAFE_PERIODS_FIELD_NUMBER: _ClassVar[int]
+    AZ_CMD_FIELD_NUMBER: _ClassVar[int]
+    ETA_CMD_FIELD_NUMBER: _ClassVar[int]
+    ADAPTATION_OVERRIDE_FIELD_NUMBER: _ClassVar[int]
+    ADAPTATION_JSON_FIELD_NUMBER: _ClassVar[int]
+    COMMAND_LIMITS_FIELD_NUMBER: _ClassVar[int]
+    CLOCK_FIELD_NUMBER: _ClassVar[int]
+    TELEMETRY_RATE_HZ_FIELD_NUMBER: _ClassVar[int]
+    HEALTH_RATE_HZ_FIELD_NUMBER: _ClassVar[int]
+    LINK_FIELD_NUMBER: _ClassVar[int]
+    SESSION_FIELD_NUMBER: _ClassVar[int]
+    sim_time_us: int
+    seq: int
+    version: str
+    gain_table_sha256: str
+    rate_hz: float
+    control_period_us: int
+    mode: ControllerMode
+    engine: str
+    failsafe_periods: int
+    az_cmd: float
+    eta_cmd: float
+    adaptation_override: _containers.RepeatedScalarFieldContainer[str]
+    adaptation_json: str
+    command_limits: _containers.RepeatedCompositeFieldContainer[CommandLimit]
+    clock: ClockMode
+    telemetry_rate_hz: float
+    health_rate_hz: float
+    link: str
+    session: str
+    def __init__(self, sim_time_us: _Optional[int] = ..., seq: _Optional[int] = ..., version: _Optional[str] = ..., gain_table_sha256: _Optional[str] = ..., rate_hz: _Optional[float] = ..., control_period_us: _Optional[int] = ..., mode: _Optional[_Union[ControllerMode, str]] = ..., engine: _Optional[str] = ..., failsafe_periods: _Optional[int] = ..., az_cmd: _Optional[float] = ..., eta_cmd: _Optional[float] = ..., adaptation_override: _Optional[_Iterable[str]] = ..., adaptation_json: _Optional[str] = ..., command_limits: _Optional[_Iterable[_Union[CommandLimit, _Mapping]]] = ..., clock: _Optional[_Union[ClockMode, str]] = ..., telemetry_rate_hz: _Optional[float] = ..., health_rate_hz: _Optional[float] = ..., link: _Optional[str] = ..., session: _Optional[str] = ...) -> None: ...
