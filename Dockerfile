@@ -27,12 +27,13 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     MPLCONFIGDIR=/tmp/matplotlib \
     HOME=/tmp
 
-# The sources are installed from /tmp/src and removed: the processes, and the kernel warm-up below,
+# The sources are installed from /tmp/src, at the versions of constraints.txt (the host's: .ci/run and the
+# README use it too), and removed: the processes, and the kernel warm-up below,
 # import the installed package only. (A copy in the working directory would shadow it for `python3 -m`,
 # and numba keys its cache by the source file: kernels compiled from that copy were a cache miss for
 # the console scripts, about 40 s of compiling at every container start.)
 WORKDIR /opt/vfa
-COPY pyproject.toml README.md /tmp/src/
+COPY pyproject.toml README.md constraints.txt /tmp/src/
 COPY proto /tmp/src/proto
 COPY simulator /tmp/src/simulator
 COPY fsw /tmp/src/fsw
@@ -50,7 +51,7 @@ RUN set -eu; \
         export PIP_CERT=/tmp/build-ca.pem; \
     done; \
     pip install --upgrade pip; \
-    pip install /tmp/src; \
+    pip install -c /tmp/src/constraints.txt /tmp/src; \
     rm -rf /tmp/build-ca.pem /tmp/extra-ca-certs; \
     mkdir -p /opt/vfa/gains /logs "$VFA_CACHE_DIR"; \
     vfa-fsw design --out /opt/vfa/gains/gain-table.json; \

@@ -470,8 +470,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.set_defaults(func=cmd_bench)
     from sitl.campaign.cli import add_parsers
+    from sitl.regress.cli import add_parser as add_regress_parser
 
     add_parsers(sub)
+    add_regress_parser(sub)
     return parser
 
 
@@ -480,7 +482,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "run" and args.plot and not args.out:
         parser.error("--plot needs --out DIR")
-    if getattr(args, "insecure", False) and args.command != "campaign":   # campaign warns about its own links
+    if getattr(args, "insecure", False) and args.command not in ("campaign", "regress"):   # they warn themselves
         print(f"vfa-sitl {args.command}: {INSECURE_WARNING}", file=sys.stderr)
     from sitl.run.launcher import LaunchError
 

@@ -323,13 +323,14 @@ def scenario_content(scenario: Scenario) -> dict:
 @cache
 def code_version() -> str:
     """sha256 over the source of the code a run executes: the proto, simulator, fsw and sitl packages,
-    without the campaign driver, the benchmarks and the CLI (which do not change what a run computes)."""
+    without the campaign and regression drivers, the benchmarks and the CLI (which do not change what a run
+    computes)."""
     root = Path(__file__).resolve().parents[2]
     digest = hashlib.sha256()
     for package in ("proto", "simulator", "fsw", "sitl"):
         for source in sorted((root / package).rglob("*.py")):
             rel = source.relative_to(root).as_posix()
-            if rel.startswith(("sitl/campaign", "sitl/bench")) or rel.endswith("/cli.py"):
+            if rel.startswith(("sitl/campaign", "sitl/bench", "sitl/regress")) or rel.endswith("/cli.py"):
                 continue
             digest.update(rel.encode())
             digest.update(hashlib.sha256(source.read_bytes()).digest())

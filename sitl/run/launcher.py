@@ -42,7 +42,8 @@ from sitl.bench.processes import ProcessPair
 from sitl.run.session import SessionError, SitlSession
 
 LOGGER_READY_TIMEOUT_S = 30.0
-LOGGER_STOP_TIMEOUT_S = 30.0
+LOGGER_STOP_TIMEOUT_S = 30.0    # without progress (its log not growing) after SIGINT: killed
+LOGGER_STOP_LIMIT_S = 600.0     # with progress: at most this long
 RUN_TIMEOUT_FACTOR_S = 2.0      # generous: the run may not take longer than 2 wall s per sim s (+60 s)
 DEFAULT_GCS = DEFAULT_GCS_ADDRESS  # fsw.gcs: the PX4/ArduPilot SITL convention, where QGroundControl listens
 PROCESS_NAMES = {"sim": "the simulator", "fsw": "the flight software"}
@@ -67,17 +68,32 @@ class _GroundClientProcess:
                                         stderr=self.stderr_path.open("wb"))
 
     def stop(self, timeout_s: float = LOGGER_STOP_TIMEOUT_S) -> int:
+        """SIGINT, then wait: while the process shows progress (:meth:`progress`, e.g. a log still being
+        written as the logger drains what it received), up to LOGGER_STOP_LIMIT_S; killed after ``timeout_s``
+        without progress. (A logger behind a fast lockstep run on a loaded machine has a backlog to write
+        after the run ends; killing it at a fixed 30 s lost such logs, seen in a regression suite of 11 runs.)"""
         if self.process is None:
             return 0
         if self.process.poll() is None:
             self.stopped_by_launcher = True
             self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+            started = last_change = time.monotonic()
+            last = self.progress()
+            while self.process.poll() is None:
+                now = time.monotonic()
+                current = self.progress()
+                if current != last:
+                    last, last_change = current, now
+                if now - last_change > timeout_s or now - started > LOGGER_STOP_LIMIT_S:
+                    self.process.kill()
+                    break
+                time.sleep(0.2)
+            self.process.wait()
         return self.process.returncode
+
+    def progress(self) -> object:
+        """Something that changes while the process still works towards its exit (default: nothing)."""
+        return None
 
     def _stderr(self) -> str:
         return self.stderr_path.read_text(errors="replace") if self.stderr_path.exists() else ""
@@ -103,6 +119,17 @@ class LoggerProcess(_GroundClientProcess):
         self.process: subprocess.Popen | None = None
         self.log_path: Path | None = None
         self.stopped_by_launcher = False
+
+    def progress(self) -> object:
+        """The log's size and its summary's presence: they change while the logger drains and closes."""
+        sizes = []
+        for path in (self.log_path, None if self.log_path is None else self.log_path.with_suffix(".summary.json"),
+                     self.stderr_path):
+            try:
+                sizes.append(path.stat().st_size if path is not None else -1)
+            except OSError:
+                sizes.append(-1)
+        return tuple(sizes)
 
     def start(self) -> None:
         self._spawn(self.session, ["log", "--out", str(self.out_dir)])
@@ -341,7 +368,8 @@ def read_run_log(log_path: Path) -> dict[str, np.ndarray]:
                 s = msg.state
                 truth[msg.sim_time_us] = (msg.az, s.v, s.alpha, s.h, s.theta, s.q, s.eta, s.eta_dot)
             elif channel.topic == CONTROL_KEY:
-                control[msg.sim_time_us] = (msg.az_cmd, msg.eta_cmd, msg.failsafe)
+                u_cmd = tuple(msg.u_cmd) if len(msg.u_cmd) == 2 else (math.nan, math.nan)   # [d_ao, d_ec] from trim
+                control[msg.sim_time_us] = (msg.az_cmd, msg.eta_cmd, msg.failsafe, *u_cmd)
             else:
                 norms[msg.sim_time_us] = (msg.lambda_norm, msg.psi1_norm, msg.psi2_norm, msg.psi_m_norm)
     times = sorted(t for t in truth if t in control)
@@ -352,6 +380,7 @@ def read_run_log(log_path: Path) -> dict[str, np.ndarray]:
     trace = {"time_s": np.array(times) / 1e6, "az": tr[:, 0], "V": tr[:, 1], "alpha": tr[:, 2], "q": tr[:, 5],
              "eta": tr[:, 6], "az_cmd": ct[:, 0], "eta_cmd": ct[:, 1],
              "failsafe": np.array([1.0 if control[t][2] else 0.0 for t in times]),
+             "u_ao": np.array([control[t][3] for t in times]), "u_ec": np.array([control[t][4] for t in times]),
              "state": tr[:, 1:]}
     nt = sorted(norms)
     for i, key in enumerate(("lambda_norm", "psi1_norm", "psi2_norm", "psi_m_norm")):
