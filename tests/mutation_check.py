@@ -111,6 +111,14 @@ MUTANTS: tuple[Mutant, ...] = (
            "    lim = config[C_SURFACE_LIMIT]\n    if not math.isnan(lim):",
            "    lim = config[C_SURFACE_LIMIT]\n    if False:",
            ("tests/test_sitl_kernels.py", "tests/test_control_flight_controller.py"), kernel=True),
+    Mutant("regress-tolerance-ignored", "vfa-sitl regress: every metric within its tolerance of the baseline",
+           "sitl/regress/compare.py",
+           "    return abs(now - baseline) <= absolute + relative * abs(baseline)",
+           "    return True",
+           ("tests/test_sitl_regress.py",)),
+    Mutant("replay-surfaces-not-compared", "vfa-fsw replay: the replayed surfaces never differ from the logged",
+           "fsw/replay.py", "            if _bits(a) == _bits(b):\n                continue",
+           "            if True:\n                continue", ("tests/test_fsw_replay.py",)),
 )
 BY_NAME = {mutant.name: mutant for mutant in MUTANTS}
 

@@ -201,7 +201,7 @@ def test_a_baseline_round_trips_and_keeps_its_history(tmp_path):
     assert [h["reason"] for h in second["history"]] == ["first", "retuned"]
     assert Baseline(directory).manifest["gain_table_sha256"] == "b" * 64
     assert not any(p.name.startswith(".baseline") for p in tmp_path.iterdir())   # no staging left behind
-    assert read_trajectory(directory / "runs" / "short__rd2__tau4" / "trajectory.parquet")["az"].size == 601
+    assert read_trajectory(directory / "flights" / "short__rd2__tau4" / "trajectory.parquet")["az"].size == 601
 
 
 def test_the_junit_xml_is_valid_against_the_junit_schema_with_failures_and_errors(tmp_path):

@@ -4,8 +4,8 @@
 Plain files a user commits::
 
     BASELINE/manifest.json                  what was blessed, on what, and why (below)
-    BASELINE/runs/<run dir>/metrics.json    the run's metrics (sitl.regress.suite.CHECK_METRICS)
-    BASELINE/runs/<run dir>/trajectory.parquet   its trajectory at TRAJECTORY_PERIOD_S (time_s + the signals)
+    BASELINE/flights/<run dir>/metrics.json    the run's metrics (sitl.regress.suite.CHECK_METRICS)
+    BASELINE/flights/<run dir>/trajectory.parquet   its trajectory at TRAJECTORY_PERIOD_S (time_s + the signals)
 
 ``<run dir>`` is the run id with ``/`` replaced by ``__``. The manifest records the suite (name, file
 hash), the gain table's content hash, the code version (``sitl.campaign.spec.code_version``), each run's
@@ -35,6 +35,8 @@ from sitl.analysis.metrics import json_safe
 from sitl.regress.suite import TRAJECTORY_SIGNALS, Suite
 
 MANIFEST = "manifest.json"
+#: The runs' files (not "runs/": a common ignore pattern, which would keep a committed baseline out of git).
+FLIGHTS = "flights"
 FORMAT = "vfa-regression-baseline/1"
 TRAJECTORY_PERIOD_S = 0.1
 LIBRARIES = ("numpy", "scipy", "numba", "llvmlite", "pymavlink", "eclipse-zenoh", "mcap", "protobuf", "pyarrow")
@@ -123,7 +125,7 @@ class Baseline:
         entry = self.run_entry(run_id)
         if entry is None:
             return None
-        path = self.directory / "runs" / entry["directory"] / "metrics.json"
+        path = self.directory / FLIGHTS / entry["directory"] / "metrics.json"
         try:
             return json.loads(path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as error:
@@ -133,7 +135,7 @@ class Baseline:
         entry = self.run_entry(run_id)
         if entry is None:
             return None
-        return read_trajectory(self.directory / "runs" / entry["directory"] / "trajectory.parquet")
+        return read_trajectory(self.directory / FLIGHTS / entry["directory"] / "trajectory.parquet")
 
 
 def write_baseline(directory: Path, suite: Suite, results: dict[str, dict], gain_table_sha256: str,
@@ -160,7 +162,7 @@ def write_baseline(directory: Path, suite: Suite, results: dict[str, dict], gain
     staging = Path(tempfile.mkdtemp(prefix=f".{directory.name}-", dir=directory.parent))
     try:
         for run_id, result in results.items():
-            run_dir = staging / "runs" / suite.run(run_id).directory_name
+            run_dir = staging / FLIGHTS / suite.run(run_id).directory_name
             run_dir.mkdir(parents=True)
             (run_dir / "metrics.json").write_text(json.dumps(json_safe(result["metrics"]), indent=2, sort_keys=True)
                                                   + "\n", encoding="utf-8")
