@@ -57,7 +57,7 @@ def test_the_ci_examples_parse_and_run_a_command_this_cli_takes():
 def test_the_shipped_suite_holds_against_its_baseline(tmp_path):
     junit = tmp_path / "junit.xml"
     proc = subprocess.run([sys.executable, "-m", "sitl.cli", "regress", str(SUITE), "--out", str(tmp_path / "out"),
-                           "--workers", "1", "--junit", str(junit), "--json"], cwd=REPO, capture_output=True,
+                           "--workers", "2", "--junit", str(junit), "--json"], cwd=REPO, capture_output=True,
                           text=True, timeout=1200)
     assert proc.returncode == 0, proc.stderr[-4000:]
     summary = json.loads(proc.stdout)

@@ -54,6 +54,10 @@ def test_no_file_reaches_outside_the_repository() -> None:
 CITED_DOC = re.compile(r"(?<![\w/:.-])((?:[\w.-]+/)*[\w.-]+\.md)\b")
 
 
+#: Documents the tools write (not citations): ``vfa-sitl regress`` writes ``OUT/report.md`` (sitl/regress/report.py).
+WRITTEN_DOCUMENTS = frozenset({"report.md"})
+
+
 def test_every_cited_document_is_in_the_repository() -> None:
     """Citations such as "control-design.md, Gain scheduling" or "docs/sitl-processes.md" resolve
     in a clone: the path exists from the repository's root, or (a bare name) one tracked document
@@ -68,6 +72,8 @@ def test_every_cited_document_is_in_the_repository() -> None:
             continue
         for number, line in enumerate(text.splitlines(), 1):
             for cited in CITED_DOC.findall(line):
+                if cited.rsplit("/", 1)[-1] in WRITTEN_DOCUMENTS:
+                    continue
                 if "/" in cited:
                     if not ((REPO / cited).is_file() or (path.parent / cited).is_file()):
                         missing.append(f"{path.relative_to(REPO)}:{number}: {cited}")
