@@ -1,7 +1,7 @@
 """The test lanes (project issue 24): what `.ci/run` and the README's test command run, in order, each
 stopping the sequence when it fails.
 
-    python -m tests.lanes                 # ruff, fast, rest, compose
+    python -m tests.lanes                 # ruff, fast, rest, regression, compose
     python -m tests.lanes --lane fast     # one lane (repeat --lane for several, in the order given)
     python -m tests.lanes --workers 1     # serially (default: pytest-xdist, one worker per CPU, +1 for rest)
     python -m tests.lanes --list          # the lanes and their commands
@@ -14,6 +14,9 @@ Lanes:
 - ``rest``: the ``slow`` and ``sitl`` tests (behaviour runs, real processes over real sockets, Dask
   clusters), in parallel: every test has its own ports, namespace and files, which running them side by
   side proves;
+- ``regression``: the shipped regression suite (``tests/test_regression_shipped_suite.py``, project issue 27:
+  ``vfa-sitl regress scenarios/regression/suite.toml`` against its committed baseline, 11 lockstep runs on 2 Dask
+  workers of its own), alone, after the rest: beside the rest's timing-sensitive SITL tests it was their load;
 - ``compose``: ``docker compose up`` for real (``tests/test_compose_up.py``), serially; it skips, saying
   why, where Docker cannot run (not root and no engine).
 
@@ -35,7 +38,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 FAST = "not slow and not sitl and not compose"
-REST = "(slow or sitl) and not compose"
+REST = "(slow or sitl) and not compose and not regression"
+REGRESSION = "regression and not compose"
 
 
 @dataclass(frozen=True)
@@ -54,6 +58,8 @@ LANES = (
     Lane("ruff", "ruff check .", None),
     Lane("fast", "unit tests: neither slow nor sitl", FAST),
     Lane("rest", "slow and sitl tests: behaviour runs and real processes", REST, extra_workers=1),
+    Lane("regression", "the shipped regression suite against its baseline (vfa-sitl regress, alone: it runs its "
+         "own workers)", REGRESSION, parallel=False),
     Lane("compose", "docker compose up for real (skips where Docker cannot run)", "compose", parallel=False),
 )
 BY_NAME = {lane.name: lane for lane in LANES}

@@ -54,6 +54,7 @@ def test_the_ci_examples_parse_and_run_a_command_this_cli_takes():
 
 @pytest.mark.sitl
 @pytest.mark.slow
+@pytest.mark.regression   # a lane of its own (tests/lanes.py), after the rest
 def test_the_shipped_suite_holds_against_its_baseline(tmp_path):
     junit = tmp_path / "junit.xml"
     proc = subprocess.run([sys.executable, "-m", "sitl.cli", "regress", str(SUITE), "--out", str(tmp_path / "out"),

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 from fsw.control.flight_controller import Commands, ControllerConfig, FlightController, Measurement
-from ground.command_client import query_status, send_command
+from ground.command_client import NoAnswerError, query_status, send_command
 from proto.generated import vfa_pb2
 from proto.scenario import load_scenario
 from simulator.faults import FaultInjector
@@ -234,8 +234,13 @@ def test_sigterm_ends_each_process_cleanly_with_its_summary(tmp_path: Path, smal
                        fsw_args=["--eta-cmd", "10"])
     with pair, pair.observer() as session:
         pair.start()
-        deadline = time.monotonic() + 20.0
-        while not query_status(session, timeout_s=5.0).link_up and time.monotonic() < deadline:
+        deadline = time.monotonic() + 60.0   # a loaded machine starts the flight software slowly
+        while time.monotonic() < deadline:
+            try:
+                if query_status(session, timeout_s=5.0).link_up:
+                    break
+            except NoAnswerError:   # not serving its status yet: still starting
+                pass
             time.sleep(0.05)
         pair.fsw.send_signal(signal.SIGTERM)
         assert pair.fsw.wait(timeout=10.0) == 0, pair.stderr("fsw")
