@@ -14,8 +14,9 @@ or BLAS build gives: at most ``PLATFORM_RELATIVE`` relative) and ``changed`` (la
 table, the scenario or the law flew differently). The platform tolerance is sized from measurement: the
 same flight on an AMD EPYC host whose environment sets ``OPENBLAS_CORETYPE=Haswell`` and in an image that
 does not differs by up to 1.1e-13 ft/s^2 in A_z (a trim computed differently in its last bits, the whole
-flight then apart by that much); 1e-9 relative is four orders of magnitude above it and still far below
-any change a law or a gain makes (a gain changed in its sixth digit moves A_z by about 1e-7 relative).
+flight then apart by that much); 1e-9 relative is four orders of magnitude above it and still below what a
+tiny change of a gain does (every adaptation rate scaled by 1.0000001 moved the surface commands by up to
+1.8e-9 rad on commands of about 0.03 rad, 6e-8 relative: ``vfa-fsw replay``, docs/regression.md).
 
 A flight that leaves the envelope amplifies any difference without bound near its end, so a trajectory
 comparison of two runs that both diverged stops ``DIVERGENCE_MARGIN_S`` before the earlier divergence.
