@@ -251,6 +251,11 @@ def test_run_failures_and_log_gaps_are_named() -> None:
     assert any("vfa/fsw/control: 11 messages missing in 1 gaps" in p for p in problems)
     assert log_completeness({"channels": {}}, sim, fsw) == ["vfa/sim/truth: no message in the log",
                                                             "vfa/fsw/control: no message in the log"]
+    # a flight software stopped before its first step (an up session stopped at once) published no control
+    # message: none is missing; the simulator's truth still is
+    assert log_completeness({"channels": {}}, sim, {"steps": 0}) == ["vfa/sim/truth: no message in the log"]
+    assert log_completeness({"channels": {}}, {"control_period_us": 10_000, "sim_time_s": 0.0, "samples_sent": 0},
+                            {"steps": 0}) == []   # both stopped before their first period
 
 
 @pytest.mark.parametrize("argv, path", [

@@ -332,7 +332,9 @@ def log_completeness(log_summary: dict, sim_summary: dict, fsw_summary: dict) ->
     """What is missing from the log: per key, the sequence coverage against the number of samples the
     publishing process says it produced (truth: one per simulated period; control: one per step)."""
     period_us = int(sim_summary.get("control_period_us") or 0)
-    expected = {TRUTH_KEY: (round(float(sim_summary.get("sim_time_s", 0.0)) * 1e6 / period_us) + 1
+    never_sampled = not sim_summary.get("samples_sent") and not float(sim_summary.get("sim_time_s") or 0.0)
+    expected = {TRUTH_KEY: (0 if never_sampled else    # stopped before its first period: it published no truth
+                            round(float(sim_summary.get("sim_time_s", 0.0)) * 1e6 / period_us) + 1
                             if period_us else None),
                 CONTROL_KEY: fsw_summary.get("steps")}
     channels = log_summary.get("channels", {})
@@ -340,7 +342,8 @@ def log_completeness(log_summary: dict, sim_summary: dict, fsw_summary: dict) ->
     for key, count in expected.items():
         record = channels.get(key)
         if record is None:
-            problems.append(f"{key}: no message in the log")
+            if count != 0:   # a process that never stepped published nothing: nothing is missing
+                problems.append(f"{key}: no message in the log")
             continue
         if record.get("first_seq") != 0:
             problems.append(f"{key}: the log starts at seq {record.get('first_seq')}, not 0")
