@@ -39,14 +39,21 @@ def test_the_committed_baseline_has_every_run_of_the_shipped_suite_and_says_why(
 def test_the_ci_examples_parse_and_run_a_command_this_cli_takes():
     from sitl.cli import build_parser
 
-    commands = []
-    for name in ("github-actions.yml", "gitlab-ci.yml"):
-        document = yaml.safe_load((EXAMPLES / name).read_text())
-        text = json.dumps(document)
-        commands += [line for line in json.loads(json.dumps(text)).split('"') if "vfa-sitl regress" in line]
+    def strings(node):   # every string of a YAML document
+        if isinstance(node, str):
+            yield node
+        elif isinstance(node, dict):
+            for value in node.values():
+                yield from strings(value)
+        elif isinstance(node, list):
+            for value in node:
+                yield from strings(value)
+
+    commands = [text for name in ("github-actions.yml", "gitlab-ci.yml")
+                for text in strings(yaml.safe_load((EXAMPLES / name).read_text())) if "vfa-sitl regress" in text]
     assert len(commands) == 2
     for command in commands:
-        argv = shlex.split(command.replace("\\n", " "))
+        argv = shlex.split(command)
         argv = argv[argv.index("regress"):]
         args = build_parser().parse_args(argv)
         assert args.suite == "scenarios/regression/suite.toml" and args.junit == "runs/regress/junit.xml"

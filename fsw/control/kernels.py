@@ -105,6 +105,20 @@ def _tmv_into(a_t, x, out):
 
 
 @njit(cache=True)
+def _propagate_substeps(phi_sub_t, drive, start, points):
+    """The reference-model state at the law's sub-steps over the period (control-design.md, "Discretizing
+    the adaptive law"): points[0] = start, points[j + 1] = Phi_sub points[j] + drive (the exact ZOH of the
+    sub-step with the inputs held; ``phi_sub_t`` = Phi_sub^T, ``drive`` = Gamma_sub [inputs]). Both laws'
+    kernels use it (rd2_step, rd1_step)."""
+    points[0] = start
+    for j in range(points.shape[0] - 1):
+        following = points[j + 1]
+        _tmv_into(phi_sub_t, points[j], following)
+        for i in range(following.shape[0]):
+            following[i] += drive[i]
+
+
+@njit(cache=True)
 def _tmv(a_t, x):
     """a_t^T @ x into a new vector (:func:`_tmv_into`)."""
     out = np.empty(a_t.shape[1])
@@ -425,13 +439,7 @@ def _advance_period(gain_table, gain_slopes, gain_etas, gain_buffer, offsets, co
         interpolate(gain_table, gain_slopes, gain_etas, eta, offsets[O_PHI_SUB], offsets[O_END], gain_buffer)
         phi_sub_t = gain_buffer[offsets[O_PHI_SUB]:offsets[O_GAMMA_SUB]].reshape((size, size))
         gamma_sub_t = gain_buffer[offsets[O_GAMMA_SUB]:offsets[O_END]].reshape((k_in, size))
-        drive = _tmv(gamma_sub_t, inputs)
-        points[0] = xi
-        for j in range(points.shape[0] - 1):
-            following = points[j + 1]
-            _tmv_into(phi_sub_t, points[j], following)
-            for i in range(size):
-                following[i] += drive[i]
+        _propagate_substeps(phi_sub_t, _tmv(gamma_sub_t, inputs), xi, points)
         out_map_t = gain_buffer[offsets[O_OUT_MAP]:offsets[O_ERROR_MAP]].reshape((n, p + m))
         error_map_t = gain_buffer[offsets[O_ERROR_MAP]:offsets[O_XI_MATRIX]].reshape((p, p + m))
         c_out_t = np.ascontiguousarray(out_map_t[:, :p])
@@ -648,13 +656,7 @@ def rd1_step(tables, law, scalars, q, eta, az, az_cmd, eta_cmd, adaptation_enabl
         interpolate(gain_table, gain_slopes, gain_etas, eta, offsets[O_RD1_PHI_SUB], offsets[O_RD1_END], gain_buffer)
         phi_sub_t = gain_buffer[offsets[O_RD1_PHI_SUB]:offsets[O_RD1_GAMMA_SUB]].reshape((n1, n1))
         gamma_sub_t = gain_buffer[offsets[O_RD1_GAMMA_SUB]:offsets[O_RD1_END]].reshape((k_in, n1))
-        drive = _tmv(gamma_sub_t, yz)
-        points[0] = crm_state
-        for j in range(points.shape[0] - 1):
-            following = points[j + 1]
-            _tmv_into(phi_sub_t, points[j], following)
-            for i in range(n1):
-                following[i] += drive[i]
+        _propagate_substeps(phi_sub_t, _tmv(gamma_sub_t, yz), crm_state, points)
         rd1_period_update(points, y, c_t, k_t, s_m_t, weights, gamma, leak_gains, lambda_psi, config)
         crm_state[:] = points[-1]
     else:       # nothing adapts: one exact ZOH step over the period

@@ -187,7 +187,7 @@ def cmd_regress(args: argparse.Namespace) -> int:
             _say("not blessed: a bound does not hold (" + "; ".join(f"{v.run_id}: {v.check}"
                                                                    for v in bound_failures[:5]) + ")")
         else:
-            manifest = write_baseline(baseline_dir, suite, {k: v for k, v in results.items()}, table.content_sha256,
+            manifest = write_baseline(baseline_dir, suite, results, table.content_sha256,
                                       code, args.reason.strip(), baseline, platform)
             blessed = {"directory": str(baseline_dir), "reason": manifest["reason"],
                        "runs": len(manifest["runs"])}

@@ -29,7 +29,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl.regress.suite import BOOLEAN_METRICS, TRAJECTORY_UNITS, MetricCheck, Suite, TrajectoryCheck
+from sitl.regress.suite import (
+    BOOLEAN_METRICS,
+    CHECK_METRICS,
+    TRAJECTORY_UNITS,
+    MetricCheck,
+    Suite,
+    TrajectoryCheck,
+)
 
 PLATFORM_RELATIVE = 1e-9
 DIVERGENCE_MARGIN_S = 10.0
@@ -92,8 +99,6 @@ def metric_verdicts(suite: Suite, run_id: str, now: dict, baseline: dict | None)
     own = [check for check in suite.checks if check.applies_to(run_id)]
     for check in own:
         verdicts += _bound_verdicts(run_id, check, now)
-    from sitl.regress.suite import CHECK_METRICS
-
     if baseline is None:        # nothing blessed yet (--update): the bounds only
         return verdicts
     for metric in CHECK_METRICS:

@@ -13,7 +13,6 @@ table and the code version, ``sitl.campaign.spec.run_key``), and runs the rest.
 from __future__ import annotations
 
 import json
-import math
 import sys
 import tempfile
 import time
@@ -24,17 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from sitl.analysis.metrics import METRICS, json_safe
+from sitl.campaign.report import finite as _finite
 from sitl.campaign.runner import CampaignRunError, Journal, open_client, worker_addresses
 from sitl.campaign.spec import code_version, run_key
 from sitl.regress.baseline import decimate, read_trajectory, write_trajectory
 from sitl.regress.suite import Suite, SuiteRun
-
-
-def _finite(value: object) -> float | None:
-    if value is None:
-        return None
-    number = float(value)
-    return number if math.isfinite(number) else None
 
 
 def run_metrics(summary: dict, trace: dict[str, np.ndarray]) -> dict:

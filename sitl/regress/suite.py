@@ -45,7 +45,6 @@ import fnmatch
 import glob
 import hashlib
 import json
-import math
 import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -297,7 +296,5 @@ def _trajectory_check(table: TomlTable) -> TrajectoryCheck:
     window = table.numbers("window_s", 2, None, lo=0.0)
     if window is not None and not window[0] < window[1]:
         raise SuiteError(f"{table.name('window_s')}: start {window[0]:g} s is not before end {window[1]:g} s")
-    deviation = table.number("max_deviation", None, lo=0.0)
-    if deviation is not None and not math.isfinite(deviation):
-        raise SuiteError(f"{table.name('max_deviation')}: must be finite")
-    return TrajectoryCheck(signal, deviation, window, _patterns(table, "runs"), table.where)
+    return TrajectoryCheck(signal, table.number("max_deviation", None, lo=0.0), window, _patterns(table, "runs"),
+                           table.where)
